@@ -1,0 +1,438 @@
+"""Tests of tibin.items: presets, generators, file loaders and validation."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tibin.items import (
+    PRESETS,
+    FileItemSource,
+    ItemError,
+    ItemSource,
+    Preset,
+    UniformItemGenerator,
+    get_preset,
+    load_source,
+    validate_items,
+)
+from tibin.types import ContainerSpec
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+ZHAO = SHARED / "benchmarks" / "zhao2021"
+
+SPEC = ContainerSpec(container_dims=(10, 10, 10), support_rule="partial", allow_rotation=True)
+SPEC_NOROT = ContainerSpec(container_dims=(10, 8, 6), support_rule="partial", allow_rotation=False)
+
+
+def _raises(fn, *parts: str) -> str:
+    """Run ``fn``; it must raise a one-line ItemError containing every part."""
+    with pytest.raises(ItemError) as info:
+        fn()
+    msg = str(info.value)
+    assert "\n" not in msg, msg
+    for part in parts:
+        assert part in msg, (part, msg)
+    return msg
+
+
+def _write(tmp_path: Path, name: str, text: str) -> Path:
+    path = tmp_path / name
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+# --- validate_items ------------------------------------------------------------------------------
+
+
+def test_validate_items_returns_int32_array():
+    arr = validate_items([[1, 2, 3], (4, 5, 6)], SPEC, "here")
+    assert arr.dtype == np.int32 and arr.shape == (2, 3)
+    assert arr.tolist() == [[1, 2, 3], [4, 5, 6]]
+
+
+def test_validate_items_accepts_integral_floats_numpy_and_tensors():
+    import torch
+
+    assert validate_items([[2.0, 3, np.int64(4)]], SPEC, "w").tolist() == [[2, 3, 4]]
+    assert validate_items(np.array([[2.0, 3.0, 4.0]]), SPEC, "w").tolist() == [[2, 3, 4]]
+    assert validate_items(torch.tensor([[1, 2, 3]]), SPEC, "w").tolist() == [[1, 2, 3]]
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [math.nan, math.inf, -math.inf, 0, -1, 2.5, True, False, "3", None, np.bool_(True), 1 + 0j],
+    ids=repr,
+)
+def test_validate_items_rejects_bad_sizes(bad):
+    _raises(
+        lambda: validate_items([[1, 1, 1], [2, bad, 2]], SPEC, "f.jsonl line 3"),
+        "f.jsonl line 3, item 1",
+        "sizes must be positive integers",
+    )
+
+
+@pytest.mark.parametrize("bad", [[1, 2], [1, 2, 3, 4], 5, "abc", {"l": 1}, []], ids=repr)
+def test_validate_items_rejects_wrong_shape(bad):
+    _raises(lambda: validate_items([bad], SPEC, "where"), "where, item 0", "expected 3 sizes")
+
+
+def test_validate_items_rejects_empty_and_non_list():
+    _raises(lambda: validate_items([], SPEC, "f line 2"), "f line 2", "empty")
+    _raises(lambda: validate_items(7, SPEC, "f line 2"), "f line 2", "expected a list")
+    _raises(lambda: validate_items({"a": 1}, SPEC, "f line 2"), "f line 2", "expected a list")
+
+
+def test_item_larger_than_container():
+    _raises(
+        lambda: validate_items([[11, 1, 1]], SPEC, "w"),
+        "item [11, 1, 1]",
+        "10 x 10 x 10",
+        "larger than the container",
+        "every allowed orientation",
+    )
+    _raises(lambda: validate_items([[1, 1, 11]], SPEC, "w"), "larger than the container")
+    # the exact container size fits
+    assert validate_items([[10, 10, 10]], SPEC, "w").tolist() == [[10, 10, 10]]
+
+
+def test_rotation_only_fit_depends_on_allow_rotation():
+    item = [[7, 9, 3]]  # fits 10 x 8 only as (9, 7)
+    rot = ContainerSpec(container_dims=(10, 8, 6), allow_rotation=True)
+    assert validate_items(item, rot, "w").tolist() == [[7, 9, 3]]
+    msg = _raises(lambda: validate_items(item, SPEC_NOROT, "w"), "larger than the container", "10 x 8 x 6")
+    assert "rotation is off" in msg
+
+
+# --- generators ----------------------------------------------------------------------------------
+
+
+def test_generator_is_deterministic_and_order_independent():
+    gen = UniformItemGenerator((1, 2, 3), (4, 5), (6,), seed=7, length=50)
+    a5 = gen.sequence(5)
+    gen.sequence(0), gen.sequence(9)
+    again = UniformItemGenerator((1, 2, 3), (4, 5), (6,), seed=7, length=50)
+    assert np.array_equal(again.sequence(5), a5)
+    assert np.array_equal(gen.sequence(5), a5)
+    assert not np.array_equal(gen.sequence(6), a5)
+    other_seed = UniformItemGenerator((1, 2, 3), (4, 5), (6,), seed=8, length=50)
+    assert not np.array_equal(other_seed.sequence(5), a5)
+    assert a5.dtype == np.int32 and a5.shape == (50, 3)
+    assert gen.num_sequences is None and gen.max_len == 50
+
+
+def test_generator_matches_documented_recipe():
+    gen = UniformItemGenerator((1, 2, 3), (4, 5), (6, 7, 8, 9), seed=3, length=20)
+    rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([3, 11])))
+    picks = rng.integers(0, [3, 2, 4], size=(20, 3))
+    expected = np.stack(
+        [np.array(s)[picks[:, k]] for k, s in enumerate([(1, 2, 3), (4, 5), (6, 7, 8, 9)])], 1
+    )
+    assert np.array_equal(gen.sequence(11), expected)
+
+
+def test_generator_uses_every_side():
+    gen = UniformItemGenerator((1, 2, 3), (4, 5), (6,), seed=0, length=400)
+    seq = gen.sequence(0)
+    assert set(seq[:, 0].tolist()) == {1, 2, 3}
+    assert set(seq[:, 1].tolist()) == {4, 5}
+    assert set(seq[:, 2].tolist()) == {6}
+
+
+@pytest.mark.parametrize("sides", [(), (0, 1), (-2,), (1.5,), (True,), "ab", 5], ids=repr)
+def test_generator_rejects_bad_sides(sides):
+    _raises(lambda: UniformItemGenerator(sides, (1,), (1,), seed=0, length=3, name="g"), "g", "sides_x")
+
+
+def test_generator_rejects_bad_seed_length_index():
+    _raises(lambda: UniformItemGenerator((1,), (1,), (1,), seed=-1, length=3), "seed")
+    _raises(lambda: UniformItemGenerator((1,), (1,), (1,), seed=0, length=0), "length")
+    gen = UniformItemGenerator((1,), (1,), (1,), seed=0, length=3)
+    with pytest.raises(IndexError):
+        gen.sequence(-1)
+    with pytest.raises(IndexError):
+        gen.sequence(1.0)
+    with pytest.raises(TypeError):
+        gen.indices()
+
+
+def test_generator_checks_largest_item_against_spec():
+    _raises(
+        lambda: UniformItemGenerator((2, 11), (1,), (1,), seed=0, length=3, name="big", spec=SPEC),
+        "big",
+        "larger than the container",
+    )
+
+
+# --- presets -------------------------------------------------------------------------------------
+
+
+def test_presets_exact_set_and_settings():
+    assert set(PRESETS) == {"paper-m1", "paper-m2", "zhao2021", "pct"}
+    m1, m2, zh, pct = (PRESETS[k] for k in ("paper-m1", "paper-m2", "zhao2021", "pct"))
+    assert m1.container_dims == m2.container_dims == (40, 30, 20)
+    assert m1.sides_x == m1.sides_y == m1.sides_z == (2, 3, 4, 5)
+    assert m2.sides_x == m2.sides_y == tuple(range(4, 11)) and m2.sides_z == tuple(range(2, 7))
+    assert (m1.support_rule, m1.allow_rotation, m2.support_rule, m2.allow_rotation) == (
+        "partial",
+        True,
+        "partial",
+        True,
+    )
+    assert zh.container_dims == (10, 10, 10) and zh.sides_x == (2, 3, 4, 5)
+    assert (zh.support_rule, zh.allow_rotation) == ("drl2021", False)
+    assert pct.container_dims == (10, 10, 10) and pct.sides_z == (1, 2, 3, 4, 5)
+    assert (pct.support_rule, pct.allow_rotation) == ("partial", True)
+    assert "reconstruction" in m1.description.lower() and "83" in m1.description
+    assert "reconstruction" in m2.description.lower()
+    for p in PRESETS.values():
+        assert isinstance(p, Preset) and p.description and p.source_note
+        spec = p.spec(max_eps=64)
+        assert spec.container_dims == p.container_dims and spec.max_eps == 64
+        assert spec.support_rule == p.support_rule and spec.allow_rotation == p.allow_rotation
+
+
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_preset_sources(name):
+    preset = get_preset(name)
+    src = preset.make_source(seed=1)
+    assert isinstance(src, ItemSource) and src.name == name
+    L, W, H = preset.container_dims
+    min_vol = min(preset.sides_x) * min(preset.sides_y) * min(preset.sides_z)
+    assert src.max_len == L * W * H // min_vol + 1
+    seq = src.sequence(4)
+    assert seq.shape == (src.max_len, 3)
+    for axis, sides in enumerate((preset.sides_x, preset.sides_y, preset.sides_z)):
+        assert set(seq[:, axis].tolist()) <= set(sides)
+    spec = preset.spec()
+    assert all(spec.fits_empty(item) for item in seq[:50])
+    assert np.array_equal(preset.make_source(seed=1).sequence(4), seq)
+    assert not np.array_equal(preset.make_source(seed=2).sequence(4), seq)
+
+
+def test_unknown_preset():
+    msg = _raises(lambda: get_preset("x"), "unknown preset 'x'")
+    assert msg.endswith("choose one of paper-m1, paper-m2, pct, zhao2021")
+
+
+def test_load_source(tmp_path):
+    gen = load_source("pct", None, seed=3)
+    assert isinstance(gen, UniformItemGenerator) and gen.seed == 3
+    path = _write(tmp_path, "a.jsonl", "[[1, 2, 3]]\n[[4, 4, 4]]\n")
+    src = load_source(str(path), SPEC, first=1)
+    assert isinstance(src, FileItemSource) and src.indices() == [1]
+    _raises(lambda: load_source(str(path), None), "a.jsonl", "spec")
+    _raises(lambda: load_source("paper-m3", SPEC), "paper-m3", "preset")
+    _raises(lambda: load_source("pct", None, first=0), "first/last")
+    # a preset's items are checked against a given spec
+    _raises(
+        lambda: load_source("paper-m2", ContainerSpec((8, 8, 8))), "paper-m2", "larger than the container"
+    )
+
+
+# --- JSONL ---------------------------------------------------------------------------------------
+
+
+def test_jsonl_round_trip_and_range(tmp_path):
+    seqs = [[[1, 2, 3]], [[2, 2, 2], [3, 3, 3]], [[10, 10, 10]], [[4, 5, 6], [1, 1, 1], [2, 1, 2]]]
+    path = _write(tmp_path, "s.jsonl", "".join(json.dumps(s) + "\n" for s in seqs) + "\n  \n")
+    src = FileItemSource(path, SPEC)
+    assert src.num_sequences == 4 and src.max_len == 3 and src.indices() == [0, 1, 2, 3]
+    assert src.name == "s.jsonl"
+    for i, s in enumerate(seqs):
+        arr = src.sequence(i)
+        assert arr.dtype == np.int32 and arr.tolist() == s
+    arr = src.sequence(0)
+    arr[0, 0] = 9  # a copy: the source stays the same
+    assert src.sequence(0).tolist() == seqs[0]
+
+    part = FileItemSource(path, SPEC, first=1, last=2)
+    assert part.indices() == [1, 2] and part.num_sequences == 2 and part.max_len == 2
+    assert part.sequence(2).tolist() == seqs[2]
+    for bad in (0, 3, 99, -1):
+        with pytest.raises(IndexError):
+            part.sequence(bad)
+    assert FileItemSource(path, SPEC, first=3).indices() == [3]
+    assert FileItemSource(path, SPEC, last=0).indices() == [0]
+    _raises(lambda: FileItemSource(path, SPEC, first=4), "s.jsonl", "first=4")
+    _raises(lambda: FileItemSource(path, SPEC, last=4), "s.jsonl", "last=4")
+    _raises(lambda: FileItemSource(path, SPEC, first=2, last=1), "s.jsonl", "first=2")
+    _raises(lambda: FileItemSource(path, SPEC, first=-1), "s.jsonl", "first")
+
+
+@pytest.mark.parametrize(
+    "text, parts",
+    [
+        ("[[1, 2, 3]]\n[[1, 2, 3], [1, 2\n", ("line 2", "malformed JSON")),
+        ("[[1, 2, 3]]\n\n[[1, 2, 3]]\n", ("line 2", "blank line")),
+        ("[[1, 2, 3]]\n[[1, 1, 1], [0, 1, 2]]\n", ("line 2, item 1", "[0, 1, 2]", "positive integers")),
+        ("[[1, 2, 3]]\n[[1, 1, 1]]\n[[2, 2.5, 1]]\n", ("line 3, item 0", "positive integers")),
+        ("[[1, 2, NaN]]\n", ("line 1, item 0", "positive integers")),
+        ("[[1, 2, Infinity]]\n", ("line 1, item 0", "positive integers")),
+        ("[[1, 2, -3]]\n", ("line 1, item 0", "positive integers")),
+        ("[[1, 2, true]]\n", ("line 1, item 0", "positive integers")),
+        ('[[1, 2, "3"]]\n', ("line 1, item 0", "positive integers")),
+        ("[[1, 2]]\n", ("line 1, item 0", "expected 3 sizes")),
+        ("[]\n", ("line 1", "empty")),
+        ('{"a": 1}\n', ("line 1", "expected a list")),
+        ("[[1, 1, 1]]\n[[1, 11, 1]]\n", ("line 2, item 0", "larger than the container")),
+        ("\n\n", ("no sequences",)),
+    ],
+)
+def test_jsonl_errors(tmp_path, text, parts):
+    path = _write(tmp_path, "bad.jsonl", text)
+    _raises(lambda: FileItemSource(path, SPEC), "bad.jsonl", *parts)
+
+
+def test_jsonl_accepts_integral_floats_and_crlf(tmp_path):
+    path = _write(tmp_path, "f.jsonl", "[[2.0, 3, 4]]\r\n[[1, 1, 1]]\r\n")
+    src = FileItemSource(path, SPEC)
+    assert src.sequence(0).tolist() == [[2, 3, 4]] and src.num_sequences == 2
+
+
+def test_jsonl_rotation_only_fit(tmp_path):
+    path = _write(tmp_path, "r.jsonl", "[[7, 9, 3]]\n")
+    assert FileItemSource(path, ContainerSpec((10, 8, 6), allow_rotation=True)).sequence(0).tolist() == [
+        [7, 9, 3]
+    ]
+    _raises(lambda: FileItemSource(path, SPEC_NOROT), "r.jsonl line 1, item 0", "larger than the container")
+
+
+# --- CSV -----------------------------------------------------------------------------------------
+
+
+def test_csv_round_trip(tmp_path):
+    with_header = FileItemSource(_write(tmp_path, "h.csv", "l,w,h\n1,2,3\n\n 4 , 5 ,6.0\n"), SPEC)
+    assert with_header.num_sequences == 1 and with_header.indices() == [0]
+    assert with_header.sequence(0).tolist() == [[1, 2, 3], [4, 5, 6]] and with_header.max_len == 2
+    plain = FileItemSource(_write(tmp_path, "p.csv", "1,2,3\r\n4,5,6\r\n"), SPEC)
+    assert plain.sequence(0).tolist() == [[1, 2, 3], [4, 5, 6]]
+    with pytest.raises(IndexError):
+        plain.sequence(1)
+
+
+@pytest.mark.parametrize(
+    "text, parts",
+    [
+        ("l,w,h\n1,2,3\n1,2\n", ("line 3", "expected 3 fields")),
+        ("l,w,h\n1,2,3\n1,2,3,4\n", ("line 3", "expected 3 fields")),
+        ("l,w,h\n1,2,3\n1,x,3\n", ("line 3", "'x' is not a number")),
+        ("1,2,3\n\n1,2,abc\n", ("line 3", "'abc' is not a number")),
+        ("1,2,3\n1,2.5,3\n", ("line 2", "positive integers")),
+        ("1,2,3\n1,nan,3\n", ("line 2", "positive integers")),
+        ("1,2,3\n1,inf,3\n", ("line 2", "positive integers")),
+        ("1,2,3\n1,0,3\n", ("line 2", "positive integers")),
+        ("1,2,3\n1,-2,3\n", ("line 2", "positive integers")),
+        ("1,2,3\n1,2,30\n", ("line 2", "larger than the container")),
+        ("l,w,h\n", ("no items",)),
+    ],
+)
+def test_csv_errors(tmp_path, text, parts):
+    path = _write(tmp_path, "bad.csv", text)
+    _raises(lambda: FileItemSource(path, SPEC), "bad.csv", *parts)
+
+
+# --- .pt -----------------------------------------------------------------------------------------
+
+
+def test_pt_round_trips(tmp_path):
+    import torch
+
+    seqs = [[[1, 2, 3], [4, 4, 4]], [[5, 5, 5]]]
+    torch.save(seqs, tmp_path / "list.pt")
+    src = FileItemSource(tmp_path / "list.pt", SPEC)
+    assert src.num_sequences == 2 and src.max_len == 2
+    assert [src.sequence(i).tolist() for i in range(2)] == seqs
+
+    torch.save([torch.tensor(s) for s in seqs], tmp_path / "tensors.pt")
+    assert FileItemSource(tmp_path / "tensors.pt", SPEC).sequence(0).tolist() == seqs[0]
+
+    stacked = torch.tensor([[[1, 2, 3], [2, 2, 2]], [[3, 3, 3], [4, 4, 4]], [[5, 5, 5], [1, 1, 1]]])
+    torch.save(stacked, tmp_path / "stacked.pt")
+    src = FileItemSource(tmp_path / "stacked.pt", SPEC, first=1, last=2)
+    assert src.indices() == [1, 2] and src.sequence(2).tolist() == stacked[2].tolist()
+
+    torch.save(stacked.float(), tmp_path / "float.pt")
+    assert FileItemSource(tmp_path / "float.pt", SPEC).sequence(0).tolist() == [[1, 2, 3], [2, 2, 2]]
+
+
+def test_pt_falls_back_to_full_unpickling(tmp_path):
+    import torch
+
+    # numpy arrays are not allowed by weights_only=True: the loader falls back
+    torch.save([np.array([[1, 2, 3]]), np.array([[2, 2, 2], [3, 3, 3]])], tmp_path / "np.pt")
+    src = FileItemSource(tmp_path / "np.pt", SPEC)
+    assert src.sequence(1).tolist() == [[2, 2, 2], [3, 3, 3]]
+
+
+def test_pt_errors(tmp_path):
+    import torch
+
+    torch.save([[[1, 2, 3]], [[1, 1, 1], [0, 1, 1]]], tmp_path / "zero.pt")
+    _raises(lambda: FileItemSource(tmp_path / "zero.pt", SPEC), "zero.pt", "sequence 1, item 1", "positive")
+    torch.save([[[1, 2, 3]], [[1, 1, 1], [11, 1, 1]]], tmp_path / "big.pt")
+    _raises(lambda: FileItemSource(tmp_path / "big.pt", SPEC), "big.pt", "sequence 1, item 1", "larger")
+    torch.save([[[1, 2, 3]], []], tmp_path / "empty_seq.pt")
+    _raises(lambda: FileItemSource(tmp_path / "empty_seq.pt", SPEC), "empty_seq.pt", "sequence 1", "empty")
+    torch.save(torch.ones(2, 3), tmp_path / "shape.pt")
+    _raises(lambda: FileItemSource(tmp_path / "shape.pt", SPEC), "shape.pt", "(N, n, 3)")
+    torch.save({"a": 1}, tmp_path / "dict.pt")
+    _raises(lambda: FileItemSource(tmp_path / "dict.pt", SPEC), "dict.pt", "expected a list")
+    torch.save([], tmp_path / "none.pt")
+    _raises(lambda: FileItemSource(tmp_path / "none.pt", SPEC), "none.pt", "no sequences")
+    (tmp_path / "junk.pt").write_bytes(b"this is not a torch file at all\n\x00\x01")
+    _raises(lambda: FileItemSource(tmp_path / "junk.pt", SPEC), "junk.pt", "cannot read torch file")
+
+
+# --- file-level errors ---------------------------------------------------------------------------
+
+
+def test_file_level_errors(tmp_path):
+    _raises(lambda: FileItemSource(tmp_path / "missing.jsonl", SPEC), "missing.jsonl", "no such file")
+    _raises(
+        lambda: FileItemSource(_write(tmp_path, "x.txt", "1,2,3\n"), SPEC),
+        "x.txt",
+        "unknown item file format",
+    )
+    _raises(lambda: FileItemSource(_write(tmp_path, "x", "1,2,3\n"), SPEC), "unknown item file format")
+    for name in ("e.jsonl", "e.csv", "e.pt"):
+        _raises(lambda name=name: FileItemSource(_write(tmp_path, name, ""), SPEC), name, "empty")
+    (tmp_path / "dir.jsonl").mkdir()
+    _raises(lambda: FileItemSource(tmp_path / "dir.jsonl", SPEC), "dir.jsonl", "not a regular file")
+    (tmp_path / "bin.jsonl").write_bytes(b"\xff\xfe\x00[[1,2,3]]\n")
+    _raises(lambda: FileItemSource(tmp_path / "bin.jsonl", SPEC), "bin.jsonl", "UTF-8")
+    with pytest.raises(TypeError):
+        FileItemSource(_write(tmp_path, "ok.jsonl", "[[1, 1, 1]]\n"), None)
+
+
+# --- the real Zhao et al. 2021 test sets ---------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def zhao_spec():
+    if not ZHAO.is_dir():
+        pytest.skip(f"{ZHAO} is missing")
+    return get_preset("zhao2021").spec()
+
+
+@pytest.mark.parametrize("name", ["rs", "cut_1", "cut_2"])
+def test_zhao_files_load(zhao_spec, name):
+    src = load_source(str(ZHAO / f"{name}.jsonl"), zhao_spec)
+    assert src.num_sequences == 2100 and src.indices() == list(range(2100))
+    seqs = [src.sequence(i) for i in src.indices()]
+    if name == "rs":
+        assert src.max_len == 100
+        assert all(s.shape == (100, 3) for s in seqs)
+        allv = np.concatenate(seqs)
+        assert allv.min() >= 2 and allv.max() <= 5
+    else:
+        assert all(11 <= len(s) <= 48 for s in seqs)
+    if name == "cut_2":
+        assert all(s[-1].tolist() == [10, 10, 10] for s in seqs)
+    if name == "cut_1":
+        # cut from a full 10 x 10 x 10 bin: the volumes add up to 1000
+        assert all(int(np.prod(s, axis=1).sum()) == 1000 for s in seqs)

@@ -1,0 +1,222 @@
+"""The packing engine: owns the batched state tensors and calls the Taichi kernels.
+
+One :class:`PackingEngine` holds ``num_bins`` bins of one :class:`~tibin.types.ContainerSpec`.
+A step is two calls::
+
+    engine.show(items)          # (B, 3) current items -> candidates, actions, any_feasible
+    engine.place(actions)       # (B,) HHPPO actions (0..5) for the bins in `mask`
+
+All state lives in torch tensors on ``device`` (see :class:`~tibin.types.BinState` for shapes);
+the kernels read and write them in place, so a policy can read ``engine.state`` without copies.
+The semantics are those of :mod:`tibin.reference`, which the tests check bit for bit.
+"""
+
+from __future__ import annotations
+
+import os
+
+import torch
+
+from .types import NUM_ACTIONS, BinState, ContainerSpec
+
+TAICHI_ARCHS = ("cpu", "cuda", "vulkan")
+
+
+def init_taichi(arch: str = "cpu", **kwargs) -> None:
+    """Initialise Taichi on ``arch`` (``cpu``, ``cuda`` or ``vulkan``) unless already initialised.
+
+    Library code never calls ``ti.init`` on import; the engine calls this once, with the arch
+    its caller chose. If the caller initialised Taichi itself, that runtime is used as is.
+    ``ti.gpu`` is deliberately not offered: it silently picks Vulkan on a software driver.
+    """
+    os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
+    import taichi as ti
+
+    if ti.lang.impl.get_runtime().prog is not None:
+        return
+    if arch not in TAICHI_ARCHS:
+        raise ValueError(f"unknown taichi arch {arch!r}; choose one of {', '.join(TAICHI_ARCHS)}")
+    ti_arch = {"cpu": ti.cpu, "cuda": ti.cuda, "vulkan": ti.vulkan}[arch]
+    kwargs.setdefault("offline_cache", True)
+    kwargs.setdefault("log_level", ti.WARN)
+    ti.init(arch=ti_arch, **kwargs)
+    got = ti.lang.impl.current_cfg().arch
+    if arch != "cpu" and got != ti_arch:
+        raise RuntimeError(f"taichi could not start on {arch} (got {got}); use --taichi-arch cpu")
+
+
+class PackingEngine:
+    """``num_bins`` bins packed in parallel by the Taichi kernels.
+
+    Attributes (besides :attr:`state`, a :class:`~tibin.types.BinState`):
+        items           # (B, 3) int32: the current item of each bin
+        cand            # (B, E, 2, 5) int32: per EP and orientation (feasible, z, waste, key, score)
+        action_slot     # (B, 6) int32: EP slot each HHPPO action refers to, -1 if none
+        action_feasible # (B, 6) int32: 1 where the action's candidate is feasible
+        any_feasible    # (B,) int32: 1 where the current item fits somewhere
+        placed          # (B, 12) int32: the last placement record, fields ``kernels.PL_*``
+    """
+
+    def __init__(
+        self,
+        spec: ContainerSpec,
+        num_bins: int,
+        device: str | torch.device = "cpu",
+        taichi_arch: str = "cpu",
+    ):
+        if int(num_bins) < 1:
+            raise ValueError(f"num_bins must be >= 1, got {num_bins}")
+        init_taichi(taichi_arch)
+        from . import kernels
+
+        self._k = kernels
+        self.spec = spec
+        self.num_bins = B = int(num_bins)
+        self.device = torch.device(device)
+        L, W, H = spec.container_dims
+        E = spec.max_eps
+        i32 = dict(dtype=torch.int32, device=self.device)
+        self.state = BinState(
+            grid=torch.zeros((B, L, W, H), dtype=torch.int8, device=self.device),
+            heights=torch.zeros((B, L, W), **i32),
+            score=torch.zeros((B, L, W, H), **i32),
+            ep_pos=torch.zeros((B, E, 3), **i32),
+            ep_valid=torch.zeros((B, E), **i32),
+            min_h=torch.zeros((B, L + 1, W + 1), **i32),
+            last_slots=torch.zeros((B, 2), **i32),
+            last_pos=torch.zeros((B, 3), **i32),
+            stats=torch.zeros((B, kernels.NUM_STATS), **i32),
+        )
+        self.items = torch.zeros((B, 3), **i32)
+        self.cand = torch.zeros((B, E, 2, kernels.NUM_CAND_FIELDS), **i32)
+        self.action_slot = torch.full((B, NUM_ACTIONS), -1, **i32)
+        self.action_feasible = torch.zeros((B, NUM_ACTIONS), **i32)
+        self.any_feasible = torch.zeros((B,), **i32)
+        self.placed = torch.zeros((B, kernels.NUM_PL_FIELDS), **i32)
+        self._all = torch.ones((B,), dtype=torch.uint8, device=self.device)
+        self.reset()
+
+    # ------------------------------------------------------------------ helpers
+    def _mask(self, mask) -> torch.Tensor:
+        if mask is None:
+            return self._all
+        mask = torch.as_tensor(mask, device=self.device)
+        if mask.shape != (self.num_bins,):
+            raise ValueError(f"mask must have shape ({self.num_bins},), got {tuple(mask.shape)}")
+        return mask.to(torch.uint8).contiguous()
+
+    # ------------------------------------------------------------------ API
+    def reset(self, mask=None) -> None:
+        """Empty the bins where ``mask`` is true (all when ``None``); others are untouched."""
+        s = self.state
+        self._k.reset_bins(
+            self._mask(mask),
+            s.grid,
+            s.heights,
+            s.score,
+            s.ep_pos,
+            s.ep_valid,
+            s.min_h,
+            s.last_slots,
+            s.last_pos,
+            s.stats,
+        )
+
+    def show(self, items, mask=None) -> torch.Tensor:
+        """Show each bin its current item; evaluates every candidate and the 6 actions.
+
+        ``items`` is ``(B, 3)`` integer sizes. Returns :attr:`any_feasible` (``(B,)``): 0 where
+        the item fits nowhere, which closes that bin.
+        """
+        m = self._mask(mask)
+        items = torch.as_tensor(items, device=self.device)
+        if items.shape != (self.num_bins, 3):
+            raise ValueError(f"items must have shape ({self.num_bins}, 3), got {tuple(items.shape)}")
+        if m is self._all:
+            self.items.copy_(items)
+        else:
+            sel = m.bool()
+            self.items[sel] = items[sel].to(torch.int32)
+        s = self.state
+        spec = self.spec
+        self._k.see_items(m, self.items, s.min_h, int(spec.allow_rotation))
+        self._k.evaluate_candidates(
+            m,
+            self.items,
+            s.heights,
+            s.score,
+            s.ep_pos,
+            s.ep_valid,
+            s.min_h,
+            self.cand,
+            spec.support_rule_id,
+            int(spec.allow_rotation),
+            spec.z_len,
+        )
+        self._k.select_actions(
+            m, self.cand, s.last_slots, s.stats, self.action_slot, self.action_feasible, self.any_feasible
+        )
+        return self.any_feasible
+
+    def place(self, actions, mask=None) -> torch.Tensor:
+        """Place each masked bin's current item by its HHPPO action (0..5), with the fallback.
+
+        Every masked bin must have ``any_feasible == 1`` (see :meth:`show`). Returns
+        :attr:`placed` (``(B, 12)``, fields ``tibin.kernels.PL_*``).
+        """
+        m = self._mask(mask)
+        actions = torch.as_tensor(actions, device=self.device).to(torch.int32).contiguous()
+        if actions.shape != (self.num_bins,):
+            raise ValueError(f"actions must have shape ({self.num_bins},), got {tuple(actions.shape)}")
+        bad = (m.bool() & ((actions < 0) | (actions >= NUM_ACTIONS))).any()
+        if bool(bad):
+            raise ValueError(f"actions must be in 0..{NUM_ACTIONS - 1}")
+        if bool((m.bool() & (self.any_feasible == 0)).any()):
+            raise ValueError("place() on a bin whose current item fits nowhere (the bin is closed)")
+        s = self.state
+        self._k.place_items(
+            m,
+            self.items,
+            actions,
+            self.action_slot,
+            self.action_feasible,
+            self.cand,
+            s.grid,
+            s.heights,
+            s.score,
+            s.ep_pos,
+            s.ep_valid,
+            s.last_slots,
+            s.last_pos,
+            s.stats,
+            self.placed,
+        )
+        return self.placed
+
+    # ------------------------------------------------------------------ summaries
+    @property
+    def num_items(self) -> torch.Tensor:
+        return self.state.stats[:, self._k.ST_NUM_ITEMS]
+
+    @property
+    def placed_volume(self) -> torch.Tensor:
+        return self.state.stats[:, self._k.ST_VOLUME]
+
+    @property
+    def total_waste(self) -> torch.Tensor:
+        return self.state.stats[:, self._k.ST_WASTE]
+
+    @property
+    def ep_overflow(self) -> torch.Tensor:
+        return self.state.stats[:, self._k.ST_EP_OVERFLOW]
+
+    @property
+    def utilization(self) -> torch.Tensor:
+        """``S_ratio`` (paper Eq. 5) per bin as a fraction, float64 ``(B,)``."""
+        return self.placed_volume.to(torch.float64) / self.spec.volume
+
+    def floor_free_cells(self) -> torch.Tensor:
+        """``(B,)`` floor cells not occupied (``waste_first`` of paper Eq. 4, in cells)."""
+        from .types import OCCUPIED
+
+        return (self.state.grid[:, :, :, 0] != OCCUPIED).sum(dim=(1, 2)).to(torch.int32)

@@ -1,0 +1,627 @@
+"""Item sources: presets, seeded generators, file loaders and item validation.
+
+An *item sequence* is an ``(n, 3)`` ``int32`` array of boxes ``[l, w, h]`` in container cells
+(see :mod:`tibin.types` for the axes). An :class:`ItemSource` hands out sequences by a 0-based
+*index*; ``sequence(i)`` is a pure function of the source's configuration and ``i`` (the same
+index always gives the same array, whatever was asked before), so episode ``i`` of any run is
+reproducible on its own.
+
+Sources
+-------
+- :class:`UniformItemGenerator`: unlimited seeded sequences; each side of each item is drawn
+  independently and uniformly from its own set of sizes. Sequence ``i`` uses
+  ``np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, i])))``.
+- :class:`FileItemSource`: sequences read from a file (formats below), loaded and validated
+  eagerly, so a bad file fails at once with the file, line and item named.
+- :data:`PRESETS`: named settings (container, support rule, rotation, item sizes); see
+  :func:`get_preset` and :func:`load_source`.
+
+Every item must be a finite positive integer triple (``2.0`` is accepted as ``2``; ``2.5``,
+NaN, inf, 0, negatives, booleans and strings are not) and must fit an *empty* container in some
+allowed orientation (:meth:`tibin.types.ContainerSpec.fits_empty`). Problems raise
+:class:`ItemError` with one line such as
+``rs.jsonl line 3, item 2: [0, 1, 2]: sizes must be positive integers`` (lines are 1-based,
+items and ``.pt`` sequences are 0-based).
+
+File formats (chosen by the suffix, case-insensitive)
+-----------------------------------------------------
+``.jsonl``: one sequence per line, a JSON list of ``[l, w, h]``; sequence ``i`` is line
+``i + 1`` (the 0-based line number is the index). Blank lines are allowed only at the end of
+the file::
+
+    [[2, 3, 4], [5, 5, 2]]
+    [[3, 3, 3]]
+
+``.csv``: one sequence per file (index 0), one item ``l,w,h`` per row, with an optional header
+row (a first row none of whose fields is a number). Blank rows are skipped::
+
+    l,w,h
+    2,3,4
+    5,5,2
+
+``.pt``: the torch pickles of Zhao et al. 2021 (``Online-3D-BPP-DRL/dataset/*.pt``) and PCT:
+a list of sequences (each a list of ``[x, y, z]`` or an ``(n, 3)`` tensor), or one tensor of
+shape ``(N, n, 3)``. Read with ``torch.load(path, weights_only=True)``; only if that raises an
+``UnpicklingError`` (e.g. the file holds numpy arrays) is it re-read with
+``weights_only=False``, which runs the pickle's code: load only files you trust. Errors name
+``sequence K, item J`` (both 0-based).
+
+``FileItemSource(path, spec, first, last)`` keeps sequences ``first..last`` (0-based,
+inclusive) under their *original* indices: ``sequence(5)`` is line 6 of a ``.jsonl`` file
+whatever ``first`` is; :meth:`FileItemSource.indices` lists the indices kept.
+
+Presets and their provenance
+----------------------------
+- ``paper-m1``: the HHPPO paper's Model 1 setting. Container 400 x 300 x 200 cm at 10 cm cells =
+  ``(40, 30, 20)`` (paper Table 1); ``partial`` support (paper Eq. 1-3), rotation on. The item
+  table (Table 2) did not survive in our copy of the paper: the sides uniform in ``{2, 3, 4, 5}``
+  on every axis are a *reconstruction*, chosen so that the reported ~455 items fill the reported
+  ~83 % (mean item volume 3.5**3 = 42.9 cells; 455 items = 81 % of 24000 cells).
+- ``paper-m2``: the paper's Model 2 setting, same container; ``l, w`` in ``{4..10}``, ``h`` in
+  ``{2..6}``; ``partial``, rotation on. A reconstruction of Table 5 (lost as well), chosen so
+  that the reported ~80 items give the reported ~65 % (mean item 7 * 7 * 4 = 196 cells).
+- ``zhao2021``: Zhao et al., "Online 3D Bin Packing with Constrained Deep Reinforcement
+  Learning", AAAI 2021, random-sequence (RS) setting: bin ``(10, 10, 10)``, sides in ``{2..5}``
+  (64 types), their stability rule (``drl2021``), no rotation. Their public test sets are in
+  ``shared/benchmarks/zhao2021/`` (see its README).
+- ``pct``: PCT (Zhao, Yu, Xu, "Learning Efficient Online 3D Bin Packing on Packing
+  Configuration Trees", ICLR 2022), setting 1: bin ``(10, 10, 10)``, sides in ``{1..5}``
+  (125 types), stability (``partial`` here) and 2 orientations (rotation on).
+
+A preset's generator draws ``volume // min_item_volume + 1`` items per sequence: no bin can take
+more than ``volume // min_item_volume`` items, plus one for the item that closes the bin.
+"""
+
+from __future__ import annotations
+
+import abc
+import csv
+import json
+import math
+import numbers
+import pickle
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tibin.types import ContainerSpec
+
+__all__ = [
+    "ItemError",
+    "validate_items",
+    "ItemSource",
+    "UniformItemGenerator",
+    "FileItemSource",
+    "Preset",
+    "PRESETS",
+    "get_preset",
+    "load_source",
+]
+
+FILE_SUFFIXES = (".jsonl", ".csv", ".pt")
+_BAD_SIZE = "sizes must be positive integers"
+
+
+class ItemError(ValueError):
+    """Bad items, item files or presets (the message is one line naming where)."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__(_one_line(message))
+
+
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+def _short_repr(value: Any, limit: int = 80) -> str:
+    text = _one_line(repr(value))
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _plain(obj: Any) -> Any:
+    """Tensors and numpy arrays (anything with ``tolist`` that is not a list) to Python lists."""
+    if isinstance(obj, (list, tuple, str, bytes)):
+        return obj
+    tolist = getattr(obj, "tolist", None)
+    if callable(tolist) and hasattr(obj, "shape"):
+        return tolist()
+    return obj
+
+
+def _size(value: Any) -> int | None:
+    """``value`` as a positive int, or None when it is not a finite positive integer."""
+    if type(value) is int:  # fast path (JSON, tolist)
+        return value if value > 0 else None
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        return None
+    if isinstance(value, numbers.Integral):
+        value = int(value)
+        return value if value > 0 else None
+    f = float(value)
+    if not math.isfinite(f) or f != int(f) or f <= 0:
+        return None
+    return int(f)
+
+
+def _check_item(item: Any, spec: ContainerSpec, where: str) -> tuple[int, int, int]:
+    """One item as ``(l, w, h)`` ints; ``where`` names it (``file line 3, item 2``)."""
+    item = _plain(item)
+    if not isinstance(item, (list, tuple)) or len(item) != 3:
+        raise ItemError(f"{where}: {_short_repr(item)}: expected 3 sizes [l, w, h]")
+    sizes = [_size(v) for v in item]
+    if None in sizes:
+        raise ItemError(f"{where}: {_short_repr(item)}: {_BAD_SIZE}")
+    l, w, h = sizes
+    if not spec.fits_empty((l, w, h)):
+        L, W, H = spec.container_dims
+        hint = ""
+        if not spec.allow_rotation and h <= H and w <= L and l <= W:
+            hint = " (it would fit rotated, but rotation is off)"
+        raise ItemError(
+            f"{where}: item [{l}, {w}, {h}] is larger than the container {L} x {W} x {H} "
+            f"in every allowed orientation{hint}"
+        )
+    return l, w, h
+
+
+def validate_items(items: Any, spec: ContainerSpec, where: str) -> np.ndarray:
+    """Check a sequence of ``[l, w, h]`` and return it as an ``(n, 3)`` int32 array.
+
+    ``where`` prefixes every error (e.g. ``"rs.jsonl line 3"``); an item's 0-based index is
+    added after it. Accepts lists, tuples, numpy arrays and torch tensors.
+    """
+    items = _plain(items)
+    if not isinstance(items, (list, tuple)):
+        raise ItemError(f"{where}: expected a list of [l, w, h] items, got {_short_repr(items)}")
+    if len(items) == 0:
+        raise ItemError(f"{where}: empty item sequence")
+    rows = [_check_item(item, spec, f"{where}, item {j}") for j, item in enumerate(items)]
+    return np.array(rows, dtype=np.int32).reshape(len(rows), 3)
+
+
+def _check_index(index: Any, what: str) -> int:
+    if isinstance(index, (bool, np.bool_)) or not isinstance(index, numbers.Integral):
+        raise IndexError(f"{what}: sequence index must be an integer, got {index!r}")
+    index = int(index)
+    if index < 0:
+        raise IndexError(f"{what}: sequence index must be >= 0, got {index}")
+    return index
+
+
+class ItemSource(abc.ABC):
+    """Hands out item sequences by 0-based index.
+
+    Attributes:
+        name: a short label (preset name or file name).
+        num_sequences: how many sequences there are, or None for an unlimited generator.
+        max_len: upper bound of ``len(sequence(i))`` for every index.
+    """
+
+    name: str
+    num_sequences: int | None
+    max_len: int
+
+    @abc.abstractmethod
+    def sequence(self, index: int) -> np.ndarray:
+        """Sequence ``index`` as a new ``(n, 3)`` int32 array (same index -> same values)."""
+
+    def indices(self) -> list[int]:
+        """All valid indices of a finite source (TypeError for an unlimited one)."""
+        if self.num_sequences is None:
+            raise TypeError(f"{self.name}: an unlimited generator has no list of indices")
+        return list(range(self.num_sequences))
+
+    def __repr__(self) -> str:
+        cls = type(self).__name__
+        return f"{cls}(name={self.name!r}, num_sequences={self.num_sequences}, max_len={self.max_len})"
+
+
+def _check_sides(sides: Any, axis: str, name: str) -> tuple[int, ...]:
+    try:
+        values = list(sides)
+    except TypeError:
+        raise ItemError(f"{name}: sides_{axis} must be a non-empty tuple of ints, got {sides!r}") from None
+    if not values:
+        raise ItemError(f"{name}: sides_{axis} must be a non-empty tuple of ints, got {sides!r}")
+    clean = []
+    for v in values:
+        if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Integral) or int(v) <= 0:
+            raise ItemError(f"{name}: sides_{axis} must hold positive ints, got {_short_repr(sides)}")
+        clean.append(int(v))
+    return tuple(clean)
+
+
+class UniformItemGenerator(ItemSource):
+    """Unlimited seeded sequences of ``length`` items, each side uniform over its own set.
+
+    Sequence ``i`` draws ``rng.integers(0, [nx, ny, nz], size=(length, 3))`` with
+    ``rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, i])))`` and maps
+    the indices through ``sides_x``, ``sides_y``, ``sides_z``. If ``spec`` is given, the largest
+    possible item is checked to fit an empty container (so every item does).
+    """
+
+    def __init__(
+        self,
+        sides_x: tuple[int, ...],
+        sides_y: tuple[int, ...],
+        sides_z: tuple[int, ...],
+        seed: int,
+        length: int,
+        name: str = "uniform",
+        spec: ContainerSpec | None = None,
+    ) -> None:
+        self.name = str(name)
+        self.sides_x = _check_sides(sides_x, "x", self.name)
+        self.sides_y = _check_sides(sides_y, "y", self.name)
+        self.sides_z = _check_sides(sides_z, "z", self.name)
+        if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, numbers.Integral) or int(seed) < 0:
+            raise ItemError(f"{self.name}: seed must be an integer >= 0, got {seed!r}")
+        if (
+            isinstance(length, (bool, np.bool_))
+            or not isinstance(length, numbers.Integral)
+            or int(length) < 1
+        ):
+            raise ItemError(f"{self.name}: length must be an integer >= 1, got {length!r}")
+        self.seed = int(seed)
+        self.length = int(length)
+        self.num_sequences = None
+        self.max_len = self.length
+        self._tables = [np.asarray(s, dtype=np.int32) for s in (self.sides_x, self.sides_y, self.sides_z)]
+        self._counts = np.array([len(s) for s in self._tables], dtype=np.int64)
+        if spec is not None:
+            biggest = (max(self.sides_x), max(self.sides_y), max(self.sides_z))
+            _check_item(list(biggest), spec, f"{self.name}: largest item")
+
+    def sequence(self, index: int) -> np.ndarray:
+        index = _check_index(index, self.name)
+        rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([self.seed, index])))
+        picks = rng.integers(0, self._counts, size=(self.length, 3))
+        out = np.empty((self.length, 3), dtype=np.int32)
+        for axis in range(3):
+            out[:, axis] = self._tables[axis][picks[:, axis]]
+        return out
+
+
+class FileItemSource(ItemSource):
+    """Sequences loaded from a ``.jsonl``, ``.csv`` or ``.pt`` file (see the module docstring).
+
+    All sequences are read and validated against ``spec`` at construction. ``first`` and
+    ``last`` (0-based, inclusive) keep a range; kept sequences keep their original indices.
+
+    Attributes:
+        path: the file.
+        total_sequences: sequences in the file; ``num_sequences``: sequences kept.
+        first, last: the kept range.
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        spec: ContainerSpec,
+        first: int | None = None,
+        last: int | None = None,
+    ) -> None:
+        if not isinstance(spec, ContainerSpec):
+            raise TypeError(f"spec must be a ContainerSpec, got {type(spec).__name__}")
+        self.path = Path(path)
+        self.spec = spec
+        self.name = self.path.name
+        label = str(path)
+        suffix = self.path.suffix.lower()
+        if suffix not in FILE_SUFFIXES:
+            raise ItemError(
+                f"{label}: unknown item file format {self.path.suffix or '(no suffix)'!r}; "
+                f"use one of {', '.join(FILE_SUFFIXES)}"
+            )
+        if not self.path.exists():
+            raise ItemError(f"{label}: no such file")
+        if not self.path.is_file():
+            raise ItemError(f"{label}: not a regular file")
+        try:
+            size = self.path.stat().st_size
+        except OSError as exc:
+            raise ItemError(f"{label}: cannot read: {exc.strerror or exc}") from None
+        if size == 0:
+            raise ItemError(f"{label}: file is empty")
+        if suffix == ".jsonl":
+            sequences = _load_jsonl(self.path, label, spec)
+        elif suffix == ".csv":
+            sequences = _load_csv(self.path, label, spec)
+        else:
+            sequences = _load_pt(self.path, label, spec)
+        self.total_sequences = len(sequences)
+        self.first, self.last = _check_range(first, last, self.total_sequences, label)
+        self._sequences = {}
+        for i in range(self.first, self.last + 1):
+            arr = sequences[i]
+            arr.setflags(write=False)
+            self._sequences[i] = arr
+        self.num_sequences = len(self._sequences)
+        self.max_len = max(len(a) for a in self._sequences.values())
+
+    def indices(self) -> list[int]:
+        """The kept original 0-based indices, ``first..last``."""
+        return list(range(self.first, self.last + 1))
+
+    def sequence(self, index: int) -> np.ndarray:
+        index = _check_index(index, self.name)
+        if index not in self._sequences:
+            raise IndexError(
+                f"{self.name}: sequence index {index} is out of range; this source holds "
+                f"{self.first}..{self.last} (file has {self.total_sequences})"
+            )
+        return self._sequences[index].copy()
+
+
+def _check_range(first: Any, last: Any, total: int, label: str) -> tuple[int, int]:
+    def as_index(value: Any, what: str, default: int) -> int:
+        if value is None:
+            return default
+        if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral) or int(value) < 0:
+            raise ItemError(f"{label}: {what} must be an integer >= 0, got {value!r}")
+        return int(value)
+
+    lo = as_index(first, "first", 0)
+    hi = as_index(last, "last", total - 1)
+    if lo >= total:
+        raise ItemError(
+            f"{label}: first={lo} is past the end (the file has {total} sequences, 0..{total - 1})"
+        )
+    if hi >= total:
+        raise ItemError(
+            f"{label}: last={hi} is past the end (the file has {total} sequences, 0..{total - 1})"
+        )
+    if lo > hi:
+        raise ItemError(f"{label}: first={lo} is after last={hi}")
+    return lo, hi
+
+
+def _read_text(path: Path, label: str) -> str:
+    try:
+        return path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise ItemError(f"{label}: not a UTF-8 text file (byte {exc.start})") from None
+    except OSError as exc:
+        raise ItemError(f"{label}: cannot read: {exc.strerror or exc}") from None
+
+
+def _load_jsonl(path: Path, label: str, spec: ContainerSpec) -> list[np.ndarray]:
+    lines = _read_text(path, label).splitlines()
+    while lines and not lines[-1].strip():
+        lines.pop()
+    if not lines:
+        raise ItemError(f"{label}: no sequences (only blank lines)")
+    sequences = []
+    for number, line in enumerate(lines, start=1):
+        where = f"{label} line {number}"
+        if not line.strip():
+            raise ItemError(
+                f"{where}: blank line (each line is one sequence; blank lines are only allowed at the end)"
+            )
+        try:
+            data = json.loads(line)
+        except json.JSONDecodeError as exc:
+            raise ItemError(f"{where}: malformed JSON: {exc.msg} (column {exc.colno})") from None
+        except RecursionError:
+            raise ItemError(f"{where}: malformed JSON: nested too deeply") from None
+        sequences.append(validate_items(data, spec, where))
+    return sequences
+
+
+def _parse_number(text: str) -> int | float | None:
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    try:
+        return float(text)
+    except ValueError:
+        return None
+
+
+def _load_csv(path: Path, label: str, spec: ContainerSpec) -> list[np.ndarray]:
+    rows = []
+    seen_first = False
+    for number, line in enumerate(_read_text(path, label).splitlines(), start=1):
+        if not line.strip():
+            continue
+        try:
+            fields = [f.strip() for f in next(csv.reader([line]))]
+        except csv.Error as exc:
+            raise ItemError(f"{label} line {number}: malformed CSV: {exc}") from None
+        numbers_ = [_parse_number(f) for f in fields]
+        if not seen_first:
+            seen_first = True
+            if all(v is None for v in numbers_):
+                continue  # header row
+        where = f"{label} line {number}, item {len(rows)}"
+        if len(fields) != 3:
+            raise ItemError(f"{where}: expected 3 fields l,w,h, got {len(fields)}: {_short_repr(line)}")
+        for text, value in zip(fields, numbers_):
+            if value is None:
+                raise ItemError(f"{where}: {text!r} is not a number")
+        rows.append(_check_item(numbers_, spec, where))
+    if not rows:
+        raise ItemError(f"{label}: no items (a CSV file holds one sequence, one l,w,h row per item)")
+    return [np.array(rows, dtype=np.int32).reshape(len(rows), 3)]
+
+
+def _load_pt(path: Path, label: str, spec: ContainerSpec) -> list[np.ndarray]:
+    try:
+        import torch
+    except ImportError:
+        raise ItemError(f"{label}: reading .pt files needs torch, which is not installed") from None
+
+    def failure(exc: BaseException) -> ItemError:
+        first_line = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+        return ItemError(f"{label}: cannot read torch file: {type(exc).__name__}: {first_line}")
+
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError:
+        try:
+            data = torch.load(path, map_location="cpu", weights_only=False)
+        except Exception as exc:  # any failure of a pickle means a bad file
+            raise failure(exc) from None
+    except Exception as exc:
+        raise failure(exc) from None
+    if hasattr(data, "shape"):
+        if len(data.shape) != 3 or data.shape[-1] != 3:
+            raise ItemError(f"{label}: expected a tensor of shape (N, n, 3), got shape {tuple(data.shape)}")
+    data = _plain(data)
+    if not isinstance(data, (list, tuple)):
+        raise ItemError(
+            f"{label}: expected a list of sequences or an (N, n, 3) tensor, got {type(data).__name__}"
+        )
+    if len(data) == 0:
+        raise ItemError(f"{label}: no sequences")
+    return [validate_items(seq, spec, f"{label} sequence {k}") for k, seq in enumerate(data)]
+
+
+@dataclass(frozen=True)
+class Preset:
+    """A named setting: container, placement rules and the item size sets of its generator."""
+
+    name: str
+    container_dims: tuple[int, int, int]
+    support_rule: str
+    allow_rotation: bool
+    sides_x: tuple[int, ...]
+    sides_y: tuple[int, ...]
+    sides_z: tuple[int, ...]
+    description: str
+    source_note: str
+
+    def spec(self, max_eps: int = 256) -> ContainerSpec:
+        """The preset's :class:`ContainerSpec`."""
+        return ContainerSpec(
+            container_dims=self.container_dims,
+            support_rule=self.support_rule,
+            allow_rotation=self.allow_rotation,
+            max_eps=max_eps,
+        )
+
+    @property
+    def min_item_volume(self) -> int:
+        return min(self.sides_x) * min(self.sides_y) * min(self.sides_z)
+
+    @property
+    def sequence_length(self) -> int:
+        """``volume // min_item_volume + 1``: more than any bin can take."""
+        L, W, H = self.container_dims
+        return (L * W * H) // self.min_item_volume + 1
+
+    def make_source(self, seed: int, spec: ContainerSpec | None = None) -> UniformItemGenerator:
+        """The preset's seeded generator (items checked to fit ``spec``, default the preset's)."""
+        return UniformItemGenerator(
+            self.sides_x,
+            self.sides_y,
+            self.sides_z,
+            seed=seed,
+            length=self.sequence_length,
+            name=self.name,
+            spec=spec if spec is not None else self.spec(),
+        )
+
+
+PRESETS: dict[str, Preset] = {
+    p.name: p
+    for p in (
+        Preset(
+            name="paper-m1",
+            container_dims=(40, 30, 20),
+            support_rule="partial",
+            allow_rotation=True,
+            sides_x=(2, 3, 4, 5),
+            sides_y=(2, 3, 4, 5),
+            sides_z=(2, 3, 4, 5),
+            description=(
+                "HHPPO paper, Model 1: 400x300x200 cm container at 10 cm cells, sides uniform in "
+                "{2..5} cells on every axis. Reconstruction: the paper's Table 2 did not survive; "
+                "chosen so that ~455 items fill ~83 %."
+            ),
+            source_note="container: paper Table 1; item sizes: reconstruction (paper Table 2 lost)",
+        ),
+        Preset(
+            name="paper-m2",
+            container_dims=(40, 30, 20),
+            support_rule="partial",
+            allow_rotation=True,
+            sides_x=tuple(range(4, 11)),
+            sides_y=tuple(range(4, 11)),
+            sides_z=tuple(range(2, 7)),
+            description=(
+                "HHPPO paper, Model 2: same container, l, w in {4..10}, h in {2..6} cells. "
+                "Reconstruction of the lost Table 5, chosen so that ~80 items fill ~65 %."
+            ),
+            source_note="container: paper Table 1; item sizes: reconstruction (paper Table 5 lost)",
+        ),
+        Preset(
+            name="pct",
+            container_dims=(10, 10, 10),
+            support_rule="partial",
+            allow_rotation=True,
+            sides_x=tuple(range(1, 6)),
+            sides_y=tuple(range(1, 6)),
+            sides_z=tuple(range(1, 6)),
+            description=(
+                "PCT setting 1: 10x10x10 bin, sides in {1..5} (125 types), stability, 2 orientations."
+            ),
+            source_note="Zhao, Yu, Xu, Learning Efficient Online 3D Bin Packing on Packing "
+            "Configuration Trees, ICLR 2022 (setting 1)",
+        ),
+        Preset(
+            name="zhao2021",
+            container_dims=(10, 10, 10),
+            support_rule="drl2021",
+            allow_rotation=False,
+            sides_x=tuple(range(2, 6)),
+            sides_y=tuple(range(2, 6)),
+            sides_z=tuple(range(2, 6)),
+            description=(
+                "Zhao et al. 2021 random sequences (RS): 10x10x10 bin, sides in {2..5} (64 types), "
+                "their stability rule, no rotation."
+            ),
+            source_note="Zhao et al., Online 3D Bin Packing with Constrained Deep Reinforcement "
+            "Learning, AAAI 2021 (RS setting); test sets in shared/benchmarks/zhao2021/",
+        ),
+    )
+}
+
+
+def get_preset(name: str) -> Preset:
+    """The preset called ``name`` (ItemError naming the choices if there is none)."""
+    try:
+        return PRESETS[name]
+    except (KeyError, TypeError):
+        raise ItemError(f"unknown preset {name!r}; choose one of {', '.join(sorted(PRESETS))}") from None
+
+
+def load_source(
+    path_or_preset: str | Path,
+    spec_or_none: ContainerSpec | None,
+    seed: int = 0,
+    first: int | None = None,
+    last: int | None = None,
+) -> ItemSource:
+    """A preset's generator (seeded with ``seed``) or a :class:`FileItemSource` for a path.
+
+    For a preset, ``spec_or_none`` (if given) is the container its items are checked against,
+    and ``first`` / ``last`` must be None (they select lines of a file). A path needs a spec.
+    """
+    text = str(path_or_preset)
+    if text in PRESETS:
+        if first is not None or last is not None:
+            raise ItemError(f"preset {text!r}: first/last select sequences of an item file, not of a preset")
+        return PRESETS[text].make_source(seed, spec=spec_or_none)
+    path = Path(text)
+    if path.suffix.lower() not in FILE_SUFFIXES and not path.exists():
+        raise ItemError(
+            f"{text!r} is neither a preset ({', '.join(sorted(PRESETS))}) nor an item file "
+            f"({', '.join(FILE_SUFFIXES)})"
+        )
+    if spec_or_none is None:
+        raise ItemError(f"{text}: an item file needs a container spec to validate its items against")
+    return FileItemSource(path, spec_or_none, first=first, last=last)

@@ -1,0 +1,571 @@
+"""Taichi kernels over many bins at once (the semantics are defined in :mod:`tibin.reference`).
+
+Every kernel takes ``ti.types.ndarray`` arguments: the engine passes torch tensors, which Taichi
+reads and writes in place (zero-copy on CPU and CUDA). There is no ``ti.init`` and no field here:
+the caller initialises Taichi with the arch of its choice (see :func:`tibin.engine.init_taichi`).
+
+Shapes use ``B`` bins, ``E`` extreme point slots, ``L x W x H`` cells. Masks are uint8 ``(B,)``;
+a bin whose mask is 0 is not touched. Taichi's ``and`` does not short-circuit by default, so
+bounds are checked with nested ``if`` before every neighbour read.
+"""
+
+import taichi as ti
+
+# cell states (tibin.types)
+_UNSUP = 0
+_SUP = 1
+_OCC = 2
+_BIG = 1 << 20  # tibin.reference.BIG
+_BONUS = 3  # DBLF neighbour bonus, paper 2.3.2
+_PEN_ORI = 5  # paper Eq. 7
+_PEN_POINT = 10  # paper Eq. 7
+
+# support rules (tibin.types.SUPPORT_RULES order)
+_PARTIAL = 0
+_FULL = 1
+_DRL2021 = 2
+_NONE = 3
+
+# candidate record fields: cand[b, e, o, field]
+CAND_FEASIBLE = 0
+CAND_Z = 1
+CAND_WASTE = 2
+CAND_KEY = 3
+CAND_SCORE = 4
+NUM_CAND_FIELDS = 5
+
+# placement record fields: placed[b, field]
+PL_SLOT = 0
+PL_ORI = 1
+PL_X = 2
+PL_Y = 3
+PL_Z = 4
+PL_A = 5
+PL_B = 6
+PL_C = 7
+PL_WASTE = 8
+PL_SCORE = 9
+PL_PENALTY = 10
+PL_KIND = 11
+NUM_PL_FIELDS = 12
+
+# per-bin counters: stats[b, field]
+ST_NUM_ITEMS = 0
+ST_VOLUME = 1
+ST_WASTE = 2
+ST_EP_OVERFLOW = 3
+NUM_STATS = 4
+STAT_NAMES = ("num_items", "placed_volume", "total_waste", "ep_overflow")
+
+__all__ = [
+    *(n for n in dir() if n.isupper() and not n.startswith("_")),
+    "reset_bins",
+    "see_items",
+    "evaluate_candidates",
+    "select_actions",
+    "place_items",
+]
+
+U8_1 = ti.types.ndarray(dtype=ti.u8, ndim=1)
+I8_4 = ti.types.ndarray(dtype=ti.i8, ndim=4)
+I32_1 = ti.types.ndarray(dtype=ti.i32, ndim=1)
+I32_2 = ti.types.ndarray(dtype=ti.i32, ndim=2)
+I32_3 = ti.types.ndarray(dtype=ti.i32, ndim=3)
+I32_4 = ti.types.ndarray(dtype=ti.i32, ndim=4)
+
+
+@ti.kernel
+def reset_bins(
+    mask: U8_1,
+    grid: I8_4,
+    heights: I32_3,
+    score: I32_4,
+    ep_pos: I32_3,
+    ep_valid: I32_2,
+    min_h: I32_3,
+    last_slots: I32_2,
+    last_pos: I32_2,
+    stats: I32_2,
+):
+    """Empty the bins where ``mask`` is 1: floor supported, one EP at the origin."""
+    L = grid.shape[1]
+    W = grid.shape[2]
+    H = grid.shape[3]
+    for b, i, j, k in ti.ndrange(grid.shape[0], L, W, H):
+        if mask[b]:
+            grid[b, i, j, k] = ti.cast(_SUP if k == 0 else _UNSUP, ti.i8)
+            score[b, i, j, k] = (L - i) + (W - j) + (H - k)
+    for b, i, j in ti.ndrange(heights.shape[0], L, W):
+        if mask[b]:
+            heights[b, i, j] = 0
+    for b, p, q in ti.ndrange(min_h.shape[0], min_h.shape[1], min_h.shape[2]):
+        if mask[b]:
+            min_h[b, p, q] = _BIG
+    for b, e in ti.ndrange(ep_valid.shape[0], ep_valid.shape[1]):
+        if mask[b]:
+            ep_valid[b, e] = 1 if e == 0 else 0
+            for d in ti.static(range(3)):
+                ep_pos[b, e, d] = 0
+    for b in range(mask.shape[0]):
+        if mask[b]:
+            last_slots[b, 0] = 0
+            last_slots[b, 1] = 0
+            for d in ti.static(range(3)):
+                last_pos[b, d] = 0
+            for s in range(stats.shape[1]):
+                stats[b, s] = 0
+
+
+@ti.kernel
+def see_items(mask: U8_1, items: I32_2, min_h: I32_3, allow_rotation: ti.i32):
+    """``min_h[b, p, q] = min(min_h, h)`` for every footprint ``p x q`` the item fits."""
+    for b, p, q in ti.ndrange(min_h.shape[0], min_h.shape[1], min_h.shape[2]):
+        if mask[b]:
+            l = items[b, 0]
+            w = items[b, 1]
+            h = items[b, 2]
+            fits = 0
+            if l <= p and w <= q:
+                fits = 1
+            if allow_rotation:
+                if w <= p and l <= q:
+                    fits = 1
+            if fits:
+                if h < min_h[b, p, q]:
+                    min_h[b, p, q] = h
+
+
+@ti.func
+def _support_ok(heights: ti.template(), b, x, y, a, bb, z, rule) -> ti.i32:
+    ok = 1
+    if rule == _FULL:
+        for i, j in ti.ndrange(a, bb):
+            if heights[b, x + i, y + j] != z:
+                ok = 0
+    elif rule == _DRL2021:
+        c00 = heights[b, x, y]
+        c10 = heights[b, x + a - 1, y]
+        c01 = heights[b, x, y + bb - 1]
+        c11 = heights[b, x + a - 1, y + bb - 1]
+        rm = ti.max(ti.max(c00, c10), ti.max(c01, c11))
+        sc = 0
+        if c00 == rm:
+            sc += 1
+        if c10 == rm:
+            sc += 1
+        if c01 == rm:
+            sc += 1
+        if c11 == rm:
+            sc += 1
+        ok = 0
+        if sc >= 3:
+            count = 0
+            for i, j in ti.ndrange(a, bb):
+                if heights[b, x + i, y + j] == z:
+                    count += 1
+            area = a * bb
+            if 100 * count > 95 * area:
+                ok = 1
+            if rm == z and sc == 3 and 100 * count > 85 * area:
+                ok = 1
+            if rm == z and sc == 4 and 2 * count > area:
+                ok = 1
+    elif rule == _PARTIAL:
+        cx1 = a // 2
+        cx0 = cx1 if a % 2 == 1 else cx1 - 1
+        cy1 = bb // 2
+        cy0 = cy1 if bb % 2 == 1 else cy1 - 1
+        for i in range(cx0, cx1 + 1):
+            for j in range(cy0, cy1 + 1):
+                if heights[b, x + i, y + j] != z:
+                    ok = 0
+        if ok:
+            l_space = a
+            for j in range(cy0, cy1 + 1):
+                lo = cx0
+                while lo > 0:
+                    if heights[b, x + lo - 1, y + j] == z:
+                        lo -= 1
+                    else:
+                        break
+                hi = cx1
+                while hi < a - 1:
+                    if heights[b, x + hi + 1, y + j] == z:
+                        hi += 1
+                    else:
+                        break
+                l_space = ti.min(l_space, hi - lo + 1)
+            w_space = bb
+            for i in range(cx0, cx1 + 1):
+                lo = cy0
+                while lo > 0:
+                    if heights[b, x + i, y + lo - 1] == z:
+                        lo -= 1
+                    else:
+                        break
+                hi = cy1
+                while hi < bb - 1:
+                    if heights[b, x + i, y + hi + 1] == z:
+                        hi += 1
+                    else:
+                        break
+                w_space = ti.min(w_space, hi - lo + 1)
+            if not (a < 2 * l_space and bb < 2 * w_space):
+                ok = 0
+    return ok
+
+
+@ti.func
+def _priority_key(heights: ti.template(), min_h: ti.template(), b, x, y, a, bb, c, z) -> ti.i32:
+    L = heights.shape[1]
+    W = heights.shape[2]
+    rx = 0
+    while x + a + rx < L:
+        m = 0
+        for j in range(bb):
+            m = ti.max(m, heights[b, x + a + rx, y + j])
+        if m <= z:
+            rx += 1
+        else:
+            break
+    ry = 0
+    while y + bb + ry < W:
+        m = 0
+        for i in range(a):
+            m = ti.max(m, heights[b, x + i, y + bb + ry])
+        if m <= z:
+            ry += 1
+        else:
+            break
+    p0 = rx
+    q0 = bb
+    p1 = a
+    q1 = ry
+    if rx >= ry:
+        q0 = bb + ry
+    else:
+        p1 = a + rx
+    any_res = 0
+    any_waste = 0
+    wasted = 0
+    if p0 * q0 > 0:
+        any_res = 1
+        if min_h[b, p0, q0] > c:
+            any_waste = 1
+            wasted += p0 * q0 * c
+    if p1 * q1 > 0:
+        any_res = 1
+        if min_h[b, p1, q1] > c:
+            any_waste = 1
+            wasted += p1 * q1 * c
+    key = any_res
+    if any_waste:
+        key = 1 + wasted
+    return key
+
+
+@ti.kernel
+def evaluate_candidates(
+    mask: U8_1,
+    items: I32_2,
+    heights: I32_3,
+    score: I32_4,
+    ep_pos: I32_3,
+    ep_valid: I32_2,
+    min_h: I32_3,
+    cand: I32_4,
+    rule: ti.i32,
+    allow_rotation: ti.i32,
+    container_height: ti.i32,
+):
+    """Fill ``cand[b, e, o, :]`` = (feasible, z, waste, key, score) for every EP and orientation."""
+    L = heights.shape[1]
+    W = heights.shape[2]
+    for b, e, o in ti.ndrange(cand.shape[0], cand.shape[1], 2):
+        if mask[b]:
+            feasible = 0
+            zr = 0
+            waste = 0
+            key = 0
+            s_score = 0
+            if ep_valid[b, e] and (o == 0 or allow_rotation):
+                a = items[b, 0]
+                bb = items[b, 1]
+                c = items[b, 2]
+                if o == 1:
+                    a = items[b, 1]
+                    bb = items[b, 0]
+                x = ep_pos[b, e, 0]
+                y = ep_pos[b, e, 1]
+                if x + a <= L and y + bb <= W:
+                    for i, j in ti.ndrange(a, bb):
+                        zr = ti.max(zr, heights[b, x + i, y + j])
+                    if zr + c <= container_height:
+                        if _support_ok(heights, b, x, y, a, bb, zr, rule):
+                            feasible = 1
+                            for i, j in ti.ndrange(a, bb):
+                                waste += zr - heights[b, x + i, y + j]
+                                for k in range(zr, zr + c):
+                                    s_score += score[b, x + i, y + j, k]
+                            key = _priority_key(heights, min_h, b, x, y, a, bb, c, zr)
+            if not feasible:
+                zr = 0
+            cand[b, e, o, CAND_FEASIBLE] = feasible
+            cand[b, e, o, CAND_Z] = zr
+            cand[b, e, o, CAND_WASTE] = waste
+            cand[b, e, o, CAND_KEY] = key
+            cand[b, e, o, CAND_SCORE] = s_score
+
+
+@ti.kernel
+def select_actions(
+    mask: U8_1,
+    cand: I32_4,
+    last_slots: I32_2,
+    stats: I32_2,
+    action_slot: I32_2,
+    action_feasible: I32_2,
+    any_feasible: I32_1,
+):
+    """The EP slot of each of the 6 HHPPO actions, whether it is feasible, and whether any is."""
+    for b in range(cand.shape[0]):
+        if mask[b]:
+            E = cand.shape[1]
+            front = last_slots[b, 0]
+            right = last_slots[b, 1]
+            empty = 1 if stats[b, ST_NUM_ITEMS] == 0 else 0
+            anyf = 0
+            for o in range(2):
+                best = -1
+                bkey = 0
+                bscore = 0
+                for e in range(E):
+                    if cand[b, e, o, CAND_FEASIBLE]:
+                        anyf = 1
+                        excluded = 0
+                        if not empty:
+                            if e == front or e == right:
+                                excluded = 1
+                        if not excluded:
+                            k = cand[b, e, o, CAND_KEY]
+                            s = cand[b, e, o, CAND_SCORE]
+                            better = 0
+                            if best < 0:
+                                better = 1
+                            elif k < bkey:
+                                better = 1
+                            elif k == bkey and s > bscore:
+                                better = 1
+                            if better:
+                                best = e
+                                bkey = k
+                                bscore = s
+                action_slot[b, 0 + o] = front
+                action_slot[b, 2 + o] = right
+                action_slot[b, 4 + o] = best
+            for act in range(6):
+                s = action_slot[b, act]
+                f = 0
+                if s >= 0:
+                    f = cand[b, s, act % 2, CAND_FEASIBLE]
+                action_feasible[b, act] = f
+            any_feasible[b] = anyf
+
+
+@ti.func
+def _insert_ep(ep_pos: ti.template(), ep_valid: ti.template(), stats: ti.template(), b, px, py, pz) -> ti.i32:
+    E = ep_valid.shape[1]
+    slot = -1
+    for e in range(E):
+        if slot < 0:
+            if ep_valid[b, e]:
+                if ep_pos[b, e, 0] == px and ep_pos[b, e, 1] == py:
+                    slot = e
+    if slot < 0:
+        for e in range(E):
+            if slot < 0:
+                if not ep_valid[b, e]:
+                    slot = e
+        if slot >= 0:
+            ep_valid[b, slot] = 1
+            ep_pos[b, slot, 0] = px
+            ep_pos[b, slot, 1] = py
+            ep_pos[b, slot, 2] = pz
+        else:
+            stats[b, ST_EP_OVERFLOW] += 1
+    return slot
+
+
+@ti.kernel
+def place_items(
+    mask: U8_1,
+    items: I32_2,
+    actions: I32_1,
+    action_slot: I32_2,
+    action_feasible: I32_2,
+    cand: I32_4,
+    grid: I8_4,
+    heights: I32_3,
+    score: I32_4,
+    ep_pos: I32_3,
+    ep_valid: I32_2,
+    last_slots: I32_2,
+    last_pos: I32_2,
+    stats: I32_2,
+    placed: I32_2,
+):
+    """Resolve each bin's action (fallback + Eq. 7 penalty) and place its item.
+
+    Bins with ``mask`` 1 must have a feasible candidate (``any_feasible``); ``placed[b]`` gets
+    the placement record (``PL_*`` fields).
+    """
+    L = grid.shape[1]
+    W = grid.shape[2]
+    H = grid.shape[3]
+    for b in range(mask.shape[0]):
+        if mask[b]:
+            E = cand.shape[1]
+            act = actions[b]
+            kind = act // 2
+            o = act % 2
+            slot = -1
+            ori = o
+            penalty = 0
+            if action_feasible[b, act]:
+                slot = action_slot[b, act]
+            elif action_feasible[b, kind * 2 + 1 - o]:
+                slot = action_slot[b, kind * 2 + 1 - o]
+                ori = 1 - o
+                penalty = _PEN_ORI
+            else:
+                penalty = _PEN_POINT
+                s = action_slot[b, act]
+                rx = last_pos[b, 0]
+                ry = last_pos[b, 1]
+                rz = last_pos[b, 2]
+                if s >= 0:
+                    rx = ep_pos[b, s, 0]
+                    ry = ep_pos[b, s, 1]
+                    rz = ep_pos[b, s, 2]
+                bd = 0
+                bsame = 0
+                bkey = 0
+                bscore = 0
+                for e in range(E):
+                    for oo in range(2):
+                        if cand[b, e, oo, CAND_FEASIBLE]:
+                            dx = ep_pos[b, e, 0] - rx
+                            dy = ep_pos[b, e, 1] - ry
+                            dz = ep_pos[b, e, 2] - rz
+                            d = dx * dx + dy * dy + dz * dz
+                            diff = 1 if oo != o else 0
+                            k = cand[b, e, oo, CAND_KEY]
+                            sc = cand[b, e, oo, CAND_SCORE]
+                            better = 0
+                            if slot < 0:
+                                better = 1
+                            elif d < bd:
+                                better = 1
+                            elif d == bd:
+                                if diff < bsame:
+                                    better = 1
+                                elif diff == bsame:
+                                    if k < bkey:
+                                        better = 1
+                                    elif k == bkey and sc > bscore:
+                                        better = 1
+                            if better:
+                                slot = e
+                                ori = oo
+                                bd = d
+                                bsame = diff
+                                bkey = k
+                                bscore = sc
+            a = items[b, 0]
+            bb = items[b, 1]
+            c = items[b, 2]
+            if ori == 1:
+                a = items[b, 1]
+                bb = items[b, 0]
+            x = ep_pos[b, slot, 0]
+            y = ep_pos[b, slot, 1]
+            z = cand[b, slot, ori, CAND_Z]
+            waste = cand[b, slot, ori, CAND_WASTE]
+            s_score = cand[b, slot, ori, CAND_SCORE]
+            # grid and heights
+            for i, j in ti.ndrange(a, bb):
+                for k in range(z, z + c):
+                    grid[b, x + i, y + j, k] = ti.cast(_OCC, ti.i8)
+                if z + c < H:
+                    grid[b, x + i, y + j, z + c] = ti.cast(_SUP, ti.i8)
+                heights[b, x + i, y + j] = z + c
+            # DBLF scores: +3 on the empty face neighbours, 0 inside the item
+            for j, k in ti.ndrange(bb, c):
+                for side in ti.static(range(2)):
+                    i = x - 1 if side == 0 else x + a
+                    if 0 <= i and i < L:
+                        if grid[b, i, y + j, z + k] != _OCC:
+                            score[b, i, y + j, z + k] = (L - i) + (W - y - j) + (H - z - k) + _BONUS
+            for i, k in ti.ndrange(a, c):
+                for side in ti.static(range(2)):
+                    j = y - 1 if side == 0 else y + bb
+                    if 0 <= j and j < W:
+                        if grid[b, x + i, j, z + k] != _OCC:
+                            score[b, x + i, j, z + k] = (L - x - i) + (W - j) + (H - z - k) + _BONUS
+            for i, j in ti.ndrange(a, bb):
+                for side in ti.static(range(2)):
+                    k = z - 1 if side == 0 else z + c
+                    if 0 <= k and k < H:
+                        if grid[b, x + i, y + j, k] != _OCC:
+                            score[b, x + i, y + j, k] = (L - x - i) + (W - y - j) + (H - k) + _BONUS
+                for k in range(z, z + c):
+                    score[b, x + i, y + j, k] = 0
+            # extreme points: drop those whose column rose, add front, right, upper
+            for e in range(E):
+                if ep_valid[b, e]:
+                    if heights[b, ep_pos[b, e, 0], ep_pos[b, e, 1]] != ep_pos[b, e, 2]:
+                        ep_valid[b, e] = 0
+            front = -1
+            py = y + bb
+            if py < W:
+                if heights[b, x, py] <= z:
+                    px = x
+                    while px > 0:
+                        if heights[b, px - 1, py] <= z:
+                            px -= 1
+                        else:
+                            break
+                    front = _insert_ep(ep_pos, ep_valid, stats, b, px, py, heights[b, px, py])
+            right = -1
+            px2 = x + a
+            if px2 < L:
+                if heights[b, px2, y] <= z:
+                    py2 = y
+                    while py2 > 0:
+                        if heights[b, px2, py2 - 1] <= z:
+                            py2 -= 1
+                        else:
+                            break
+                    right = _insert_ep(ep_pos, ep_valid, stats, b, px2, py2, heights[b, px2, py2])
+            if z + c < H:
+                _insert_ep(ep_pos, ep_valid, stats, b, x, y, z + c)
+            last_slots[b, 0] = front
+            last_slots[b, 1] = right
+            last_pos[b, 0] = x
+            last_pos[b, 1] = y
+            last_pos[b, 2] = z
+            stats[b, ST_NUM_ITEMS] += 1
+            stats[b, ST_VOLUME] += a * bb * c
+            stats[b, ST_WASTE] += waste
+            placed[b, PL_SLOT] = slot
+            placed[b, PL_ORI] = ori
+            placed[b, PL_X] = x
+            placed[b, PL_Y] = y
+            placed[b, PL_Z] = z
+            placed[b, PL_A] = a
+            placed[b, PL_B] = bb
+            placed[b, PL_C] = c
+            placed[b, PL_WASTE] = waste
+            placed[b, PL_SCORE] = s_score
+            placed[b, PL_PENALTY] = penalty
+            placed[b, PL_KIND] = kind

@@ -1,0 +1,460 @@
+"""Plain NumPy single-bin implementation of tibin's packing semantics: the oracle.
+
+Written for clarity, not speed. The Taichi kernels in :mod:`tibin.kernels` must agree with it
+bit for bit; the tests check that on random sequences. Every rule of the model is defined here.
+
+The model of a bin
+==================
+
+Cells and items
+    A container has ``L x W x H`` integer cells. An item ``(l, w, h)`` has orientation 0 =
+    ``(l, w, h)`` or 1 = ``(w, l, h)`` (rotation about z only). Its *oriented size* is
+    ``(a, b, c)``.
+
+3-state grid (paper Fig. 2)
+    ``grid[x, y, z]`` is ``OCCUPIED``, ``EMPTY_SUPPORTED`` (empty and ``z == 0`` or the cell below
+    occupied) or ``EMPTY_UNSUPPORTED``. It is a pure function of occupancy and is kept
+    incrementally. ``heights[x, y]`` is the top of the highest occupied cell of column ``(x, y)``
+    (0 for an empty column), also kept incrementally.
+
+Top-down placement
+    An item placed at footprint ``(x, y)`` descends until it touches: it rests at
+    ``z = max(heights[x:x+a, y:y+b])``. Footprint cell ``(i, j)`` is *supported* when
+    ``heights[i, j] == z`` (floor or an occupied cell right below the item).
+    The placement is feasible when ``x + a <= L``, ``y + b <= W``, ``z + c <= H`` and the support
+    rule holds:
+
+    ``partial`` (paper Eq. 1-3, the default)
+        The *centre cells* are the cells touching the footprint's centre point: along x,
+        ``x + a // 2`` when ``a`` is odd, else ``x + a/2 - 1`` and ``x + a/2`` (1 or 2 cells); the
+        same along y (so 1, 2 or 4 cells). All centre cells must be supported. ``L_space`` is, for
+        each centre row, the length of the run of supported footprint cells along x that contains
+        the centre cells, minimised over the centre rows; ``W_space`` likewise along y over the
+        centre columns. Feasible when ``a < 2 * L_space`` and ``b < 2 * W_space`` (Eq. 1, 2:
+        ``a/2 < L_space``).
+    ``full``
+        Every footprint cell supported.
+    ``drl2021`` (Zhao et al., AAAI 2021, their ``check_box``)
+        With the four footprint corner heights and their maximum ``rm``, at least 3 corners must
+        equal ``rm``. With ``m = z`` (the footprint maximum), ``s`` = share of footprint cells at
+        height ``m``: feasible if ``s > 0.95``, or ``rm == m``, 3 corners at ``rm`` and
+        ``s > 0.85``, or ``rm == m``, 4 corners and ``s > 0.5`` (compared in integers:
+        ``100 * count > 95 * area`` ...).
+    ``none``
+        Only containment (non-overlap holds by construction).
+
+Waste
+    The empty cells that a placement covers under the item, ``sum(z - heights[i, j])`` over
+    the footprint, are wasted (they can never be filled from above). The bin's total waste is
+    the number of empty cells below the height map.
+
+Extreme points (Crainic, Perboli & Tadei 2008; paper 2.1, 2.3.1)
+    A live extreme point (EP) ``(x, y, z)`` always satisfies ``z == heights[x, y]``: it is a
+    corner on top of a column where a new item's minimum corner can go. A bin starts with the
+    single EP ``(0, 0, 0)``. After placing an item at ``(x, y, z)`` with size ``(a, b, c)``:
+
+    1. every EP whose column rose (``heights[ex, ey] != ez``) is dropped (it is inside or under
+       the new item);
+    2. three points are generated, in this order, from the new heights:
+
+       * *front* (+y): start at ``(x, y + b)``; dropped if ``y + b == W`` or that column is
+         higher than ``z``; else projected along -x (slide while the column at ``px - 1`` is not
+         higher than ``z``), then down onto the column top;
+       * *right* (+x): start at ``(x + a, y)``; dropped if ``x + a == L`` or that column is higher
+         than ``z``; else projected along -y likewise, then down;
+       * *upper*: ``(x, y, z + c)`` on the item's top, dropped if ``z + c == H``.
+
+    3. each point that duplicates a live EP (same ``x, y``) merges into it; else it takes the
+       lowest free slot of the ``max_eps`` slots; if none is free it is lost and ``ep_overflow``
+       counts it. The slots of the front and right points (or -1) are remembered as the *last
+       item's* front and right points.
+
+Seen items
+    ``min_h[p, q]`` is the lowest height of an item shown to this bin so far (the current one
+    included) whose footprint fits ``p x q`` in an allowed orientation (``BIG`` if none).
+
+Residual spaces and extreme point priority (paper 2.1, Algorithm 1)
+    For a candidate at ``(x, y, z)`` with size ``(a, b, c)``: ``rx`` = number of consecutive
+    columns-strips ``x + a, x + a + 1, ...`` (within ``L``) whose heights over ``y .. y + b - 1``
+    are all ``<= z``; ``ry`` likewise for the rows ``y + b, ...`` over ``x .. x + a - 1``. The
+    x-residual is ``rx x b``, the y-residual ``a x ry``, both of height ``c``; the shared corner
+    ``rx x ry`` goes to the longer one: if ``rx >= ry`` the x-residual becomes ``rx x (b + ry)``,
+    else the y-residual becomes ``(a + rx) x ry``. A residual ``p x q`` (height ``c``) is *empty*
+    when ``p * q == 0``, *available* when a seen item fits it (``min_h[p, q] <= c``), else
+    *wasted* with volume ``p * q * c``. The priority key (lower is better) is 0 when both
+    residuals are empty, ``1 + total wasted volume`` when any residual is wasted, else 1.
+
+DBLF score grid (paper 2.3.2, Fig. 4-5)
+    ``init(x, y, z) = (L - x) + (W - y) + (H - z)``: from ``L + W + H`` at the deepest bottom-left
+    corner down to 3 at the opposite one. ``score = 0`` on occupied cells, ``init + 3`` on an
+    empty cell with an occupied face neighbour (once, however many), else ``init``.
+    ``S_score(pos, ori)`` = the sum of ``score`` over the cells the item would occupy.
+
+Actions (paper 2.3.1)
+    ``action = kind * 2 + orientation``; kind 0 = the last item's front point, 1 = its right point,
+    2 = the best *other* point: among live EPs other than those two slots (all EPs in an empty
+    bin, where all three are the origin), the feasible one with the lowest priority key, then
+    the highest ``S_score``, then the lowest slot.
+
+Fallback (paper Eq. 7)
+    If the chosen action is infeasible: the same kind with the other orientation if feasible
+    (``penalty = 5``); else the feasible candidate (any slot, any orientation) nearest to the
+    action's point (its EP, else the last item's position), ties by same orientation first,
+    key, ``-S_score``, slot, orientation (``penalty = 10``).
+
+Episode
+    The bin is closed when the current item is feasible nowhere (no EP, no orientation).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .types import EMPTY_SUPPORTED, EMPTY_UNSUPPORTED, NUM_ACTIONS, OCCUPIED, ContainerSpec
+
+BIG = 1 << 20
+"""``min_h`` entry meaning "no seen item fits this footprint"."""
+
+PENALTY_OTHER_ORIENTATION = 5  # paper Eq. 7
+PENALTY_OTHER_POINT = 10  # paper Eq. 7
+DBLF_NEIGHBOUR_BONUS = 3  # paper 2.3.2, Fig. 5
+
+
+def oriented_size(item, orientation: int) -> tuple[int, int, int]:
+    l, w, h = (int(v) for v in item)
+    return (l, w, h) if orientation == 0 else (w, l, h)
+
+
+def dblf_initial_scores(container_dims) -> np.ndarray:
+    """``init(x, y, z) = (L - x) + (W - y) + (H - z)`` as an ``(L, W, H)`` int32 array."""
+    L, W, H = container_dims
+    x = np.arange(L)[:, None, None]
+    y = np.arange(W)[None, :, None]
+    z = np.arange(H)[None, None, :]
+    return ((L - x) + (W - y) + (H - z)).astype(np.int32)
+
+
+@dataclass
+class Candidate:
+    """One (extreme point, orientation) candidate; all zero when infeasible."""
+
+    feasible: bool
+    z: int = 0
+    waste: int = 0
+    key: int = 0
+    score: int = 0
+
+
+@dataclass
+class Placement:
+    slot: int
+    orientation: int
+    position: tuple[int, int, int]
+    size: tuple[int, int, int]
+    waste: int
+    score: int
+    penalty: int
+    kind: int
+
+
+class ReferenceBin:
+    """One bin with the full semantics (see the module docstring)."""
+
+    def __init__(self, spec: ContainerSpec):
+        self.spec = spec
+        self.init_scores = dblf_initial_scores(spec.container_dims)
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        L, W, H = self.spec.container_dims
+        E = self.spec.max_eps
+        self.grid = np.full((L, W, H), EMPTY_UNSUPPORTED, dtype=np.int8)
+        self.grid[:, :, 0] = EMPTY_SUPPORTED
+        self.heights = np.zeros((L, W), dtype=np.int32)
+        self.score = self.init_scores.copy()
+        self.ep_pos = np.zeros((E, 3), dtype=np.int32)
+        self.ep_valid = np.zeros(E, dtype=np.int32)
+        self.ep_valid[0] = 1
+        self.min_h = np.full((L + 1, W + 1), BIG, dtype=np.int32)
+        self.last_slots = [0, 0]
+        self.last_pos = (0, 0, 0)
+        self.num_items = 0
+        self.placed_volume = 0
+        self.total_waste = 0
+        self.ep_overflow = 0
+        self.placements: list[Placement] = []
+
+    # ------------------------------------------------------------------ items seen
+    def see_item(self, item) -> None:
+        """Record ``item`` in ``min_h`` (idempotent)."""
+        L, W, _ = self.spec.container_dims
+        for o in range(self.spec.num_orientations):
+            a, b, c = oriented_size(item, o)
+            if a <= L and b <= W:
+                block = self.min_h[a:, b:]
+                np.minimum(block, c, out=block)
+
+    # ------------------------------------------------------------------ candidates
+    def supported(self, x: int, y: int, a: int, b: int, z: int) -> bool:
+        """The support rule for footprint ``(x, y, a, b)`` resting at ``z``."""
+        rule = self.spec.support_rule
+        foot = self.heights[x : x + a, y : y + b]
+        sup = foot == z
+        if rule == "none":
+            return True
+        if rule == "full":
+            return bool(sup.all())
+        if rule == "drl2021":
+            corners = [foot[0, 0], foot[a - 1, 0], foot[0, b - 1], foot[a - 1, b - 1]]
+            rm = max(corners)
+            sc = sum(int(v == rm) for v in corners)
+            if sc < 3:
+                return False
+            count = int(sup.sum())
+            area = a * b
+            if 100 * count > 95 * area:
+                return True
+            if rm == z and sc == 3 and 100 * count > 85 * area:
+                return True
+            return bool(rm == z and sc == 4 and 2 * count > area)
+        # partial (paper Eq. 1-3)
+        cxs = [a // 2] if a % 2 else [a // 2 - 1, a // 2]
+        cys = [b // 2] if b % 2 else [b // 2 - 1, b // 2]
+        for i in cxs:
+            for j in cys:
+                if not sup[i, j]:
+                    return False
+        l_space = a
+        for j in cys:
+            lo, hi = cxs[0], cxs[-1]
+            while lo > 0 and sup[lo - 1, j]:
+                lo -= 1
+            while hi < a - 1 and sup[hi + 1, j]:
+                hi += 1
+            l_space = min(l_space, hi - lo + 1)
+        w_space = b
+        for i in cxs:
+            lo, hi = cys[0], cys[-1]
+            while lo > 0 and sup[i, lo - 1]:
+                lo -= 1
+            while hi < b - 1 and sup[i, hi + 1]:
+                hi += 1
+            w_space = min(w_space, hi - lo + 1)
+        return a < 2 * l_space and b < 2 * w_space
+
+    def priority_key(self, x: int, y: int, a: int, b: int, c: int, z: int) -> int:
+        """Algorithm 1's ranking key for a placement (lower is better); see the module doc."""
+        L, W, _ = self.spec.container_dims
+        rx = 0
+        while x + a + rx < L and self.heights[x + a + rx, y : y + b].max() <= z:
+            rx += 1
+        ry = 0
+        while y + b + ry < W and self.heights[x : x + a, y + b + ry].max() <= z:
+            ry += 1
+        if rx >= ry:
+            residuals = [(rx, b + ry), (a, ry)]
+        else:
+            residuals = [(rx, b), (a + rx, ry)]
+        any_residual = False
+        wasted = 0
+        any_wasted = False
+        for p, q in residuals:
+            if p * q == 0:
+                continue
+            any_residual = True
+            if self.min_h[p, q] > c:
+                any_wasted = True
+                wasted += p * q * c
+        if any_wasted:
+            return 1 + wasted
+        return 1 if any_residual else 0
+
+    def candidate(self, item, slot: int, orientation: int) -> Candidate:
+        L, W, H = self.spec.container_dims
+        if not self.ep_valid[slot] or orientation >= self.spec.num_orientations:
+            return Candidate(False)
+        a, b, c = oriented_size(item, orientation)
+        x, y, _ = (int(v) for v in self.ep_pos[slot])
+        if x + a > L or y + b > W:
+            return Candidate(False)
+        foot = self.heights[x : x + a, y : y + b]
+        z = int(foot.max())
+        if z + c > H or not self.supported(x, y, a, b, z):
+            return Candidate(False)
+        waste = int((z - foot).sum())
+        score = int(self.score[x : x + a, y : y + b, z : z + c].sum())
+        key = self.priority_key(x, y, a, b, c, z)
+        return Candidate(True, z, waste, key, score)
+
+    def candidates(self, item) -> list[list[Candidate]]:
+        """``[slot][orientation]`` candidates for ``item`` (calls :meth:`see_item` first)."""
+        self.see_item(item)
+        return [[self.candidate(item, e, o) for o in range(2)] for e in range(self.spec.max_eps)]
+
+    def action_slots(self, cands) -> list[int]:
+        """The EP slot each of the 6 actions refers to (-1 when there is none)."""
+        front, right = self.last_slots
+        excluded = set() if self.num_items == 0 else {front, right}
+        slots = []
+        for action in range(NUM_ACTIONS):
+            kind, o = divmod(action, 2)
+            if kind == 0:
+                slots.append(front)
+            elif kind == 1:
+                slots.append(right)
+            else:
+                best = -1
+                best_rank = None
+                for e in range(self.spec.max_eps):
+                    cd = cands[e][o]
+                    if e in excluded or not cd.feasible:
+                        continue
+                    rank = (cd.key, -cd.score, e)
+                    if best_rank is None or rank < best_rank:
+                        best, best_rank = e, rank
+                slots.append(best)
+        return slots
+
+    def action_feasible(self, cands, slots) -> list[bool]:
+        return [slots[a] >= 0 and cands[slots[a]][a % 2].feasible for a in range(NUM_ACTIONS)]
+
+    def any_feasible(self, cands) -> bool:
+        return any(cd.feasible for row in cands for cd in row)
+
+    def resolve(self, action: int, cands, slots) -> tuple[int, int, int]:
+        """``(slot, orientation, penalty)`` actually used for ``action`` (paper Eq. 7)."""
+        kind, o = divmod(action, 2)
+        feas = self.action_feasible(cands, slots)
+        if feas[action]:
+            return slots[action], o, 0
+        other = kind * 2 + (1 - o)
+        if feas[other]:
+            return slots[other], 1 - o, PENALTY_OTHER_ORIENTATION
+        s = slots[action]
+        ref = self.ep_pos[s] if s >= 0 else np.asarray(self.last_pos, dtype=np.int32)
+        best = None
+        best_rank = None
+        for e in range(self.spec.max_eps):
+            for oo in range(2):
+                cd = cands[e][oo]
+                if not cd.feasible:
+                    continue
+                d = self.ep_pos[e].astype(np.int64) - ref.astype(np.int64)
+                rank = (int((d * d).sum()), int(oo != o), cd.key, -cd.score, e, oo)
+                if best_rank is None or rank < best_rank:
+                    best, best_rank = (e, oo), rank
+        if best is None:
+            raise RuntimeError("resolve() called on a closed bin: no feasible candidate")
+        return best[0], best[1], PENALTY_OTHER_POINT
+
+    # ------------------------------------------------------------------ placing
+    def place(self, item, slot: int, orientation: int, penalty: int = 0, kind: int = -1) -> Placement:
+        """Place ``item`` at EP ``slot`` with ``orientation`` (must be feasible)."""
+        cd = self.candidate(item, slot, orientation)
+        if not cd.feasible:
+            raise ValueError(f"infeasible placement: slot {slot}, orientation {orientation}")
+        L, W, H = self.spec.container_dims
+        a, b, c = oriented_size(item, orientation)
+        x, y, _ = (int(v) for v in self.ep_pos[slot])
+        z = cd.z
+        # grid, heights, score
+        self.grid[x : x + a, y : y + b, z : z + c] = OCCUPIED
+        if z + c < H:
+            self.grid[x : x + a, y : y + b, z + c] = EMPTY_SUPPORTED
+        self.heights[x : x + a, y : y + b] = z + c
+        self._mark_neighbours(x, y, z, a, b, c)
+        self.score[x : x + a, y : y + b, z : z + c] = 0
+        # extreme points
+        for e in range(self.spec.max_eps):
+            if self.ep_valid[e]:
+                ex, ey, ez = self.ep_pos[e]
+                if self.heights[ex, ey] != ez:
+                    self.ep_valid[e] = 0
+        front = self._front_point(x, y, z, a, b)
+        right = self._right_point(x, y, z, a, b)
+        upper = (x, y, z + c) if z + c < H else None
+        slots = [self._insert_ep(p) for p in (front, right, upper)]
+        self.last_slots = [slots[0], slots[1]]
+        self.last_pos = (x, y, z)
+        self.num_items += 1
+        self.placed_volume += a * b * c
+        self.total_waste += cd.waste
+        pl = Placement(slot, orientation, (x, y, z), (a, b, c), cd.waste, cd.score, penalty, kind)
+        self.placements.append(pl)
+        return pl
+
+    def _mark_neighbours(self, x, y, z, a, b, c) -> None:
+        L, W, H = self.spec.container_dims
+        lo = (x, y, z)
+        hi = (x + a, y + b, z + c)
+        dims = (L, W, H)
+        for axis in range(3):
+            for side in (lo[axis] - 1, hi[axis]):
+                if side < 0 or side >= dims[axis]:
+                    continue
+                sl = [slice(lo[k], hi[k]) for k in range(3)]
+                sl[axis] = slice(side, side + 1)
+                block = self.score[tuple(sl)]
+                init = self.init_scores[tuple(sl)]
+                occ = self.grid[tuple(sl)] == OCCUPIED
+                block[...] = np.where(occ, 0, init + DBLF_NEIGHBOUR_BONUS)
+
+    def _front_point(self, x, y, z, a, b):
+        W = self.spec.y_len
+        py = y + b
+        if py >= W or self.heights[x, py] > z:
+            return None
+        px = x
+        while px > 0 and self.heights[px - 1, py] <= z:
+            px -= 1
+        return (px, py, int(self.heights[px, py]))
+
+    def _right_point(self, x, y, z, a, b):
+        L = self.spec.x_len
+        px = x + a
+        if px >= L or self.heights[px, y] > z:
+            return None
+        py = y
+        while py > 0 and self.heights[px, py - 1] <= z:
+            py -= 1
+        return (px, py, int(self.heights[px, py]))
+
+    def _insert_ep(self, point) -> int:
+        if point is None:
+            return -1
+        px, py, pz = point
+        for e in range(self.spec.max_eps):
+            if self.ep_valid[e] and self.ep_pos[e, 0] == px and self.ep_pos[e, 1] == py:
+                return e
+        for e in range(self.spec.max_eps):
+            if not self.ep_valid[e]:
+                self.ep_pos[e] = (px, py, pz)
+                self.ep_valid[e] = 1
+                return e
+        self.ep_overflow += 1
+        return -1
+
+    # ------------------------------------------------------------------ summaries
+    @property
+    def utilization(self) -> float:
+        """``S_ratio`` (paper Eq. 5) as a fraction: placed volume / container volume."""
+        return self.placed_volume / self.spec.volume
+
+    def floor_free_cells(self) -> int:
+        """Floor cells (``z == 0``) not occupied: ``waste_first`` of paper Eq. 4, in cells."""
+        return int((self.grid[:, :, 0] != OCCUPIED).sum())
+
+    def step(self, item, action: int) -> tuple[Placement | None, bool]:
+        """Show ``item``, take ``action`` with the fallback; returns (placement, closed).
+
+        When ``item`` is feasible nowhere the bin is closed and nothing is placed.
+        """
+        cands = self.candidates(item)
+        if not self.any_feasible(cands):
+            return None, True
+        slots = self.action_slots(cands)
+        slot, o, penalty = self.resolve(action, cands, slots)
+        return self.place(item, slot, o, penalty, kind=action // 2), False

@@ -1,0 +1,140 @@
+"""Container specification, cell states and the batched bin state (with shapes).
+
+Axes and units: a container has ``L x W x H`` integer cells (``container_dims``); ``x`` runs
+along ``L`` (length), ``y`` along ``W`` (width), ``z`` up along ``H`` (height). Items are integer
+boxes ``(l, w, h)`` in the same cells. Positions are the minimum corner of a box, in cells.
+
+Orientations (rotation about the vertical axis only; the paper's arm cannot tilt boxes):
+orientation 0 is ``(l, w, h)``, orientation 1 is ``(w, l, h)``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # torch is imported lazily: `import tibin` stays fast
+    import torch
+
+# --- the paper's 3-state grid (Fig. 2) ---------------------------------------------------------
+EMPTY_UNSUPPORTED = 0
+"""Empty cell with nothing directly below it (it hangs above air)."""
+EMPTY_SUPPORTED = 1
+"""Empty cell directly above the floor or above an occupied cell."""
+OCCUPIED = 2
+"""Cell taken by a placed item."""
+
+SUPPORT_RULES = ("partial", "full", "drl2021", "none")
+"""Support rules; see :mod:`tibin.reference` for their exact definitions."""
+SUPPORT_RULE_IDS = {name: i for i, name in enumerate(SUPPORT_RULES)}
+
+NUM_ORIENTATIONS = 2
+NUM_ACTIONS = 6
+"""HHPPO actions (paper 2.3.1): ``action = point_kind * 2 + orientation`` with point_kind
+0 = front point of the last placed item, 1 = its right point, 2 = best other point by priority."""
+POINT_KIND_NAMES = ("front", "right", "other")
+
+MAX_CONTAINER_SIDE = 1024
+"""Largest container side accepted (cells); bigger grids do not fit memory with many bins."""
+
+
+class SpecError(ValueError):
+    """A container specification that cannot be used (one clear line)."""
+
+
+@dataclass(frozen=True)
+class ContainerSpec:
+    """What a bin is and which placements are allowed.
+
+    Attributes:
+        container_dims: ``(L, W, H)`` in cells, each a positive integer.
+        support_rule: one of :data:`SUPPORT_RULES` (default ``"partial"``, paper Eq. 1-3).
+        allow_rotation: whether orientation 1 (``(w, l, h)``) may be used.
+        max_eps: most extreme points kept per bin; overflow is counted in ``ep_overflow``.
+    """
+
+    container_dims: tuple[int, int, int] = (40, 30, 20)
+    support_rule: str = "partial"
+    allow_rotation: bool = True
+    max_eps: int = 256
+
+    def __post_init__(self) -> None:
+        dims = tuple(self.container_dims)
+        if len(dims) != 3:
+            raise SpecError(f"container_dims must have 3 sides (L, W, H), got {self.container_dims!r}")
+        clean = []
+        for side in dims:
+            if isinstance(side, bool) or not _is_integral(side) or int(side) <= 0:
+                raise SpecError(f"container_dims must be positive integers, got {self.container_dims!r}")
+            if int(side) > MAX_CONTAINER_SIDE:
+                raise SpecError(f"container side {side} exceeds the maximum of {MAX_CONTAINER_SIDE} cells")
+            clean.append(int(side))
+        object.__setattr__(self, "container_dims", tuple(clean))
+        if self.support_rule not in SUPPORT_RULES:
+            choices = ", ".join(SUPPORT_RULES)
+            raise SpecError(f"unknown support rule {self.support_rule!r}; choose one of {choices}")
+        if not _is_integral(self.max_eps) or int(self.max_eps) < 4:
+            raise SpecError(f"max_eps must be an integer >= 4, got {self.max_eps!r}")
+        object.__setattr__(self, "max_eps", int(self.max_eps))
+        object.__setattr__(self, "allow_rotation", bool(self.allow_rotation))
+
+    @property
+    def x_len(self) -> int:
+        return self.container_dims[0]
+
+    @property
+    def y_len(self) -> int:
+        return self.container_dims[1]
+
+    @property
+    def z_len(self) -> int:
+        return self.container_dims[2]
+
+    @property
+    def volume(self) -> int:
+        return self.x_len * self.y_len * self.z_len
+
+    @property
+    def support_rule_id(self) -> int:
+        return SUPPORT_RULE_IDS[self.support_rule]
+
+    @property
+    def num_orientations(self) -> int:
+        return 2 if self.allow_rotation else 1
+
+    def fits_empty(self, item) -> bool:
+        """Whether an item ``(l, w, h)`` fits an empty container in some allowed orientation."""
+        l, w, h = (int(v) for v in item)
+        L, W, H = self.container_dims
+        if h > H:
+            return False
+        return (l <= L and w <= W) or (self.allow_rotation and w <= L and l <= W)
+
+
+def _is_integral(value) -> bool:
+    try:
+        f = float(value)
+    except (TypeError, ValueError):
+        return False
+    return math.isfinite(f) and f == int(f)
+
+
+@dataclass
+class BinState:
+    """The batched state that :class:`tibin.engine.PackingEngine` owns (torch tensors).
+
+    The bin index comes first (``B = num_bins``, ``E = max_eps``). Kernels in
+    :mod:`tibin.kernels` read and write these tensors in place (zero-copy), so a policy can read
+    them without copies.
+    """
+
+    grid: "torch.Tensor"  # (B, L, W, H) int8: EMPTY_UNSUPPORTED / EMPTY_SUPPORTED / OCCUPIED
+    heights: "torch.Tensor"  # (B, L, W) int32: top of the highest occupied cell per column
+    score: "torch.Tensor"  # (B, L, W, H) int32: DBLF score grid (0 on occupied cells)
+    ep_pos: "torch.Tensor"  # (B, E, 3) int32: extreme points (x, y, z), z == heights[x, y]
+    ep_valid: "torch.Tensor"  # (B, E) int32: 1 where the slot holds a live extreme point
+    min_h: "torch.Tensor"  # (B, L + 1, W + 1) int32: lowest seen item fitting footprint (p, q)
+    last_slots: "torch.Tensor"  # (B, 2) int32: EP slot of the last item's front / right point
+    last_pos: "torch.Tensor"  # (B, 3) int32: position of the last placed item (origin if none)
+    stats: "torch.Tensor"  # (B, NUM_STATS) int32: counters, see tibin.kernels.STAT_NAMES
