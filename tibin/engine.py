@@ -53,6 +53,7 @@ class PackingEngine:
         cand            # (B, E, 2, 5) int32: per EP and orientation (feasible, z, waste, key, score)
         action_slot     # (B, 6) int32: EP slot each HHPPO action refers to, -1 if none
         action_feasible # (B, 6) int32: 1 where the action's candidate is feasible
+        action_rank     # (B, 6) int32: feasible candidates ranked strictly better (key, score)
         any_feasible    # (B,) int32: 1 where the current item fits somewhere
         placed          # (B, 12) int32: the last placement record, fields ``kernels.PL_*``
     """
@@ -80,6 +81,7 @@ class PackingEngine:
             grid=torch.zeros((B, L, W, H), dtype=torch.int8, device=self.device),
             heights=torch.zeros((B, L, W), **i32),
             score=torch.zeros((B, L, W, H), **i32),
+            colsum=torch.zeros((B, L, W, H + 1), **i32),
             ep_pos=torch.zeros((B, E, 3), **i32),
             ep_valid=torch.zeros((B, E), **i32),
             min_h=torch.zeros((B, L + 1, W + 1), **i32),
@@ -91,9 +93,11 @@ class PackingEngine:
         self.cand = torch.zeros((B, E, 2, kernels.NUM_CAND_FIELDS), **i32)
         self.action_slot = torch.full((B, NUM_ACTIONS), -1, **i32)
         self.action_feasible = torch.zeros((B, NUM_ACTIONS), **i32)
+        self.action_rank = torch.zeros((B, NUM_ACTIONS), **i32)
         self.any_feasible = torch.zeros((B,), **i32)
         self.placed = torch.zeros((B, kernels.NUM_PL_FIELDS), **i32)
         self._all = torch.ones((B,), dtype=torch.uint8, device=self.device)
+        self._arange = torch.arange(B, dtype=torch.int32, device=self.device)
         self.reset()
 
     # ------------------------------------------------------------------ helpers
@@ -108,12 +112,19 @@ class PackingEngine:
     # ------------------------------------------------------------------ API
     def reset(self, mask=None) -> None:
         """Empty the bins where ``mask`` is true (all when ``None``); others are untouched."""
+        if mask is None:
+            idx = self._arange
+        else:
+            idx = torch.nonzero(self._mask(mask)).flatten().to(torch.int32)
+            if idx.numel() == 0:
+                return
         s = self.state
         self._k.reset_bins(
-            self._mask(mask),
+            idx,
             s.grid,
             s.heights,
             s.score,
+            s.colsum,
             s.ep_pos,
             s.ep_valid,
             s.min_h,
@@ -144,7 +155,7 @@ class PackingEngine:
             m,
             self.items,
             s.heights,
-            s.score,
+            s.colsum,
             s.ep_pos,
             s.ep_valid,
             s.min_h,
@@ -154,7 +165,14 @@ class PackingEngine:
             spec.z_len,
         )
         self._k.select_actions(
-            m, self.cand, s.last_slots, s.stats, self.action_slot, self.action_feasible, self.any_feasible
+            m,
+            self.cand,
+            s.last_slots,
+            s.stats,
+            self.action_slot,
+            self.action_feasible,
+            self.action_rank,
+            self.any_feasible,
         )
         return self.any_feasible
 
@@ -184,6 +202,7 @@ class PackingEngine:
             s.grid,
             s.heights,
             s.score,
+            s.colsum,
             s.ep_pos,
             s.ep_valid,
             s.last_slots,

@@ -274,6 +274,12 @@ class UniformItemGenerator(ItemSource):
             biggest = (max(self.sides_x), max(self.sides_y), max(self.sides_z))
             _check_item(list(biggest), spec, f"{self.name}: largest item")
 
+    def reseeded(self, seed: int) -> UniformItemGenerator:
+        """The same generator with another seed."""
+        return UniformItemGenerator(
+            self.sides_x, self.sides_y, self.sides_z, seed=seed, length=self.length, name=self.name
+        )
+
     def sequence(self, index: int) -> np.ndarray:
         index = _check_index(index, self.name)
         rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([self.seed, index])))

@@ -321,6 +321,20 @@ class ReferenceBin:
     def action_feasible(self, cands, slots) -> list[bool]:
         return [slots[a] >= 0 and cands[slots[a]][a % 2].feasible for a in range(NUM_ACTIONS)]
 
+    def action_ranks(self, cands, slots) -> list[int]:
+        """Per action: feasible candidates strictly better by (key, -score); all of them if the
+        action is infeasible."""
+        feas = self.action_feasible(cands, slots)
+        flat = [cd for row in cands for cd in row if cd.feasible]
+        ranks = []
+        for a in range(NUM_ACTIONS):
+            if not feas[a]:
+                ranks.append(len(flat))
+                continue
+            me = cands[slots[a]][a % 2]
+            ranks.append(sum(1 for cd in flat if (cd.key, -cd.score) < (me.key, -me.score)))
+        return ranks
+
     def any_feasible(self, cands) -> bool:
         return any(cd.feasible for row in cands for cd in row)
 

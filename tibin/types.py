@@ -132,6 +132,7 @@ class BinState:
     grid: "torch.Tensor"  # (B, L, W, H) int8: EMPTY_UNSUPPORTED / EMPTY_SUPPORTED / OCCUPIED
     heights: "torch.Tensor"  # (B, L, W) int32: top of the highest occupied cell per column
     score: "torch.Tensor"  # (B, L, W, H) int32: DBLF score grid (0 on occupied cells)
+    colsum: "torch.Tensor"  # (B, L, W, H + 1) int32: colsum[..., k] = score[..., :k].sum(-1)
     ep_pos: "torch.Tensor"  # (B, E, 3) int32: extreme points (x, y, z), z == heights[x, y]
     ep_valid: "torch.Tensor"  # (B, E) int32: 1 where the slot holds a live extreme point
     min_h: "torch.Tensor"  # (B, L + 1, W + 1) int32: lowest seen item fitting footprint (p, q)

@@ -76,10 +76,11 @@ I32_4 = ti.types.ndarray(dtype=ti.i32, ndim=4)
 
 @ti.kernel
 def reset_bins(
-    mask: U8_1,
+    idx: I32_1,
     grid: I8_4,
     heights: I32_3,
     score: I32_4,
+    colsum: I32_4,
     ep_pos: I32_3,
     ep_valid: I32_2,
     min_h: I32_3,
@@ -87,52 +88,64 @@ def reset_bins(
     last_pos: I32_2,
     stats: I32_2,
 ):
-    """Empty the bins where ``mask`` is 1: floor supported, one EP at the origin."""
+    """Empty the bins listed in ``idx`` (bin indices): floor supported, one EP at the origin."""
     L = grid.shape[1]
     W = grid.shape[2]
     H = grid.shape[3]
-    for b, i, j, k in ti.ndrange(grid.shape[0], L, W, H):
-        if mask[b]:
+    for n, i, j in ti.ndrange(idx.shape[0], L, W):
+        b = idx[n]
+        heights[b, i, j] = 0
+        acc = 0
+        colsum[b, i, j, 0] = 0
+        for k in range(H):
             grid[b, i, j, k] = ti.cast(_SUP if k == 0 else _UNSUP, ti.i8)
-            score[b, i, j, k] = (L - i) + (W - j) + (H - k)
-    for b, i, j in ti.ndrange(heights.shape[0], L, W):
-        if mask[b]:
-            heights[b, i, j] = 0
-    for b, p, q in ti.ndrange(min_h.shape[0], min_h.shape[1], min_h.shape[2]):
-        if mask[b]:
+            v = (L - i) + (W - j) + (H - k)
+            score[b, i, j, k] = v
+            acc += v
+            colsum[b, i, j, k + 1] = acc
+    for n, p in ti.ndrange(idx.shape[0], min_h.shape[1]):
+        b = idx[n]
+        for q in range(min_h.shape[2]):
             min_h[b, p, q] = _BIG
-    for b, e in ti.ndrange(ep_valid.shape[0], ep_valid.shape[1]):
-        if mask[b]:
-            ep_valid[b, e] = 1 if e == 0 else 0
-            for d in ti.static(range(3)):
-                ep_pos[b, e, d] = 0
-    for b in range(mask.shape[0]):
-        if mask[b]:
-            last_slots[b, 0] = 0
-            last_slots[b, 1] = 0
-            for d in ti.static(range(3)):
-                last_pos[b, d] = 0
-            for s in range(stats.shape[1]):
-                stats[b, s] = 0
+    for n, e in ti.ndrange(idx.shape[0], ep_valid.shape[1]):
+        b = idx[n]
+        ep_valid[b, e] = 1 if e == 0 else 0
+        for d in ti.static(range(3)):
+            ep_pos[b, e, d] = 0
+    for n in range(idx.shape[0]):
+        b = idx[n]
+        last_slots[b, 0] = 0
+        last_slots[b, 1] = 0
+        for d in ti.static(range(3)):
+            last_pos[b, d] = 0
+        for st in range(stats.shape[1]):
+            stats[b, st] = 0
+
+
+@ti.func
+def _see_one(min_h: ti.template(), b, l, w, h):
+    # min_h[b] is non-increasing in p and in q (every update lowers an upper-right quadrant),
+    # so the scan stops at the first entry already <= h: a dominated item costs O(1).
+    P = min_h.shape[1]
+    Q = min_h.shape[2]
+    if l < P and w < Q:
+        for p in range(l, P):
+            if min_h[b, p, w] <= h:
+                break
+            for q in range(w, Q):
+                if min_h[b, p, q] <= h:
+                    break
+                min_h[b, p, q] = h
 
 
 @ti.kernel
 def see_items(mask: U8_1, items: I32_2, min_h: I32_3, allow_rotation: ti.i32):
     """``min_h[b, p, q] = min(min_h, h)`` for every footprint ``p x q`` the item fits."""
-    for b, p, q in ti.ndrange(min_h.shape[0], min_h.shape[1], min_h.shape[2]):
+    for b in range(mask.shape[0]):
         if mask[b]:
-            l = items[b, 0]
-            w = items[b, 1]
-            h = items[b, 2]
-            fits = 0
-            if l <= p and w <= q:
-                fits = 1
+            _see_one(min_h, b, items[b, 0], items[b, 1], items[b, 2])
             if allow_rotation:
-                if w <= p and l <= q:
-                    fits = 1
-            if fits:
-                if h < min_h[b, p, q]:
-                    min_h[b, p, q] = h
+                _see_one(min_h, b, items[b, 1], items[b, 0], items[b, 2])
 
 
 @ti.func
@@ -269,7 +282,7 @@ def evaluate_candidates(
     mask: U8_1,
     items: I32_2,
     heights: I32_3,
-    score: I32_4,
+    colsum: I32_4,
     ep_pos: I32_3,
     ep_valid: I32_2,
     min_h: I32_3,
@@ -298,15 +311,17 @@ def evaluate_candidates(
                 x = ep_pos[b, e, 0]
                 y = ep_pos[b, e, 1]
                 if x + a <= L and y + bb <= W:
+                    hsum = 0
                     for i, j in ti.ndrange(a, bb):
-                        zr = ti.max(zr, heights[b, x + i, y + j])
+                        hv = heights[b, x + i, y + j]
+                        zr = ti.max(zr, hv)
+                        hsum += hv
                     if zr + c <= container_height:
                         if _support_ok(heights, b, x, y, a, bb, zr, rule):
                             feasible = 1
+                            waste = a * bb * zr - hsum
                             for i, j in ti.ndrange(a, bb):
-                                waste += zr - heights[b, x + i, y + j]
-                                for k in range(zr, zr + c):
-                                    s_score += score[b, x + i, y + j, k]
+                                s_score += colsum[b, x + i, y + j, zr + c] - colsum[b, x + i, y + j, zr]
                             key = _priority_key(heights, min_h, b, x, y, a, bb, c, zr)
             if not feasible:
                 zr = 0
@@ -325,9 +340,15 @@ def select_actions(
     stats: I32_2,
     action_slot: I32_2,
     action_feasible: I32_2,
+    action_rank: I32_2,
     any_feasible: I32_1,
 ):
-    """The EP slot of each of the 6 HHPPO actions, whether it is feasible, and whether any is."""
+    """The EP slot of each of the 6 HHPPO actions, whether it is feasible, and whether any is.
+
+    ``action_rank[b, a]`` counts the feasible candidates (any slot, any orientation) strictly
+    better than the action's by (key ascending, score descending); the number of feasible
+    candidates when the action is infeasible.
+    """
     for b in range(cand.shape[0]):
         if mask[b]:
             E = cand.shape[1]
@@ -365,10 +386,26 @@ def select_actions(
                 action_slot[b, 4 + o] = best
             for act in range(6):
                 s = action_slot[b, act]
+                o = act % 2
                 f = 0
                 if s >= 0:
-                    f = cand[b, s, act % 2, CAND_FEASIBLE]
+                    f = cand[b, s, o, CAND_FEASIBLE]
                 action_feasible[b, act] = f
+                k = 0
+                sc = 0
+                if f:
+                    k = cand[b, s, o, CAND_KEY]
+                    sc = cand[b, s, o, CAND_SCORE]
+                rank = 0
+                for e, oo in ti.ndrange(E, 2):
+                    if cand[b, e, oo, CAND_FEASIBLE]:
+                        if not f:
+                            rank += 1
+                        else:
+                            ke = cand[b, e, oo, CAND_KEY]
+                            if ke < k or (ke == k and cand[b, e, oo, CAND_SCORE] > sc):
+                                rank += 1
+                action_rank[b, act] = rank
             any_feasible[b] = anyf
 
 
@@ -407,6 +444,7 @@ def place_items(
     grid: I8_4,
     heights: I32_3,
     score: I32_4,
+    colsum: I32_4,
     ep_pos: I32_3,
     ep_valid: I32_2,
     last_slots: I32_2,
@@ -520,6 +558,19 @@ def place_items(
                             score[b, x + i, y + j, k] = (L - x - i) + (W - y - j) + (H - k) + _BONUS
                 for k in range(z, z + c):
                     score[b, x + i, y + j, k] = 0
+            # column prefix sums of the scores, over the footprint and its 4 side strips
+            k0 = ti.max(z - 1, 0)
+            for i, j in ti.ndrange((-1, a + 1), (-1, bb + 1)):
+                inside_x = 0 <= i and i < a
+                inside_y = 0 <= j and j < bb
+                if inside_x or inside_y:
+                    ci = x + i
+                    cj = y + j
+                    if 0 <= ci and ci < L and 0 <= cj and cj < W:
+                        acc = colsum[b, ci, cj, k0]
+                        for k in range(k0, H):
+                            acc += score[b, ci, cj, k]
+                            colsum[b, ci, cj, k + 1] = acc
             # extreme points: drop those whose column rose, add front, right, upper
             for e in range(E):
                 if ep_valid[b, e]:

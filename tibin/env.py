@@ -1,0 +1,448 @@
+"""Gymnasium environments: a native :class:`BinPackVectorEnv` over many bins and a single-bin env.
+
+Both are registered: ``gym.make("tibin/BinPack-v0")`` (one bin) and
+``gym.make_vec("tibin/BinPack-v0", num_envs=1024)`` (the native vector env, one Taichi engine).
+
+Example::
+
+    import gymnasium as gym
+    import tibin.env  # registers tibin/BinPack-v0
+
+    envs = gym.make_vec("tibin/BinPack-v0", num_envs=8, preset="paper-m1")
+    obs, info = envs.reset(seed=0)
+    for _ in range(100):
+        obs, reward, terminated, truncated, info = envs.step(envs.action_space.sample())
+    envs.close()
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from . import kernels as K
+from .engine import PackingEngine
+from .items import FileItemSource, ItemSource, UniformItemGenerator, get_preset, load_source
+from .reward import RewardFn
+from .types import NUM_ACTIONS, OCCUPIED, ContainerSpec
+
+INVALID_ACTION_MODES = ("penalty", "mask")
+
+FEATURE_NAMES = (
+    "feasible",
+    "x",  # / L
+    "y",  # / W
+    "z",  # / H (resting height)
+    "size_x",  # oriented size a / L
+    "size_y",  # b / W
+    "size_z",  # c / H
+    "waste",  # wasted cells under the item / item volume
+    "residual_class",  # 0 = no residual, 0.5 = available, 1 = wasted (priority sorting)
+    "residual_waste",  # wasted residual volume / container volume
+    "score",  # S_score / (item volume * (L + W + H + 3))
+    "rank",  # feasible candidates ranked better / feasible candidates (0 = best)
+)
+NUM_FEATURES = len(FEATURE_NAMES)
+
+
+class BinPackVectorEnv(VectorEnv):
+    """``num_envs`` bins packed online in parallel, each with its own item stream.
+
+    The HHPPO setting of the paper (2.3): each step shows every bin its current item; the agent
+    picks one of 6 heuristic placements; the bin closes when the item fits nowhere.
+
+    Observation (a ``Dict``; ``B = num_envs``, ``E`` extreme points, ``L x W x H`` cells):
+        ``grid``            ``(B, L, W, H)`` int8: 0 empty unsupported, 1 empty supported,
+                            2 occupied (paper Fig. 2); left out with ``include_grid=False``.
+        ``heights``         ``(B, L, W)`` int32: height map.
+        ``item``            ``(B, 3)`` int32: the current item ``(l, w, h)`` (0s when a file
+                            sequence has ended).
+        ``action_features`` ``(B, 6, 12)`` float32: per action, :data:`FEATURE_NAMES`.
+        ``action_mask``     ``(B, 6)`` int8: 1 where the action is feasible.
+
+    Action: ``MultiDiscrete([6] * B)``; ``action = kind * 2 + orientation`` with kind 0 = front
+    point of the last placed item, 1 = its right point, 2 = best other point by priority
+    sorting; orientation 0 = ``(l, w, h)``, 1 = ``(w, l, h)``.
+
+    Invalid actions: with ``invalid_action="penalty"`` (the paper) an infeasible action places
+    the item at the nearest feasible alternative and subtracts 5 or 10 (Eq. 7); with ``"mask"``
+    the same fallback happens without the penalty and ``action_mask`` is meant to be used.
+    ``info["penalty"]`` and ``info["invalid_action"]`` report it either way.
+
+    Reward ``(B,)`` float64: ``S_i`` of Eq. 6 (minus Eq. 7); at the step that closes a bin the
+    episode reward ``R_total`` of Eq. 4 is added (see :mod:`tibin.reward`).
+
+    Termination: a bin terminates when its next item fits nowhere (or its file sequence ends);
+    it is reset in the same step (``AutoresetMode.SAME_STEP``): the returned observation is the
+    new episode's first, ``info["final_obs"]`` holds the closing observation of the terminated
+    bins and ``info["episode"]`` (with mask ``info["_episode"]``) their return ``r``, length
+    ``l``, ``utilization``, ``num_items`` and item-stream ``index``. There is no truncation.
+
+    Item streams: episode ``k`` (counted over all bins, in reset order) packs sequence ``k`` of
+    the item source, so ``reset(seed=s)`` gives the same episodes whatever ``num_envs`` is.
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        preset: str | None = "paper-m1",
+        items: str | ItemSource | None = None,
+        container_dims: tuple[int, int, int] | None = None,
+        support_rule: str | None = None,
+        allow_rotation: bool | None = None,
+        max_eps: int = 256,
+        invalid_action: str = "penalty",
+        reward_fn: RewardFn | None = None,
+        include_grid: bool = True,
+        torch_obs: bool = False,
+        device: str = "cpu",
+        taichi_arch: str = "cpu",
+        seed: int | None = None,
+        autoreset: bool = True,
+    ):
+        if invalid_action not in INVALID_ACTION_MODES:
+            raise ValueError(f"invalid_action must be one of {INVALID_ACTION_MODES}, got {invalid_action!r}")
+        self.container, self.source = _resolve_setting(
+            preset, items, container_dims, support_rule, allow_rotation, max_eps, seed
+        )
+        self.num_envs = B = int(num_envs)
+        self.invalid_action = invalid_action
+        self.reward_fn = reward_fn if reward_fn is not None else RewardFn()
+        self.include_grid = include_grid
+        self.torch_obs = torch_obs
+        self.autoreset = autoreset
+        self.engine = PackingEngine(self.container, B, device=device, taichi_arch=taichi_arch)
+        self.device = self.engine.device
+        L, W, H = self.container.container_dims
+        self.single_observation_space = _observation_space(self.container, include_grid)
+        self.observation_space = batch_space(self.single_observation_space, B)
+        self.single_action_space = spaces.Discrete(NUM_ACTIONS)
+        self.action_space = spaces.MultiDiscrete(np.full(B, NUM_ACTIONS))
+        dev = self.device
+        self._buf_len = self.source.max_len + 1
+        self._sentinel = max(L, W, H) + 1  # an item that fits nowhere ends a finite sequence
+        self._buf = torch.full((B, self._buf_len, 3), self._sentinel, dtype=torch.int32, device=dev)
+        self._ptr = torch.zeros(B, dtype=torch.int64, device=dev)
+        self._episode_index = torch.zeros(B, dtype=torch.int64, device=dev)
+        self._prev_s = torch.zeros(B, dtype=torch.float64, device=dev)
+        self._sum_s = torch.zeros(B, dtype=torch.float64, device=dev)
+        self._return = torch.zeros(B, dtype=torch.float64, device=dev)
+        self._ar = torch.arange(B, device=dev)
+        self._next_episode = 0
+        self._done = torch.zeros(B, dtype=torch.bool, device=dev)
+        self._started = False
+
+    # ------------------------------------------------------------------ episodes
+    def _episode_source_index(self, k: int) -> int:
+        if self.source.num_sequences is None:
+            return k
+        idx = self.source.indices()
+        return idx[k % len(idx)]
+
+    def _start_episodes(self, bins: torch.Tensor) -> None:
+        """Reset ``bins`` (1-D index tensor), load their next sequences, show their first items."""
+        mask = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
+        mask[bins] = True
+        self.engine.reset(mask)
+        for b in bins.tolist():
+            k = self._episode_source_index(self._next_episode)
+            self._next_episode += 1
+            seq = torch.as_tensor(self.source.sequence(k), dtype=torch.int32, device=self.device)
+            self._buf[b, : len(seq)] = seq
+            self._buf[b, len(seq) :] = self._sentinel
+            self._episode_index[b] = k
+        self._ptr[mask] = 0
+        self._prev_s[mask] = 0.0
+        self._sum_s[mask] = 0.0
+        self._return[mask] = 0.0
+        self._done[mask] = False
+        self.engine.show(self._current_items(), mask)
+
+    def _current_items(self) -> torch.Tensor:
+        return self._buf[self._ar, self._ptr]
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        """Reset every bin. ``seed`` reseeds a generator source and restarts the episode count;
+        ``options={"episode": k}`` starts the count at ``k``."""
+        super().reset(seed=seed)
+        if seed is not None:
+            if isinstance(self.source, UniformItemGenerator):
+                self.source = self.source.reseeded(int(seed))
+            self._next_episode = 0
+        if options and "episode" in options:
+            self._next_episode = int(options["episode"])
+        self._start_episodes(self._ar)
+        self._started = True
+        return self._observation(), self._base_info()
+
+    # ------------------------------------------------------------------ stepping
+    def step(self, actions):
+        if not self._started:
+            raise RuntimeError("call reset() before step()")
+        actions = torch.as_tensor(np.asarray(actions) if not torch.is_tensor(actions) else actions)
+        actions = actions.to(self.device).reshape(self.num_envs).to(torch.int32)
+        if bool(((actions < 0) | (actions >= NUM_ACTIONS)).any()):
+            raise ValueError(f"actions must be integers in 0..{NUM_ACTIONS - 1}, got {actions.tolist()}")
+        live = ~self._done
+        if not bool(live.any()):
+            raise RuntimeError("every bin has terminated; call reset()")
+        eng = self.engine
+        invalid = eng.action_feasible.gather(1, actions.long().unsqueeze(1)).squeeze(1) == 0
+        placed = eng.place(actions, live).clone()
+        penalty = placed[:, K.PL_PENALTY].to(torch.float64)
+        if self.invalid_action == "mask":
+            penalty = torch.zeros_like(penalty)
+        s_i = self.reward_fn.step(
+            placed[:, K.PL_SCORE].to(torch.float64),
+            placed[:, K.PL_WASTE].to(torch.float64),
+            placed[:, K.PL_KIND],
+            penalty,
+            self._prev_s,
+        )
+        s_i = torch.where(live, s_i, torch.zeros_like(s_i))
+        self._prev_s = torch.where(live, s_i, self._prev_s)
+        self._sum_s += s_i
+        self._ptr += live.long()
+        any_feasible = eng.show(self._current_items(), live)
+        terminated = live & (any_feasible == 0)
+        reward = s_i.clone()
+        info = self._base_info()
+        info["placement"] = self._to_out(placed)
+        info["penalty"] = self._to_out(placed[:, K.PL_PENALTY])
+        info["invalid_action"] = self._to_out(invalid & live)
+        if bool(terminated.any()):
+            n = eng.num_items.to(torch.float64)
+            floor_pct = eng.floor_free_cells().to(torch.float64) * (
+                100.0 / (self.container.x_len * self.container.y_len)
+            )
+            ratio_pct = eng.utilization * 100.0
+            r_total = self.reward_fn.episode(self._sum_s, n, floor_pct, ratio_pct)
+            reward = torch.where(terminated, reward + r_total, reward)
+        self._return += reward
+        if bool(terminated.any()):
+            idx = torch.nonzero(terminated).flatten()
+            info["episode"] = {
+                "r": self._to_out(torch.where(terminated, self._return, 0.0)),
+                "l": self._to_out(torch.where(terminated, eng.num_items, 0)),
+                "utilization": self._to_out(torch.where(terminated, eng.utilization, 0.0)),
+                "num_items": self._to_out(torch.where(terminated, eng.num_items, 0)),
+                "index": self._to_out(torch.where(terminated, self._episode_index, -1)),
+            }
+            info["_episode"] = self._to_out(terminated)
+            info["final_obs"] = self._observation(idx, copy=True)
+            info["_final_obs"] = info["_episode"]
+            if self.autoreset:
+                self._start_episodes(idx)
+            else:
+                self._done |= terminated
+        truncated = torch.zeros_like(terminated)
+        return (
+            self._observation(),
+            self._to_out(reward),
+            self._to_out(terminated),
+            self._to_out(truncated),
+            info,
+        )
+
+    # ------------------------------------------------------------------ observation
+    def _to_out(self, t: torch.Tensor):
+        if self.torch_obs:
+            return t
+        return t.detach().cpu().numpy().copy()
+
+    def action_features(self) -> torch.Tensor:
+        """``(B, 6, NUM_FEATURES)`` float32 features of the 6 actions (see :data:`FEATURE_NAMES`)."""
+        eng = self.engine
+        L, W, H = self.container.container_dims
+        slot = eng.action_slot.long().clamp(min=0)  # (B, 6)
+        ori = torch.arange(NUM_ACTIONS, device=self.device) % 2  # (6,)
+        cand = eng.cand[self._ar[:, None], slot, ori[None, :]]  # (B, 6, 5)
+        feas = eng.action_feasible.bool()
+        pos = eng.state.ep_pos[self._ar[:, None], slot].to(torch.float32)  # (B, 6, 3)
+        items = eng.items.to(torch.float32)
+        l, w, h = items[:, 0:1], items[:, 1:2], items[:, 2:3]
+        a = torch.where(ori[None, :] == 0, l, w)
+        b = torch.where(ori[None, :] == 0, w, l)
+        c = h.expand_as(a)
+        vol = (a * b * c).clamp(min=1.0)
+        key = cand[..., K.CAND_KEY].to(torch.float32)
+        num_feasible = eng.cand[..., K.CAND_FEASIBLE].sum(dim=(1, 2)).clamp(min=1).to(torch.float32)
+        f = torch.stack(
+            [
+                feas.to(torch.float32),
+                pos[..., 0] / L,
+                pos[..., 1] / W,
+                cand[..., K.CAND_Z].to(torch.float32) / H,
+                a / L,
+                b / W,
+                c / H,
+                cand[..., K.CAND_WASTE].to(torch.float32) / vol,
+                torch.where(key > 1, 1.0, key * 0.5),
+                (key - 1).clamp(min=0) / self.container.volume,
+                cand[..., K.CAND_SCORE].to(torch.float32) / (vol * (L + W + H + 3)),
+                eng.action_rank.to(torch.float32) / num_feasible[:, None],
+            ],
+            dim=-1,
+        )
+        mask = feas[..., None]
+        f = torch.where(mask, f, 0.0)
+        f[..., FEATURE_NAMES.index("rank")] = torch.where(feas, f[..., -1], 1.0)
+        return f
+
+    def _observation(self, idx: torch.Tensor | None = None, copy: bool = False):
+        eng = self.engine
+        items = eng.items.clone()
+        items[(items > self._sentinel - 1).any(dim=1)] = 0
+        obs = {
+            "heights": eng.state.heights,
+            "item": items,
+            "action_features": self.action_features(),
+            "action_mask": eng.action_feasible.to(torch.int8),
+        }
+        if self.include_grid:
+            obs["grid"] = eng.state.grid
+        if idx is not None:
+            obs = {k: v[idx] for k, v in obs.items()}
+        if self.torch_obs:
+            return {k: (v.clone() if copy else v) for k, v in obs.items()}
+        return {k: v.detach().cpu().numpy().copy() for k, v in obs.items()}
+
+    def _base_info(self) -> dict[str, Any]:
+        eng = self.engine
+        return {
+            "utilization": self._to_out(eng.utilization),
+            "num_items": self._to_out(eng.num_items.clone()),
+            "ep_overflow": self._to_out(eng.ep_overflow.clone()),
+            "episode_index": self._to_out(self._episode_index.clone()),
+        }
+
+    def close_extras(self, **kwargs):
+        pass
+
+
+class BinPackEnv(gym.Env):
+    """One bin (the same model as :class:`BinPackVectorEnv` with ``num_envs=1``, unbatched).
+
+    Observation / action / reward as in :class:`BinPackVectorEnv` without the leading ``B``
+    axis; ``terminated`` when the next item fits nowhere; call ``reset()`` then.
+
+    Example::
+
+        import gymnasium as gym
+        import tibin.env
+
+        env = gym.make("tibin/BinPack-v0", preset="pct")
+        obs, info = env.reset(seed=0)
+        terminated = False
+        while not terminated:
+            action = int(obs["action_mask"].argmax())
+            obs, reward, terminated, truncated, info = env.step(action)
+        print(info["utilization"])
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, **kwargs):
+        kwargs.pop("num_envs", None)
+        kwargs["torch_obs"] = False
+        self._vec = BinPackVectorEnv(num_envs=1, autoreset=False, **kwargs)
+        self.container = self._vec.container
+        self.observation_space = self._vec.single_observation_space
+        self.action_space = self._vec.single_action_space
+        self._terminated = True
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        obs, info = self._vec.reset(seed=seed, options=options)
+        self._terminated = False
+        return _unbatch(obs), _unbatch(info)
+
+    def step(self, action):
+        if self._terminated:
+            raise RuntimeError("the episode has terminated; call reset()")
+        if not (np.ndim(action) == 0 and float(action) == int(action) and 0 <= int(action) < NUM_ACTIONS):
+            raise ValueError(f"action must be an integer in 0..{NUM_ACTIONS - 1}, got {action!r}")
+        obs, reward, terminated, truncated, info = self._vec.step(np.asarray([action]))
+        self._terminated = bool(terminated[0])
+        info = _unbatch(info)
+        if self._terminated:
+            obs = info.pop("final_obs")
+            info.pop("_final_obs", None)
+            info.pop("_episode", None)
+        return _unbatch(obs), float(reward[0]), self._terminated, bool(truncated[0]), info
+
+    @property
+    def engine(self) -> PackingEngine:
+        return self._vec.engine
+
+
+def _unbatch(tree):
+    if isinstance(tree, dict):
+        return {k: _unbatch(v) for k, v in tree.items()}
+    if isinstance(tree, np.ndarray) and tree.ndim >= 1:
+        return tree[0]
+    return tree
+
+
+def _observation_space(spec: ContainerSpec, include_grid: bool) -> spaces.Dict:
+    L, W, H = spec.container_dims
+    big = max(L, W, H)
+    d = {
+        "heights": spaces.Box(0, H, (L, W), np.int32),
+        "item": spaces.Box(0, big, (3,), np.int32),
+        # every feature is in [0, 1] but "waste" (<= H: wasted cells per item cell) and
+        # "residual_waste" (<= 2: two residuals, each at most the container)
+        "action_features": spaces.Box(0.0, float(max(H, 2)), (NUM_ACTIONS, NUM_FEATURES), np.float32),
+        "action_mask": spaces.Box(0, 1, (NUM_ACTIONS,), np.int8),
+    }
+    if include_grid:
+        d["grid"] = spaces.Box(0, OCCUPIED, (L, W, H), np.int8)
+    return spaces.Dict(d)
+
+
+def _resolve_setting(preset, items, container_dims, support_rule, allow_rotation, max_eps, seed):
+    """The container spec and item source from a preset and/or explicit options."""
+    base = get_preset(preset) if preset is not None else None
+    if base is None and container_dims is None:
+        raise ValueError("give a preset or container_dims")
+    spec = ContainerSpec(
+        container_dims=tuple(container_dims) if container_dims is not None else base.container_dims,
+        support_rule=support_rule if support_rule is not None else (base.support_rule if base else "partial"),
+        allow_rotation=allow_rotation
+        if allow_rotation is not None
+        else (base.allow_rotation if base else True),
+        max_eps=max_eps,
+    )
+    seed = 0 if seed is None else int(seed)
+    if items is None:
+        if base is None:
+            raise ValueError("give a preset or an item source")
+        source = base.make_source(seed, spec=spec)
+    elif isinstance(items, ItemSource):
+        source = items
+    else:
+        source = load_source(items, spec, seed=seed)
+    if isinstance(source, FileItemSource) and source.num_sequences == 0:
+        raise ValueError(f"{items}: no sequences")
+    return spec, source
+
+
+def register_envs() -> None:
+    if "tibin/BinPack-v0" not in gym.registry:
+        gym.register(
+            id="tibin/BinPack-v0",
+            entry_point="tibin.env:BinPackEnv",
+            vector_entry_point="tibin.env:BinPackVectorEnv",
+            disable_env_checker=False,
+        )
+
+
+register_envs()
