@@ -372,12 +372,11 @@ class BinPackEnv(gym.Env):
             raise ValueError(f"action must be an integer in 0..{NUM_ACTIONS - 1}, got {action!r}")
         obs, reward, terminated, truncated, info = self._vec.step(np.asarray([action]))
         self._terminated = bool(terminated[0])
-        info = _unbatch(info)
         if self._terminated:
-            obs = info.pop("final_obs")
+            obs = info.pop("final_obs")  # (1, ...): the closing observation, not a reset one
             info.pop("_final_obs", None)
             info.pop("_episode", None)
-        return _unbatch(obs), float(reward[0]), self._terminated, bool(truncated[0]), info
+        return _unbatch(obs), float(reward[0]), self._terminated, bool(truncated[0]), _unbatch(info)
 
     @property
     def engine(self) -> PackingEngine:

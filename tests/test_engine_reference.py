@@ -1,0 +1,116 @@
+"""The Taichi engine equals the NumPy reference bit for bit on random sequences.
+
+Every support rule, rotation on and off, ``num_bins`` 1 and 64, random (often infeasible) HHPPO
+actions so that every fallback path runs, and a small ``max_eps`` so that EP overflow happens.
+"""
+
+import numpy as np
+import pytest
+import torch
+
+from tibin import kernels as K
+from tibin.engine import PackingEngine, init_taichi
+from tibin.reference import ReferenceBin
+from tibin.types import SUPPORT_RULES, ContainerSpec
+
+CONFIGS = [
+    # (container_dims, allow_rotation, sides, max_eps)
+    ((10, 8, 6), True, (1, 2, 3, 4), 24),
+    ((9, 11, 7), False, (2, 3, 5), 12),
+    ((6, 6, 8), True, (1, 2, 3), 6),  # tiny max_eps: overflow
+]
+
+
+def _candidates_array(cands) -> np.ndarray:
+    return np.array([[[c.feasible, c.z, c.waste, c.key, c.score] for c in row] for row in cands])
+
+
+def _run(spec: ContainerSpec, num_bins: int, sides, seed: int) -> dict:
+    """Pack one episode per bin with random items and actions; compare after every step."""
+    init_taichi("cpu")
+    rng = np.random.default_rng(seed)
+    eng = PackingEngine(spec, num_bins)
+    refs = [ReferenceBin(spec) for _ in range(num_bins)]
+    alive = np.ones(num_bins, dtype=bool)
+    overflow = 0
+    steps = 0
+    while alive.any():
+        items = rng.choice(sides, (num_bins, 3)).astype(np.int32)
+        actions = rng.integers(0, 6, num_bins).astype(np.int32)
+        any_feasible = eng.show(torch.as_tensor(items), torch.as_tensor(alive)).numpy().copy()
+        plans = {}
+        for b in np.flatnonzero(alive):
+            ref = refs[b]
+            cands = ref.candidates(items[b])
+            np.testing.assert_array_equal(_candidates_array(cands), eng.cand[b].numpy(), err_msg=f"bin {b}")
+            slots = ref.action_slots(cands)
+            assert slots == eng.action_slot[b].tolist()
+            assert ref.action_feasible(cands, slots) == [bool(v) for v in eng.action_feasible[b]]
+            assert ref.action_ranks(cands, slots) == eng.action_rank[b].tolist()
+            assert ref.any_feasible(cands) == bool(any_feasible[b])
+            assert (ref.min_h == eng.state.min_h[b].numpy()).all()
+            if any_feasible[b]:
+                plans[b] = ref.resolve(int(actions[b]), cands, slots)
+            else:
+                alive[b] = False
+        if not alive.any():
+            break
+        placed = eng.place(torch.as_tensor(actions), torch.as_tensor(alive)).numpy()
+        steps += 1
+        for b, (slot, orientation, penalty) in plans.items():
+            ref = refs[b]
+            pl = ref.place(items[b], slot, orientation, penalty, kind=int(actions[b]) // 2)
+            record = [pl.slot, pl.orientation, *pl.position, *pl.size, pl.waste, pl.score]
+            assert record + [pl.penalty, pl.kind] == placed[b].tolist()
+            st = eng.state
+            np.testing.assert_array_equal(ref.grid, st.grid[b].numpy())
+            np.testing.assert_array_equal(ref.heights, st.heights[b].numpy())
+            np.testing.assert_array_equal(ref.score, st.score[b].numpy())
+            np.testing.assert_array_equal(ref.ep_valid, st.ep_valid[b].numpy())
+            live = ref.ep_valid == 1
+            np.testing.assert_array_equal(ref.ep_pos[live], st.ep_pos[b].numpy()[live])
+            assert ref.last_slots == st.last_slots[b].tolist()
+            stats = st.stats[b].tolist()
+            assert stats[K.ST_NUM_ITEMS] == ref.num_items
+            assert stats[K.ST_VOLUME] == ref.placed_volume
+            assert stats[K.ST_WASTE] == ref.total_waste
+            assert stats[K.ST_EP_OVERFLOW] == ref.ep_overflow
+            assert ref.floor_free_cells() == int(eng.floor_free_cells()[b])
+    overflow = sum(r.ep_overflow for r in refs)
+    penalties = sum(p.penalty > 0 for r in refs for p in r.placements)
+    items = [r.num_items for r in refs]
+    return {"steps": steps, "overflow": overflow, "penalties": penalties, "items": items}
+
+
+@pytest.mark.parametrize("rule", SUPPORT_RULES)
+@pytest.mark.parametrize("config", range(len(CONFIGS)))
+def test_engine_equals_reference_one_bin(rule, config):
+    dims, rot, sides, max_eps = CONFIGS[config]
+    spec = ContainerSpec(dims, rule, allow_rotation=rot, max_eps=max_eps)
+    for seed in range(4):
+        out = _run(spec, 1, sides, seed=100 * config + seed)
+        assert out["steps"] > 0
+
+
+@pytest.mark.parametrize("rule", SUPPORT_RULES)
+def test_engine_equals_reference_64_bins(rule):
+    dims, rot, sides, max_eps = CONFIGS[0]
+    spec = ContainerSpec(dims, rule, allow_rotation=rot, max_eps=max_eps)
+    out = _run(spec, 64, sides, seed=7)
+    # the random actions exercise the fallback; 64 different sequences ran
+    assert out["penalties"] > 0
+    assert len(set(out["items"])) > 3
+
+
+def test_overflow_is_counted_identically():
+    dims, rot, sides, max_eps = CONFIGS[2]
+    spec = ContainerSpec(dims, "none", allow_rotation=rot, max_eps=4)
+    total = sum(_run(spec, 8, sides, seed=s)["overflow"] for s in range(3))
+    assert total > 0, "max_eps=4 should overflow: the check above compared the counters"
+
+
+def test_paper_sized_container_agrees():
+    """One long episode on the paper's 40 x 30 x 20 container (a few hundred placements)."""
+    spec = ContainerSpec((40, 30, 20), "partial", allow_rotation=True, max_eps=256)
+    out = _run(spec, 1, (2, 3, 4, 5), seed=3)
+    assert out["steps"] > 100

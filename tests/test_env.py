@@ -1,0 +1,201 @@
+"""The gymnasium envs: checker, spaces, determinism, rewards against the reference, autoreset."""
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import tibin.env  # noqa: F401  (registers tibin/BinPack-v0)
+from tibin import kernels as K
+from tibin.env import FEATURE_NAMES, BinPackEnv, BinPackVectorEnv
+from tibin.items import ItemError
+from tibin.reference import ReferenceBin
+from tibin.reward import RewardFn
+
+
+def test_gymnasium_env_checker_passes():
+    env = gym.make("tibin/BinPack-v0", preset="pct")
+    check_env(env.unwrapped, skip_render_check=True)
+
+
+def test_make_vec_builds_the_native_vector_env():
+    envs = gym.make_vec("tibin/BinPack-v0", num_envs=3, preset="pct")
+    assert isinstance(envs.unwrapped, BinPackVectorEnv)
+    obs, info = envs.reset(seed=0)
+    assert obs["grid"].shape == (3, 10, 10, 10)
+    assert obs["action_features"].shape == (3, 6, len(FEATURE_NAMES))
+    assert envs.observation_space.contains(obs)
+    obs, reward, terminated, truncated, info = envs.step(np.zeros(3, dtype=np.int64))
+    assert reward.shape == (3,) and reward.dtype == np.float64
+    assert envs.observation_space.contains(obs)
+    envs.close()
+
+
+def _greedy_episode(env, seed):
+    obs, _ = env.reset(seed=seed)
+    trace = []
+    terminated = False
+    while not terminated:
+        action = int(np.argmax(obs["action_mask"]))
+        obs, reward, terminated, _, info = env.step(action)
+        trace.append((action, reward, tuple(info["placement"].tolist())))
+    return trace, info
+
+
+def test_same_seed_same_episode_and_different_seed_differs():
+    env = BinPackEnv(preset="pct")
+    a, info_a = _greedy_episode(env, 5)
+    b, _ = _greedy_episode(env, 5)
+    c, _ = _greedy_episode(env, 6)
+    assert a == b
+    assert a != c
+    assert info_a["episode"]["index"] == 0
+
+
+def test_rewards_match_a_reference_episode():
+    """Eq. 6/7 per step and Eq. 4 at the end, recomputed with the NumPy reference bin."""
+    for eq4 in ("penalise", "literal"):
+        reward_fn = RewardFn(eq4_signs=eq4)
+        env = BinPackEnv(preset="pct", reward_fn=reward_fn)
+        obs, _ = env.reset(seed=1)
+        items = env._vec.source.sequence(0)
+        ref = ReferenceBin(env.container)
+        rng = np.random.default_rng(0)
+        prev_s, sum_s, t = 0.0, 0.0, 0
+        terminated = False
+        while not terminated:
+            action = int(rng.integers(0, 6))
+            obs, reward, terminated, _, info = env.step(action)
+            pl, closed = ref.step(items[t], action)
+            assert not closed
+            s_i = reward_fn.step(
+                np.float64(pl.score), np.float64(pl.waste), np.int32(pl.kind), np.float64(pl.penalty), prev_s
+            )
+            prev_s = s_i
+            sum_s += s_i
+            t += 1
+            expected = s_i
+            if terminated:
+                _, closed = ref.step(items[t], 0)
+                assert closed
+                L, W, _ = env.container.container_dims
+                floor_pct = np.float64(ref.floor_free_cells()) * (100.0 / (L * W))
+                ratio_pct = np.float64(ref.placed_volume) / env.container.volume * 100.0
+                expected = s_i + reward_fn.episode(sum_s, np.float64(ref.num_items), floor_pct, ratio_pct)
+            assert reward == expected, (t, reward, expected)
+        assert info["utilization"] == ref.utilization
+        assert info["num_items"] == ref.num_items
+
+
+def test_penalised_eq4_is_lower_than_literal_when_floor_is_empty():
+    fn_p, fn_l = RewardFn(), RewardFn(eq4_signs="literal")
+    assert fn_p.episode(0.0, 1, 50.0, 40.0) < fn_l.episode(0.0, 1, 50.0, 40.0)
+    with pytest.raises(ValueError):
+        RewardFn(eq4_signs="plus")
+
+
+def test_episodes_do_not_depend_on_num_envs():
+    """Episode k packs sequence k: utilization per episode index is the same with 1 or 4 bins."""
+
+    def run(num_envs, episodes):
+        envs = BinPackVectorEnv(num_envs=num_envs, preset="pct")
+        obs, _ = envs.reset(seed=3)
+        out = {}
+        while len(out) < episodes:
+            actions = np.argmax(obs["action_mask"], axis=1)
+            obs, _, terminated, _, info = envs.step(actions)
+            if terminated.any():
+                for b in np.flatnonzero(terminated):
+                    out[int(info["episode"]["index"][b])] = float(info["episode"]["utilization"][b])
+        return out
+
+    one = run(1, 6)
+    four = run(4, 6)
+    common = sorted(set(one) & set(four))
+    assert len(common) >= 4
+    assert [one[k] for k in common] == [four[k] for k in common]
+
+
+def test_autoreset_same_step_reports_final_obs_and_episode():
+    envs = BinPackVectorEnv(num_envs=2, preset="pct")
+    obs, _ = envs.reset(seed=0)
+    for _ in range(500):
+        obs, reward, terminated, truncated, info = envs.step(np.array([4, 4]))
+        assert not truncated.any()
+        if terminated.any():
+            b = int(np.flatnonzero(terminated)[0])
+            # the new episode starts empty; the final observation shows the packed bin
+            assert obs["heights"][b].sum() == 0
+            assert info["final_obs"]["heights"][0].sum() > 0
+            assert info["episode"]["num_items"][b] > 0
+            assert 0 < info["episode"]["utilization"][b] <= 1
+            return
+    pytest.fail("no bin terminated in 500 steps")
+
+
+def test_invalid_actions_are_reported_and_penalised_or_masked():
+    """Both modes run the same fallback; "penalty" subtracts Eq. 7's 5 or 10, "mask" does not."""
+    pen = BinPackEnv(preset="pct", invalid_action="penalty")
+    msk = BinPackEnv(preset="pct", invalid_action="mask")
+    obs, _ = pen.reset(seed=0)
+    obs_m, _ = msk.reset(seed=0)
+    checked = 0
+    for _ in range(200):
+        np.testing.assert_array_equal(obs["action_mask"], obs_m["action_mask"])
+        bad = np.flatnonzero(obs["action_mask"] == 0)
+        action = int(bad[0]) if len(bad) else int(np.argmax(obs["action_mask"]))
+        obs, r_pen, term, _, info = pen.step(action)
+        obs_m, r_msk, term_m, _, info_m = msk.step(action)
+        assert term == term_m
+        assert info["placement"].tolist() == info_m["placement"].tolist()
+        assert info["invalid_action"] == info_m["invalid_action"] == (len(bad) > 0)
+        if len(bad):
+            assert info["penalty"] in (5, 10)
+            assert info["placement"][K.PL_PENALTY] == info["penalty"]
+            assert r_pen == r_msk - info["penalty"]
+            checked += 1
+            # the rewards diverge through S_{i-1} (Eq. 6) from here on: restart both
+            term = True
+        if term:
+            obs, _ = pen.reset()
+            obs_m, _ = msk.reset()
+    assert checked > 5
+
+
+def test_file_items_end_the_episode_when_the_sequence_ends(tmp_path):
+    path = tmp_path / "seq.jsonl"
+    path.write_text(json.dumps([[2, 2, 2]] * 3) + "\n" + json.dumps([[3, 3, 3]]) + "\n")
+    env = BinPackEnv(preset=None, items=str(path), container_dims=(10, 10, 10), support_rule="full")
+    obs, _ = env.reset(seed=0)
+    n = 0
+    terminated = False
+    while not terminated:
+        obs, _, terminated, _, info = env.step(4)
+        n += 1
+    assert n == 3
+    assert info["episode"]["index"] == 0
+    assert obs["item"].tolist() == [0, 0, 0]  # no item left
+    obs, _ = env.reset()
+    assert obs["item"].tolist() == [3, 3, 3]  # the next line of the file
+
+
+def test_bad_input_is_a_clear_error(tmp_path):
+    with pytest.raises(ItemError, match="larger than the container"):
+        path = tmp_path / "big.jsonl"
+        path.write_text("[[11, 1, 1]]\n")
+        BinPackEnv(preset=None, items=str(path), container_dims=(10, 10, 10))
+    with pytest.raises(ItemError, match="unknown preset"):
+        BinPackEnv(preset="nope")
+    with pytest.raises(ValueError, match="invalid_action"):
+        BinPackEnv(preset="pct", invalid_action="ignore")
+    env = BinPackEnv(preset="pct")
+    env.reset(seed=0)
+    for bad in (6, -1, 2.5):
+        with pytest.raises(ValueError, match="action must be"):
+            env.step(bad)
+    envs = BinPackVectorEnv(num_envs=2, preset="pct")
+    envs.reset(seed=0)
+    with pytest.raises(ValueError, match="actions must be"):
+        envs.step(np.array([0, 9]))
