@@ -196,7 +196,8 @@ class BinPackVectorEnv(VectorEnv):
             raise RuntimeError("every bin has terminated; call reset()")
         eng = self.engine
         invalid = eng.action_feasible.gather(1, actions.long().unsqueeze(1)).squeeze(1) == 0
-        placed = eng.place(actions, live).clone()
+        all_live = bool(live.all())
+        placed = eng.place(actions, None if all_live else live).clone()
         penalty = placed[:, K.PL_PENALTY].to(torch.float64)
         if self.invalid_action == "mask":
             penalty = torch.zeros_like(penalty)
@@ -211,7 +212,7 @@ class BinPackVectorEnv(VectorEnv):
         self._prev_s = torch.where(live, s_i, self._prev_s)
         self._sum_s += s_i
         self._ptr += live.long()
-        any_feasible = eng.show(self._current_items(), live)
+        any_feasible = eng.show(self._current_items(), None if all_live else live)
         terminated = live & (any_feasible == 0)
         reward = s_i.clone()
         info = self._base_info()
@@ -258,23 +259,28 @@ class BinPackVectorEnv(VectorEnv):
             return t
         return t.detach().cpu().numpy().copy()
 
-    def action_features(self) -> torch.Tensor:
-        """``(B, 6, NUM_FEATURES)`` float32 features of the 6 actions (see :data:`FEATURE_NAMES`)."""
+    def action_features(self, idx: torch.Tensor | None = None) -> torch.Tensor:
+        """``(B, 6, NUM_FEATURES)`` float32 features of the 6 actions (see :data:`FEATURE_NAMES`),
+        for the bins ``idx`` only when given."""
         eng = self.engine
         L, W, H = self.container.container_dims
-        slot = eng.action_slot.long().clamp(min=0)  # (B, 6)
+        rows = self._ar if idx is None else idx
+        slot = eng.action_slot[rows].long().clamp(min=0)  # (n, 6)
         ori = torch.arange(NUM_ACTIONS, device=self.device) % 2  # (6,)
-        cand = eng.cand[self._ar[:, None], slot, ori[None, :]]  # (B, 6, 5)
-        feas = eng.action_feasible.bool()
-        pos = eng.state.ep_pos[self._ar[:, None], slot].to(torch.float32)  # (B, 6, 3)
-        items = eng.items.to(torch.float32)
+        cand_all = eng.cand[rows]
+        n = rows.shape[0]
+        sub = torch.arange(n, device=self.device)
+        cand = cand_all[sub[:, None], slot, ori[None, :]]  # (n, 6, 5)
+        feas = eng.action_feasible[rows].bool()
+        pos = eng.state.ep_pos[rows[:, None], slot].to(torch.float32)  # (n, 6, 3)
+        items = eng.items[rows].to(torch.float32)
         l, w, h = items[:, 0:1], items[:, 1:2], items[:, 2:3]
         a = torch.where(ori[None, :] == 0, l, w)
         b = torch.where(ori[None, :] == 0, w, l)
         c = h.expand_as(a)
         vol = (a * b * c).clamp(min=1.0)
         key = cand[..., K.CAND_KEY].to(torch.float32)
-        num_feasible = eng.cand[..., K.CAND_FEASIBLE].sum(dim=(1, 2)).clamp(min=1).to(torch.float32)
+        num_feasible = cand_all[..., K.CAND_FEASIBLE].sum(dim=(1, 2)).clamp(min=1).to(torch.float32)
         f = torch.stack(
             [
                 feas.to(torch.float32),
@@ -288,7 +294,7 @@ class BinPackVectorEnv(VectorEnv):
                 torch.where(key > 1, 1.0, key * 0.5),
                 (key - 1).clamp(min=0) / self.container.volume,
                 cand[..., K.CAND_SCORE].to(torch.float32) / (vol * (L + W + H + 3)),
-                eng.action_rank.to(torch.float32) / num_feasible[:, None],
+                eng.action_rank[rows].to(torch.float32) / num_feasible[:, None],
             ],
             dim=-1,
         )
@@ -298,19 +304,22 @@ class BinPackVectorEnv(VectorEnv):
         return f
 
     def _observation(self, idx: torch.Tensor | None = None, copy: bool = False):
+        """The batched observation, of the bins ``idx`` only when given (then always copied)."""
         eng = self.engine
-        items = eng.items.clone()
+
+        def rows(t):
+            return t if idx is None else t[idx]
+
+        items = rows(eng.items).clone()
         items[(items > self._sentinel - 1).any(dim=1)] = 0
         obs = {
-            "heights": eng.state.heights,
+            "heights": rows(eng.state.heights),
             "item": items,
-            "action_features": self.action_features(),
-            "action_mask": eng.action_feasible.to(torch.int8),
+            "action_features": self.action_features(idx),
+            "action_mask": rows(eng.action_feasible).to(torch.int8),
         }
         if self.include_grid:
-            obs["grid"] = eng.state.grid
-        if idx is not None:
-            obs = {k: v[idx] for k, v in obs.items()}
+            obs["grid"] = rows(eng.state.grid)
         if self.torch_obs:
             return {k: (v.clone() if copy else v) for k, v in obs.items()}
         return {k: v.detach().cpu().numpy().copy() for k, v in obs.items()}
