@@ -132,6 +132,9 @@ class PackingEngine:
             s.last_pos,
             s.stats,
         )
+        # a reset bin has no current item until the next show(): place() must refuse it
+        self.any_feasible[idx.long()] = 0
+        self.action_feasible[idx.long()] = 0
 
     def show(self, items, mask=None) -> torch.Tensor:
         """Show each bin its current item; evaluates every candidate and the 6 actions.

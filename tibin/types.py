@@ -71,6 +71,13 @@ class ContainerSpec:
                 raise SpecError(f"container side {side} exceeds the maximum of {MAX_CONTAINER_SIDE} cells")
             clean.append(int(side))
         object.__setattr__(self, "container_dims", tuple(clean))
+        L, W, H = clean
+        if L * W * H * (L + W + H + 3) >= 2**31:
+            # the largest S_score (an item filling the bin) must fit the engine's int32 sums
+            raise SpecError(
+                f"container {L} x {W} x {H} is too large: its DBLF scores overflow int32 "
+                "(keep volume * (L + W + H + 3) below 2**31)"
+            )
         if self.support_rule not in SUPPORT_RULES:
             choices = ", ".join(SUPPORT_RULES)
             raise SpecError(f"unknown support rule {self.support_rule!r}; choose one of {choices}")
