@@ -21,9 +21,10 @@ Rows (``impl``):
     wall-clock budget, resetting itself when it closes; counted in placements (= bin-steps).
 
 Every Taichi config is warmed up first (kernel compilation is excluded) and then *burnt in*:
-stepped untimed until the bins are about half way through an episode (half the mean episode
-length that the reference measured with random actions), because a step costs more the fuller
-the bin (more extreme points) and a freshly reset batch would look too fast. The timed window
+stepped untimed for 1.5 mean episode lengths (as the reference measured them with random
+actions). All bins start empty together; by then they have closed and restarted at different
+times, so the timed window sees the steady mix of fresh, half-full and closing bins (and their
+autoresets) that a long training run sees. A freshly reset batch would look too fast. The timed window
 is split into chunks; their spread shows how noisy the machine was.
 
 Usage::
@@ -589,7 +590,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--burn-in",
         type=int,
         default=None,
-        help="untimed steps before timing (default: half the reference's mean episode length)",
+        help="untimed steps before timing (default: 1.5 x the reference's mean episode length)",
     )
     ap.add_argument(
         "--reference-seconds", type=float, default=None, help="NumPy reference budget per preset (default 5)"
@@ -642,7 +643,7 @@ def main(argv: list[str] | None = None) -> int:
         elif args.quick:
             burn_in = 2
         else:
-            burn_in = int(round(0.5 * ep_len))
+            burn_in = int(round(1.5 * ep_len))
         ref["speedup_vs_numpy"] = 1.0
         rows.append(ref)
         print(

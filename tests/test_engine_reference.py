@@ -48,6 +48,7 @@ def _run(spec: ContainerSpec, num_bins: int, sides, seed: int) -> dict:
             assert ref.action_feasible(cands, slots) == [bool(v) for v in eng.action_feasible[b]]
             assert ref.action_ranks(cands, slots) == eng.action_rank[b].tolist()
             assert ref.any_feasible(cands) == bool(any_feasible[b])
+            assert sum(c.feasible for row in cands for c in row) == int(eng.num_feasible[b])
             assert (ref.min_h == eng.state.min_h[b].numpy()).all()
             if any_feasible[b]:
                 plans[b] = ref.resolve(int(actions[b]), cands, slots)

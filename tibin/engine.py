@@ -55,6 +55,7 @@ class PackingEngine:
         action_feasible # (B, 6) int32: 1 where the action's candidate is feasible
         action_rank     # (B, 6) int32: feasible candidates ranked strictly better (key, score)
         any_feasible    # (B,) int32: 1 where the current item fits somewhere
+        num_feasible    # (B,) int32: feasible (EP, orientation) candidates of the current item
         placed          # (B, 12) int32: the last placement record, fields ``kernels.PL_*``
     """
 
@@ -95,6 +96,7 @@ class PackingEngine:
         self.action_feasible = torch.zeros((B, NUM_ACTIONS), **i32)
         self.action_rank = torch.zeros((B, NUM_ACTIONS), **i32)
         self.any_feasible = torch.zeros((B,), **i32)
+        self.num_feasible = torch.zeros((B,), **i32)
         self.placed = torch.zeros((B, kernels.NUM_PL_FIELDS), **i32)
         self._all = torch.ones((B,), dtype=torch.uint8, device=self.device)
         self._arange = torch.arange(B, dtype=torch.int32, device=self.device)
@@ -134,6 +136,7 @@ class PackingEngine:
         )
         # a reset bin has no current item until the next show(): place() must refuse it
         self.any_feasible[idx.long()] = 0
+        self.num_feasible[idx.long()] = 0
         self.action_feasible[idx.long()] = 0
 
     def show(self, items, mask=None) -> torch.Tensor:
@@ -176,6 +179,7 @@ class PackingEngine:
             self.action_feasible,
             self.action_rank,
             self.any_feasible,
+            self.num_feasible,
         )
         return self.any_feasible
 
@@ -238,7 +242,6 @@ class PackingEngine:
         return self.placed_volume.to(torch.float64) / self.spec.volume
 
     def floor_free_cells(self) -> torch.Tensor:
-        """``(B,)`` floor cells not occupied (``waste_first`` of paper Eq. 4, in cells)."""
-        from .types import OCCUPIED
-
-        return (self.state.grid[:, :, :, 0] != OCCUPIED).sum(dim=(1, 2)).to(torch.int32)
+        """``(B,)`` floor cells not occupied (``waste_first`` of paper Eq. 4, in cells), from the
+        ``floor_cells`` counter that the place kernel keeps (no grid scan)."""
+        return self.spec.x_len * self.spec.y_len - self.state.stats[:, self._k.ST_FLOOR_CELLS]

@@ -267,10 +267,7 @@ class BinPackVectorEnv(VectorEnv):
         rows = self._ar if idx is None else idx
         slot = eng.action_slot[rows].long().clamp(min=0)  # (n, 6)
         ori = torch.arange(NUM_ACTIONS, device=self.device) % 2  # (6,)
-        cand_all = eng.cand[rows]
-        n = rows.shape[0]
-        sub = torch.arange(n, device=self.device)
-        cand = cand_all[sub[:, None], slot, ori[None, :]]  # (n, 6, 5)
+        cand = eng.cand[rows[:, None], slot, ori[None, :]]  # (n, 6, 5)
         feas = eng.action_feasible[rows].bool()
         pos = eng.state.ep_pos[rows[:, None], slot].to(torch.float32)  # (n, 6, 3)
         items = eng.items[rows].to(torch.float32)
@@ -280,7 +277,7 @@ class BinPackVectorEnv(VectorEnv):
         c = h.expand_as(a)
         vol = (a * b * c).clamp(min=1.0)
         key = cand[..., K.CAND_KEY].to(torch.float32)
-        num_feasible = cand_all[..., K.CAND_FEASIBLE].sum(dim=(1, 2)).clamp(min=1).to(torch.float32)
+        num_feasible = eng.num_feasible[rows].clamp(min=1).to(torch.float32)
         f = torch.stack(
             [
                 feas.to(torch.float32),

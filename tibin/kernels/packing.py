@@ -54,8 +54,9 @@ ST_NUM_ITEMS = 0
 ST_VOLUME = 1
 ST_WASTE = 2
 ST_EP_OVERFLOW = 3
-NUM_STATS = 4
-STAT_NAMES = ("num_items", "placed_volume", "total_waste", "ep_overflow")
+ST_FLOOR_CELLS = 4
+NUM_STATS = 5
+STAT_NAMES = ("num_items", "placed_volume", "total_waste", "ep_overflow", "floor_cells")
 
 __all__ = [
     *(n for n in dir() if n.isupper() and not n.startswith("_")),
@@ -342,12 +343,13 @@ def select_actions(
     action_feasible: I32_2,
     action_rank: I32_2,
     any_feasible: I32_1,
+    num_feasible: I32_1,
 ):
     """The EP slot of each of the 6 HHPPO actions, whether it is feasible, and whether any is.
 
     ``action_rank[b, a]`` counts the feasible candidates (any slot, any orientation) strictly
     better than the action's by (key ascending, score descending); the number of feasible
-    candidates when the action is infeasible.
+    candidates when the action is infeasible. ``num_feasible[b]`` counts the feasible ones.
     """
     for b in range(cand.shape[0]):
         if mask[b]:
@@ -356,6 +358,7 @@ def select_actions(
             right = last_slots[b, 1]
             empty = 1 if stats[b, ST_NUM_ITEMS] == 0 else 0
             anyf = 0
+            nfeas = 0
             for o in range(2):
                 best = -1
                 bkey = 0
@@ -363,6 +366,7 @@ def select_actions(
                 for e in range(E):
                     if cand[b, e, o, CAND_FEASIBLE]:
                         anyf = 1
+                        nfeas += 1
                         excluded = 0
                         if not empty:
                             if e == front or e == right:
@@ -384,29 +388,32 @@ def select_actions(
                 action_slot[b, 0 + o] = front
                 action_slot[b, 2 + o] = right
                 action_slot[b, 4 + o] = best
-            for act in range(6):
+            fv = ti.Vector([0, 0, 0, 0, 0, 0])
+            kv = ti.Vector([0, 0, 0, 0, 0, 0])
+            sv = ti.Vector([0, 0, 0, 0, 0, 0])
+            rv = ti.Vector([0, 0, 0, 0, 0, 0])
+            for act in ti.static(range(6)):
                 s = action_slot[b, act]
-                o = act % 2
-                f = 0
                 if s >= 0:
-                    f = cand[b, s, o, CAND_FEASIBLE]
-                action_feasible[b, act] = f
-                k = 0
-                sc = 0
-                if f:
-                    k = cand[b, s, o, CAND_KEY]
-                    sc = cand[b, s, o, CAND_SCORE]
-                rank = 0
-                for e, oo in ti.ndrange(E, 2):
-                    if cand[b, e, oo, CAND_FEASIBLE]:
-                        if not f:
-                            rank += 1
-                        else:
-                            ke = cand[b, e, oo, CAND_KEY]
-                            if ke < k or (ke == k and cand[b, e, oo, CAND_SCORE] > sc):
-                                rank += 1
-                action_rank[b, act] = rank
+                    fv[act] = cand[b, s, act % 2, CAND_FEASIBLE]
+                    if fv[act]:
+                        kv[act] = cand[b, s, act % 2, CAND_KEY]
+                        sv[act] = cand[b, s, act % 2, CAND_SCORE]
+                action_feasible[b, act] = fv[act]
+            # one pass over the candidates ranks all 6 actions
+            for e, oo in ti.ndrange(E, 2):
+                if cand[b, e, oo, CAND_FEASIBLE]:
+                    ke = cand[b, e, oo, CAND_KEY]
+                    se = cand[b, e, oo, CAND_SCORE]
+                    for act in ti.static(range(6)):
+                        if not fv[act]:
+                            rv[act] += 1
+                        elif ke < kv[act] or (ke == kv[act] and se > sv[act]):
+                            rv[act] += 1
+            for act in ti.static(range(6)):
+                action_rank[b, act] = rv[act]
             any_feasible[b] = anyf
+            num_feasible[b] = nfeas
 
 
 @ti.func
@@ -608,6 +615,8 @@ def place_items(
             stats[b, ST_NUM_ITEMS] += 1
             stats[b, ST_VOLUME] += a * bb * c
             stats[b, ST_WASTE] += waste
+            if z == 0:
+                stats[b, ST_FLOOR_CELLS] += a * bb
             placed[b, PL_SLOT] = slot
             placed[b, PL_ORI] = ori
             placed[b, PL_X] = x
