@@ -264,6 +264,35 @@ def bench_reference(preset: str, budget_s: float, seed: int) -> dict[str, Any]:
     }
 
 
+def run_timed(step, engine, rng, num_bins: int, steps: int, burn_in: int, chunks: int, sync):
+    """Burn in with ``burn_in`` untimed calls of ``step(actions) -> terminations``, then time
+    ``steps`` calls in ``chunks``. Returns the row fields shared by every Taichi config."""
+    t0 = now()
+    for _ in range(burn_in):
+        step(rng.integers(0, NUM_ACTIONS, size=num_bins))
+    sync()
+    burn_s = now() - t0
+    actions = rng.integers(0, NUM_ACTIONS, size=(steps, num_bins))
+    bounds = chunk_bounds(steps, chunks)
+    items_start = float(engine.num_items.to(torch.float64).mean())
+    terminations = 0
+    sync()
+    times = [now()]
+    for c in range(len(bounds) - 1):
+        for i in range(bounds[c], bounds[c + 1]):
+            terminations += step(actions[i])
+        sync()
+        times.append(now())
+    return {
+        **rate_summary(bounds, times, num_bins),
+        "burn_in_steps": burn_in,
+        "burn_in_s": burn_s,
+        "terminations": terminations,
+        "mean_items_in_bin_start": items_start,
+        "mean_items_in_bin_end": float(engine.num_items.to(torch.float64).mean()),
+    }
+
+
 def bench_env(
     preset: str,
     num_bins: int,
@@ -286,41 +315,23 @@ def bench_env(
         taichi_arch=args.taichi_arch,
     )
     rng = np.random.default_rng(args.seed)
-    t0 = now()
     env.reset(seed=args.seed)
-    for _ in range(burn_in):
-        env.step(rng.integers(0, NUM_ACTIONS, size=num_bins))
-    sync()
-    burn_s = now() - t0
 
-    actions = rng.integers(0, NUM_ACTIONS, size=(steps, num_bins))
-    bounds = chunk_bounds(steps, args.chunks)
-    items_start = float(env.engine.num_items.to(torch.float64).mean())
-    terminations = 0
-    sync()
-    times = [now()]
-    for c in range(len(bounds) - 1):
-        for i in range(bounds[c], bounds[c + 1]):
-            _, _, terminated, _, _ = env.step(actions[i])
-            terminations += int(np.count_nonzero(terminated))
-        sync()
-        times.append(now())
+    def step(actions: np.ndarray) -> int:
+        _, _, terminated, _, _ = env.step(actions)
+        return int(np.count_nonzero(terminated))
+
     row = {
         "preset": preset,
         "impl": "taichi-env",
         "num_bins": num_bins,
         "include_grid": include_grid,
-        **rate_summary(bounds, times, num_bins),
-        "burn_in_steps": burn_in,
-        "burn_in_s": burn_s,
-        "terminations": terminations,
-        "mean_items_in_bin_start": items_start,
-        "mean_items_in_bin_end": float(env.engine.num_items.to(torch.float64).mean()),
+        **run_timed(step, env.engine, rng, num_bins, steps, burn_in, args.chunks, sync),
     }
     if profile_steps > 0:
         row["profile"] = profile_env(env, rng, profile_steps, sync)
     env.close()
-    del env
+    step = env = None  # free the state before the next config
     gc.collect()
     return row
 
@@ -420,33 +431,12 @@ def bench_engine(
 
     engine.reset()
     engine.show(items())
-    t0 = now()
-    for _ in range(burn_in):
-        step(rng.integers(0, NUM_ACTIONS, size=num_bins))
-    sync()
-    burn_s = now() - t0
-    actions = rng.integers(0, NUM_ACTIONS, size=(steps, num_bins))
-    bounds = chunk_bounds(steps, args.chunks)
-    items_start = float(engine.num_items.to(torch.float64).mean())
-    terminations = 0
-    sync()
-    times = [now()]
-    for c in range(len(bounds) - 1):
-        for i in range(bounds[c], bounds[c + 1]):
-            terminations += step(actions[i])
-        sync()
-        times.append(now())
     row = {
         "preset": preset,
         "impl": "taichi-engine",
         "num_bins": num_bins,
         "include_grid": None,
-        **rate_summary(bounds, times, num_bins),
-        "burn_in_steps": burn_in,
-        "burn_in_s": burn_s,
-        "terminations": terminations,
-        "mean_items_in_bin_start": items_start,
-        "mean_items_in_bin_end": float(engine.num_items.to(torch.float64).mean()),
+        **run_timed(step, engine, rng, num_bins, steps, burn_in, args.chunks, sync),
         "item_pool_sequences": pool_size,
     }
     engine = pool = None  # free the state before the next config

@@ -181,6 +181,41 @@ def test_file_items_end_the_episode_when_the_sequence_ends(tmp_path):
     assert obs["item"].tolist() == [3, 3, 3]  # the next line of the file
 
 
+def test_long_episodes_see_their_whole_sequence():
+    """Items past the first PREFETCH ones are loaded when reached, in order."""
+    from tibin.env import PREFETCH
+
+    env = BinPackEnv(preset="paper-m1")
+    obs, _ = env.reset(seed=4)
+    expected = env._vec.source.sequence(0)
+    shown = []
+    terminated = False
+    while not terminated:
+        shown.append(obs["item"].tolist())
+        obs, _, terminated, _, info = env.step(int(np.argmax(obs["action_mask"])))
+    assert len(shown) > 3 * PREFETCH
+    assert shown == expected[: len(shown)].tolist()
+    assert obs["item"].tolist() == expected[len(shown)].tolist()  # the item that closed the bin
+
+
+def test_file_sequence_longer_than_the_prefetch(tmp_path):
+    path = tmp_path / "ones.jsonl"
+    path.write_text(json.dumps([[1, 1, 1]] * 150) + "\n" + json.dumps([[2, 2, 2]] * 2) + "\n")
+    env = BinPackEnv(preset=None, items=str(path), container_dims=(10, 10, 10))
+    obs, _ = env.reset(seed=0)
+    n, terminated = 0, False
+    while not terminated:
+        obs, _, terminated, _, info = env.step(4)
+        n += 1
+    assert n == 150 and info["num_items"] == 150
+    obs, _ = env.reset()
+    n, terminated = 0, False
+    while not terminated:
+        obs, _, terminated, _, info = env.step(4)
+        n += 1
+    assert n == 2  # the short second line: nothing left over from the first
+
+
 def test_bad_input_is_a_clear_error(tmp_path):
     with pytest.raises(ItemError, match="larger than the container"):
         path = tmp_path / "big.jsonl"

@@ -126,13 +126,25 @@ def test_generator_is_deterministic_and_order_independent():
 
 
 def test_generator_matches_documented_recipe():
-    gen = UniformItemGenerator((1, 2, 3), (4, 5), (6, 7, 8, 9), seed=3, length=20)
-    rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([3, 11])))
-    picks = rng.integers(0, [3, 2, 4], size=(20, 3))
+    gen = UniformItemGenerator((1, 2, 3), (4, 5), (6, 7, 8, 9), seed=3, length=100)
+    blocks = [
+        np.random.Generator(np.random.PCG64(np.random.SeedSequence([3, 11, j]))).integers(
+            0, [3, 2, 4], size=(64, 3)
+        )
+        for j in range(2)
+    ]
+    picks = np.concatenate(blocks)[:100]
     expected = np.stack(
         [np.array(s)[picks[:, k]] for k, s in enumerate([(1, 2, 3), (4, 5), (6, 7, 8, 9)])], 1
     )
     assert np.array_equal(gen.sequence(11), expected)
+
+
+def test_prefix_is_the_start_of_the_sequence():
+    gen = UniformItemGenerator((1, 2, 3), (4, 5), (6, 7, 8, 9), seed=3, length=150)
+    full = gen.sequence(4)
+    for n in (1, 63, 64, 65, 129, 150, 500):
+        assert np.array_equal(gen.prefix(4, n), full[:n])
 
 
 def test_generator_uses_every_side():

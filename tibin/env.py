@@ -33,6 +33,8 @@ from .reward import RewardFn
 from .types import NUM_ACTIONS, OCCUPIED, ContainerSpec
 
 INVALID_ACTION_MODES = ("penalty", "mask")
+PREFETCH = 64
+"""Items of a new episode loaded at reset; the rest of the sequence is loaded when reached."""
 
 FEATURE_NAMES = (
     "feasible",
@@ -127,11 +129,12 @@ class BinPackVectorEnv(VectorEnv):
         self.single_action_space = spaces.Discrete(NUM_ACTIONS)
         self.action_space = spaces.MultiDiscrete(np.full(B, NUM_ACTIONS))
         dev = self.device
-        self._buf_len = self.source.max_len + 1
+        self._buf_len = max(self.source.max_len, PREFETCH) + 1
         self._sentinel = max(L, W, H) + 1  # an item that fits nowhere ends a finite sequence
         self._buf = torch.full((B, self._buf_len, 3), self._sentinel, dtype=torch.int32, device=dev)
         self._ptr = torch.zeros(B, dtype=torch.int64, device=dev)
         self._episode_index = torch.zeros(B, dtype=torch.int64, device=dev)
+        self._more = torch.zeros(B, dtype=torch.bool, device=dev)  # sequence not fully loaded
         self._prev_s = torch.zeros(B, dtype=torch.float64, device=dev)
         self._sum_s = torch.zeros(B, dtype=torch.float64, device=dev)
         self._return = torch.zeros(B, dtype=torch.float64, device=dev)
@@ -148,17 +151,27 @@ class BinPackVectorEnv(VectorEnv):
         return idx[k % len(idx)]
 
     def _start_episodes(self, bins: torch.Tensor) -> None:
-        """Reset ``bins`` (1-D index tensor), load their next sequences, show their first items."""
+        """Reset ``bins`` (1-D index tensor), load their next sequences, show their first items.
+
+        Only the first :data:`PREFETCH` items are drawn now; :meth:`_current_items` loads the
+        rest of a sequence when a bin gets that far.
+        """
         mask = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
         mask[bins] = True
         self.engine.reset(mask)
-        for b in bins.tolist():
+        block = torch.full((len(bins), PREFETCH, 3), self._sentinel, dtype=torch.int32)
+        more = torch.zeros(len(bins), dtype=torch.bool)
+        indices = torch.zeros(len(bins), dtype=torch.int64)
+        for n in range(len(bins)):
             k = self._episode_source_index(self._next_episode)
             self._next_episode += 1
-            seq = torch.as_tensor(self.source.sequence(k), dtype=torch.int32, device=self.device)
-            self._buf[b, : len(seq)] = seq
-            self._buf[b, len(seq) :] = self._sentinel
-            self._episode_index[b] = k
+            seq = self.source.prefix(k, PREFETCH)
+            block[n, : len(seq)] = torch.from_numpy(seq)
+            more[n] = len(seq) == PREFETCH and self.source.max_len > PREFETCH
+            indices[n] = k
+        self._buf[bins, :PREFETCH] = block.to(self.device)
+        self._episode_index[bins] = indices.to(self.device)
+        self._more[bins] = more.to(self.device)
         self._ptr[mask] = 0
         self._prev_s[mask] = 0.0
         self._sum_s[mask] = 0.0
@@ -167,6 +180,13 @@ class BinPackVectorEnv(VectorEnv):
         self.engine.show(self._current_items(), mask)
 
     def _current_items(self) -> torch.Tensor:
+        need = self._more & (self._ptr >= PREFETCH)
+        if bool(need.any()):
+            for b in torch.nonzero(need).flatten().tolist():
+                seq = self.source.sequence(int(self._episode_index[b]))
+                self._buf[b, : len(seq)] = torch.as_tensor(seq, dtype=torch.int32, device=self.device)
+                self._buf[b, len(seq) :] = self._sentinel
+            self._more[need] = False
         return self._buf[self._ar, self._ptr]
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -219,7 +239,8 @@ class BinPackVectorEnv(VectorEnv):
         info["placement"] = self._to_out(placed)
         info["penalty"] = self._to_out(placed[:, K.PL_PENALTY])
         info["invalid_action"] = self._to_out(invalid & live)
-        if bool(terminated.any()):
+        any_terminated = bool(terminated.any())
+        if any_terminated:
             n = eng.num_items.to(torch.float64)
             floor_pct = eng.floor_free_cells().to(torch.float64) * (
                 100.0 / (self.container.x_len * self.container.y_len)
@@ -228,7 +249,7 @@ class BinPackVectorEnv(VectorEnv):
             r_total = self.reward_fn.episode(self._sum_s, n, floor_pct, ratio_pct)
             reward = torch.where(terminated, reward + r_total, reward)
         self._return += reward
-        if bool(terminated.any()):
+        if any_terminated:
             idx = torch.nonzero(terminated).flatten()
             info["episode"] = {
                 "r": self._to_out(torch.where(terminated, self._return, 0.0)),

@@ -9,8 +9,10 @@ reproducible on its own.
 Sources
 -------
 - :class:`UniformItemGenerator`: unlimited seeded sequences; each side of each item is drawn
-  independently and uniformly from its own set of sizes. Sequence ``i`` uses
-  ``np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, i])))``.
+  independently and uniformly from its own set of sizes. Sequence ``i`` is made of blocks of
+  64 items; block ``j`` uses
+  ``np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, i, j])))``, so the first
+  items of an episode are drawn without drawing the rest (:meth:`ItemSource.prefix`).
 - :class:`FileItemSource`: sequences read from a file (formats below), loaded and validated
   eagerly, so a bad file fails at once with the file, line and item named.
 - :data:`PRESETS`: named settings (container, support rule, rotation, item sizes); see
@@ -207,6 +209,10 @@ class ItemSource(abc.ABC):
     def sequence(self, index: int) -> np.ndarray:
         """Sequence ``index`` as a new ``(n, 3)`` int32 array (same index -> same values)."""
 
+    def prefix(self, index: int, n: int) -> np.ndarray:
+        """The first ``n`` items of sequence ``index`` (all of it when it is shorter)."""
+        return self.sequence(index)[:n]
+
     def indices(self) -> list[int]:
         """All valid indices of a finite source (TypeError for an unlimited one)."""
         if self.num_sequences is None:
@@ -236,11 +242,16 @@ def _check_sides(sides: Any, axis: str, name: str) -> tuple[int, ...]:
 class UniformItemGenerator(ItemSource):
     """Unlimited seeded sequences of ``length`` items, each side uniform over its own set.
 
-    Sequence ``i`` draws ``rng.integers(0, [nx, ny, nz], size=(length, 3))`` with
-    ``rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, i])))`` and maps
-    the indices through ``sides_x``, ``sides_y``, ``sides_z``. If ``spec`` is given, the largest
-    possible item is checked to fit an empty container (so every item does).
+    Sequence ``i`` is the first ``length`` items of blocks ``j = 0, 1, ...`` of
+    :data:`BLOCK_LEN` items; block ``j`` draws ``rng.integers(0, [nx, ny, nz], size=(64, 3))``
+    with ``rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, i, j])))``
+    and maps the indices through ``sides_x``, ``sides_y``, ``sides_z``. Blocks let
+    :meth:`prefix` draw an episode's first items only (most bins close long before ``length``).
+    If ``spec`` is given, the largest possible item is checked to fit an empty container (so
+    every item does).
     """
+
+    BLOCK_LEN = 64
 
     def __init__(
         self,
@@ -281,10 +292,21 @@ class UniformItemGenerator(ItemSource):
         )
 
     def sequence(self, index: int) -> np.ndarray:
+        return self.prefix(index, self.length)
+
+    def prefix(self, index: int, n: int) -> np.ndarray:
         index = _check_index(index, self.name)
-        rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([self.seed, index])))
-        picks = rng.integers(0, self._counts, size=(self.length, 3))
-        out = np.empty((self.length, 3), dtype=np.int32)
+        n = min(int(n), self.length)
+        num_blocks = -(-n // self.BLOCK_LEN)
+        picks = np.concatenate(
+            [
+                np.random.Generator(np.random.PCG64(np.random.SeedSequence([self.seed, index, j]))).integers(
+                    0, self._counts, size=(self.BLOCK_LEN, 3)
+                )
+                for j in range(num_blocks)
+            ]
+        )[:n]
+        out = np.empty((n, 3), dtype=np.int32)
         for axis in range(3):
             out[:, axis] = self._tables[axis][picks[:, axis]]
         return out
