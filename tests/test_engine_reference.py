@@ -70,6 +70,7 @@ def _run(spec: ContainerSpec, num_bins: int, sides, seed: int) -> dict:
             np.testing.assert_array_equal(ref.ep_valid, st.ep_valid[b].numpy())
             live = ref.ep_valid == 1
             np.testing.assert_array_equal(ref.ep_pos[live], st.ep_pos[b].numpy()[live])
+            np.testing.assert_array_equal(ref.ep_birth[live], st.ep_birth[b].numpy()[live])
             assert ref.last_slots == st.last_slots[b].tolist()
             stats = st.stats[b].tolist()
             assert stats[K.ST_NUM_ITEMS] == ref.num_items
@@ -115,3 +116,70 @@ def test_paper_sized_container_agrees():
     spec = ContainerSpec((40, 30, 20), "partial", allow_rotation=True, max_eps=256)
     out = _run(spec, 1, (2, 3, 4, 5), seed=3)
     assert out["steps"] > 100
+
+
+def _assert_same_state(ref: ReferenceBin, eng: PackingEngine, b: int) -> None:
+    st = eng.state
+    np.testing.assert_array_equal(ref.grid, st.grid[b].numpy())
+    np.testing.assert_array_equal(ref.heights, st.heights[b].numpy())
+    np.testing.assert_array_equal(ref.score, st.score[b].numpy())
+    np.testing.assert_array_equal(ref.ep_valid, st.ep_valid[b].numpy())
+    live = ref.ep_valid == 1
+    np.testing.assert_array_equal(ref.ep_pos[live], st.ep_pos[b].numpy()[live])
+    np.testing.assert_array_equal(ref.ep_birth[live], st.ep_birth[b].numpy()[live])
+    assert ref.last_slots == st.last_slots[b].tolist()
+    assert st.stats[b, K.ST_VOLUME] == ref.placed_volume and st.stats[b, K.ST_WASTE] == ref.total_waste
+
+
+@pytest.mark.parametrize("rule", SUPPORT_RULES)
+def test_grid_placements_equal_reference(rule):
+    """Deepest-bottom-left over the whole grid (best_grid_positions + place_at), 8 bins."""
+    init_taichi("cpu")
+    spec = ContainerSpec((9, 7, 6), rule, allow_rotation=True, max_eps=32)
+    rng = np.random.default_rng(11)
+    B = 8
+    eng = PackingEngine(spec, B)
+    refs = [ReferenceBin(spec) for _ in range(B)]
+    alive = np.ones(B, dtype=bool)
+    while alive.any():
+        items = rng.choice((1, 2, 3, 4), (B, 3)).astype(np.int32)
+        eng.show(torch.as_tensor(items), torch.as_tensor(alive))
+        target = eng.best_grid_positions(torch.as_tensor(alive)).numpy()
+        for b in np.flatnonzero(alive):
+            refs[b].candidates(items[b])
+            best = refs[b].best_grid_position(items[b])
+            if best is None:
+                assert target[b].tolist() == [-1, -1, -1]
+                alive[b] = False
+            else:
+                assert target[b].tolist() == list(best)
+        if not alive.any():
+            break
+        placed = eng.place_at(torch.as_tensor(target), torch.as_tensor(alive)).numpy()
+        for b in np.flatnonzero(alive):
+            pl = refs[b].place_at(items[b], *target[b].tolist())
+            record = [pl.slot, pl.orientation, *pl.position, *pl.size, pl.waste, pl.score]
+            assert record + [pl.penalty, pl.kind] == placed[b].tolist()
+            _assert_same_state(refs[b], eng, b)
+    assert min(r.num_items for r in refs) > 3
+
+
+def test_infeasible_place_at_changes_nothing():
+    init_taichi("cpu")
+    spec = ContainerSpec((6, 6, 6), "full", allow_rotation=False, max_eps=16)
+    eng = PackingEngine(spec, 2)
+    eng.show(torch.tensor([[2, 2, 2], [2, 2, 2]], dtype=torch.int32))
+    eng.place_at(torch.tensor([[0, 0, 0], [0, 0, 0]], dtype=torch.int32))
+    eng.show(torch.tensor([[3, 3, 1], [2, 2, 2]], dtype=torch.int32))
+    before = {k: v.clone() for k, v in vars(eng.state).items()}
+    # bin 0: (1, 1) overhangs the 2 x 2 box (full support fails); bin 1 would be fine
+    with pytest.raises(ValueError, match="bin 0.*cannot be placed"):
+        eng.place_at(torch.tensor([[1, 1, 0], [2, 0, 0]], dtype=torch.int32))
+    for k, v in vars(eng.state).items():
+        assert torch.equal(v, before[k]), k
+    with pytest.raises(ValueError, match="bin 1"):
+        eng.place_at(torch.tensor([[2, 0, 0], [5, 0, 0]], dtype=torch.int32))  # bin 1 outside
+    with pytest.raises(ValueError, match="bin 0"):
+        eng.place_at(torch.tensor([[2, 0, 1], [2, 0, 0]], dtype=torch.int32))  # rotation off
+    placed = eng.place_at(torch.tensor([[2, 0, 0], [2, 0, 0]], dtype=torch.int32))
+    assert placed[:, K.PL_Z].tolist() == [0, 0] and placed[:, K.PL_KIND].tolist() == [-1, -1]

@@ -56,6 +56,7 @@ class PackingEngine:
         action_rank     # (B, 6) int32: feasible candidates ranked strictly better (key, score)
         any_feasible    # (B,) int32: 1 where the current item fits somewhere
         num_feasible    # (B,) int32: feasible (EP, orientation) candidates of the current item
+        shown           # (B,) int32: 1 once the bin has been shown an item since its reset
         placed          # (B, 12) int32: the last placement record, fields ``kernels.PL_*``
     """
 
@@ -85,6 +86,7 @@ class PackingEngine:
             colsum=torch.zeros((B, L, W, H + 1), **i32),
             ep_pos=torch.zeros((B, E, 3), **i32),
             ep_valid=torch.zeros((B, E), **i32),
+            ep_birth=torch.zeros((B, E), **i32),
             min_h=torch.zeros((B, L + 1, W + 1), **i32),
             last_slots=torch.zeros((B, 2), **i32),
             last_pos=torch.zeros((B, 3), **i32),
@@ -97,9 +99,11 @@ class PackingEngine:
         self.action_rank = torch.zeros((B, NUM_ACTIONS), **i32)
         self.any_feasible = torch.zeros((B,), **i32)
         self.num_feasible = torch.zeros((B,), **i32)
+        self.shown = torch.zeros((B,), **i32)
         self.placed = torch.zeros((B, kernels.NUM_PL_FIELDS), **i32)
         self._all = torch.ones((B,), dtype=torch.uint8, device=self.device)
         self._arange = torch.arange(B, dtype=torch.int32, device=self.device)
+        self._num_bad = torch.zeros((1,), **i32)
         self.reset()
 
     # ------------------------------------------------------------------ helpers
@@ -129,6 +133,7 @@ class PackingEngine:
             s.colsum,
             s.ep_pos,
             s.ep_valid,
+            s.ep_birth,
             s.min_h,
             s.last_slots,
             s.last_pos,
@@ -137,6 +142,7 @@ class PackingEngine:
         # a reset bin has no current item until the next show(): place() must refuse it
         self.any_feasible[idx.long()] = 0
         self.num_feasible[idx.long()] = 0
+        self.shown[idx.long()] = 0
         self.action_feasible[idx.long()] = 0
 
     def show(self, items, mask=None) -> torch.Tensor:
@@ -157,6 +163,10 @@ class PackingEngine:
         s = self.state
         spec = self.spec
         self._k.see_items(m, self.items, s.min_h, int(spec.allow_rotation))
+        if m is self._all:
+            self.shown.fill_(1)
+        else:
+            self.shown[m.bool()] = 1
         self._k.evaluate_candidates(
             m,
             self.items,
@@ -212,12 +222,73 @@ class PackingEngine:
             s.colsum,
             s.ep_pos,
             s.ep_valid,
+            s.ep_birth,
             s.last_slots,
             s.last_pos,
             s.stats,
             self.placed,
         )
         return self.placed
+
+    def place_at(self, target, mask=None) -> torch.Tensor:
+        """Place each masked bin's current item at ``target[b] = (x, y, orientation)``.
+
+        Any footprint position may be used, not only extreme points (heuristics such as
+        deepest-bottom-left over the grid). The item rests at the footprint's maximum height and
+        must satisfy the support rule: if any masked target is infeasible, ``ValueError`` is
+        raised and no bin is changed. Returns :attr:`placed` (kind -1, penalty 0).
+        """
+        m = self._mask(mask)
+        target = torch.as_tensor(target, device=self.device).to(torch.int32).contiguous()
+        if target.shape != (self.num_bins, 3):
+            raise ValueError(f"target must have shape ({self.num_bins}, 3), got {tuple(target.shape)}")
+        if bool((m.bool() & (self.shown == 0)).any()):
+            raise ValueError("place_at() on a bin that was reset and shown no item since")
+        s = self.state
+        spec = self.spec
+        self._k.place_at(
+            m,
+            self.items,
+            target,
+            s.grid,
+            s.heights,
+            s.score,
+            s.colsum,
+            s.ep_pos,
+            s.ep_valid,
+            s.ep_birth,
+            s.last_slots,
+            s.last_pos,
+            s.stats,
+            self.placed,
+            self._num_bad,
+            spec.support_rule_id,
+            int(spec.allow_rotation),
+        )
+        if int(self._num_bad[0]):
+            b = int(torch.nonzero(m.bool() & (self.placed[:, self._k.PL_SLOT] == -2))[0])
+            raise ValueError(
+                f"bin {b}: item {self.items[b].tolist()} cannot be placed at (x, y, orientation) "
+                f"{target[b].tolist()}: outside the container, unsupported or too high"
+            )
+        return self.placed
+
+    def best_grid_positions(self, mask=None) -> torch.Tensor:
+        """``(B, 3)`` deepest-bottom-left target ``(x, y, orientation)`` over every footprint
+        position for the current items (lowest z, then x, then y); ``-1`` rows where none."""
+        m = self._mask(mask)
+        target = torch.full((self.num_bins, 3), -1, dtype=torch.int32, device=self.device)
+        spec = self.spec
+        self._k.best_grid_positions(
+            m,
+            self.items,
+            self.state.heights,
+            target,
+            spec.support_rule_id,
+            int(spec.allow_rotation),
+            spec.z_len,
+        )
+        return target
 
     # ------------------------------------------------------------------ summaries
     @property

@@ -66,8 +66,10 @@ Extreme points (Crainic, Perboli & Tadei 2008; paper 2.1, 2.3.1)
 
     3. each point that duplicates a live EP (same ``x, y``) merges into it; else it takes the
        lowest free slot of the ``max_eps`` slots; if none is free it is lost and ``ep_overflow``
-       counts it. The slots of the front and right points (or -1) are remembered as the *last
-       item's* front and right points.
+       counts it. A new point's ``ep_birth`` (insertion order) is ``3 * n + k`` for the
+       ``n``-th placement (1-based) and k = 0 front, 1 right, 2 upper; the origin's is 0.
+       The slots of the front and right points (or -1) are remembered as the *last item's*
+       front and right points.
 
 Seen items
     ``min_h[p, q]`` is the lowest height of an item shown to this bin so far (the current one
@@ -178,6 +180,7 @@ class ReferenceBin:
         self.ep_pos = np.zeros((E, 3), dtype=np.int32)
         self.ep_valid = np.zeros(E, dtype=np.int32)
         self.ep_valid[0] = 1
+        self.ep_birth = np.zeros(E, dtype=np.int32)
         self.min_h = np.full((L + 1, W + 1), BIG, dtype=np.int32)
         self.last_slots = [0, 0]
         self.last_pos = (0, 0, 0)
@@ -370,9 +373,52 @@ class ReferenceBin:
         cd = self.candidate(item, slot, orientation)
         if not cd.feasible:
             raise ValueError(f"infeasible placement: slot {slot}, orientation {orientation}")
+        x, y, _ = (int(v) for v in self.ep_pos[slot])
+        return self._commit(item, slot, orientation, x, y, cd, penalty, kind)
+
+    def target_candidate(self, item, x: int, y: int, orientation: int) -> Candidate:
+        """The placement at any footprint ``(x, y)`` (not only an extreme point); key 0."""
+        L, W, H = self.spec.container_dims
+        if orientation >= self.spec.num_orientations or x < 0 or y < 0:
+            return Candidate(False)
+        a, b, c = oriented_size(item, orientation)
+        if x + a > L or y + b > W:
+            return Candidate(False)
+        foot = self.heights[x : x + a, y : y + b]
+        z = int(foot.max())
+        if z + c > H or not self.supported(x, y, a, b, z):
+            return Candidate(False)
+        score = int(self.score[x : x + a, y : y + b, z : z + c].sum())
+        return Candidate(True, z, int((z - foot).sum()), 0, score)
+
+    def best_grid_position(self, item) -> tuple[int, int, int] | None:
+        """Deepest-bottom-left over every footprint: lowest z, then x, then y, then orientation."""
+        L, W, _ = self.spec.container_dims
+        best = None
+        for o in range(self.spec.num_orientations):
+            a, b, _ = oriented_size(item, o)
+            for x in range(L - a + 1):
+                for y in range(W - b + 1):
+                    cd = self.target_candidate(item, x, y, o)
+                    if cd.feasible and (best is None or (cd.z, x, y, o) < best):
+                        best = (cd.z, x, y, o)
+        return None if best is None else best[1:]
+
+    def place_at(self, item, x: int, y: int, orientation: int) -> Placement:
+        """Place ``item`` at footprint ``(x, y)`` (any position; must be feasible)."""
+        cd = self.target_candidate(item, x, y, orientation)
+        if not cd.feasible:
+            raise ValueError(f"infeasible placement at ({x}, {y}), orientation {orientation}")
+        slot = -1
+        for e in range(self.spec.max_eps):
+            if self.ep_valid[e] and self.ep_pos[e, 0] == x and self.ep_pos[e, 1] == y:
+                slot = e
+                break
+        return self._commit(item, slot, orientation, x, y, cd, 0, -1)
+
+    def _commit(self, item, slot, orientation, x, y, cd: Candidate, penalty, kind) -> Placement:
         L, W, H = self.spec.container_dims
         a, b, c = oriented_size(item, orientation)
-        x, y, _ = (int(v) for v in self.ep_pos[slot])
         z = cd.z
         # grid, heights, score
         self.grid[x : x + a, y : y + b, z : z + c] = OCCUPIED
@@ -390,7 +436,8 @@ class ReferenceBin:
         front = self._front_point(x, y, z, a, b)
         right = self._right_point(x, y, z, a, b)
         upper = (x, y, z + c) if z + c < H else None
-        slots = [self._insert_ep(p) for p in (front, right, upper)]
+        birth0 = (self.num_items + 1) * 3
+        slots = [self._insert_ep(p, birth0 + k) for k, p in enumerate((front, right, upper))]
         self.last_slots = [slots[0], slots[1]]
         self.last_pos = (x, y, z)
         self.num_items += 1
@@ -436,7 +483,7 @@ class ReferenceBin:
             py -= 1
         return (px, py, int(self.heights[px, py]))
 
-    def _insert_ep(self, point) -> int:
+    def _insert_ep(self, point, birth: int) -> int:
         if point is None:
             return -1
         px, py, pz = point
@@ -447,6 +494,7 @@ class ReferenceBin:
             if not self.ep_valid[e]:
                 self.ep_pos[e] = (px, py, pz)
                 self.ep_valid[e] = 1
+                self.ep_birth[e] = birth
                 return e
         self.ep_overflow += 1
         return -1

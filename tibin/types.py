@@ -142,6 +142,7 @@ class BinState:
     colsum: "torch.Tensor"  # (B, L, W, H + 1) int32: colsum[..., k] = score[..., :k].sum(-1)
     ep_pos: "torch.Tensor"  # (B, E, 3) int32: extreme points (x, y, z), z == heights[x, y]
     ep_valid: "torch.Tensor"  # (B, E) int32: 1 where the slot holds a live extreme point
+    ep_birth: "torch.Tensor"  # (B, E) int32: insertion order of each EP (origin 0, then 3n + k)
     min_h: "torch.Tensor"  # (B, L + 1, W + 1) int32: lowest seen item fitting footprint (p, q)
     last_slots: "torch.Tensor"  # (B, 2) int32: EP slot of the last item's front / right point
     last_pos: "torch.Tensor"  # (B, 3) int32: position of the last placed item (origin if none)

@@ -65,6 +65,8 @@ __all__ = [
     "evaluate_candidates",
     "select_actions",
     "place_items",
+    "place_at",
+    "best_grid_positions",
 ]
 
 U8_1 = ti.types.ndarray(dtype=ti.u8, ndim=1)
@@ -84,6 +86,7 @@ def reset_bins(
     colsum: I32_4,
     ep_pos: I32_3,
     ep_valid: I32_2,
+    ep_birth: I32_2,
     min_h: I32_3,
     last_slots: I32_2,
     last_pos: I32_2,
@@ -111,6 +114,7 @@ def reset_bins(
     for n, e in ti.ndrange(idx.shape[0], ep_valid.shape[1]):
         b = idx[n]
         ep_valid[b, e] = 1 if e == 0 else 0
+        ep_birth[b, e] = 0
         for d in ti.static(range(3)):
             ep_pos[b, e, d] = 0
     for n in range(idx.shape[0]):
@@ -417,7 +421,17 @@ def select_actions(
 
 
 @ti.func
-def _insert_ep(ep_pos: ti.template(), ep_valid: ti.template(), stats: ti.template(), b, px, py, pz) -> ti.i32:
+def _insert_ep(
+    ep_pos: ti.template(),
+    ep_valid: ti.template(),
+    ep_birth: ti.template(),
+    stats: ti.template(),
+    b,
+    px,
+    py,
+    pz,
+    birth,
+) -> ti.i32:
     E = ep_valid.shape[1]
     slot = -1
     for e in range(E):
@@ -432,12 +446,143 @@ def _insert_ep(ep_pos: ti.template(), ep_valid: ti.template(), stats: ti.templat
                     slot = e
         if slot >= 0:
             ep_valid[b, slot] = 1
+            ep_birth[b, slot] = birth
             ep_pos[b, slot, 0] = px
             ep_pos[b, slot, 1] = py
             ep_pos[b, slot, 2] = pz
         else:
             stats[b, ST_EP_OVERFLOW] += 1
     return slot
+
+
+@ti.func
+def _commit(
+    b,
+    slot,
+    ori,
+    x,
+    y,
+    z,
+    a,
+    bb,
+    c,
+    waste,
+    s_score,
+    penalty,
+    kind,
+    grid: ti.template(),
+    heights: ti.template(),
+    score: ti.template(),
+    colsum: ti.template(),
+    ep_pos: ti.template(),
+    ep_valid: ti.template(),
+    ep_birth: ti.template(),
+    last_slots: ti.template(),
+    last_pos: ti.template(),
+    stats: ti.template(),
+    placed: ti.template(),
+):
+    """Place a box of size (a, bb, c) at (x, y, z) in bin b: every state update of a placement."""
+    L = grid.shape[1]
+    W = grid.shape[2]
+    H = grid.shape[3]
+    E = ep_valid.shape[1]
+    # insertion order of the new points: (items placed before + 1) * 3 + (0 front, 1 right, 2 up)
+    birth0 = (stats[b, ST_NUM_ITEMS] + 1) * 3
+    # grid and heights
+    for i, j in ti.ndrange(a, bb):
+        for k in range(z, z + c):
+            grid[b, x + i, y + j, k] = ti.cast(_OCC, ti.i8)
+        if z + c < H:
+            grid[b, x + i, y + j, z + c] = ti.cast(_SUP, ti.i8)
+        heights[b, x + i, y + j] = z + c
+    # DBLF scores: +3 on the empty face neighbours, 0 inside the item
+    for j, k in ti.ndrange(bb, c):
+        for side in ti.static(range(2)):
+            i = x - 1 if side == 0 else x + a
+            if 0 <= i and i < L:
+                if grid[b, i, y + j, z + k] != _OCC:
+                    score[b, i, y + j, z + k] = (L - i) + (W - y - j) + (H - z - k) + _BONUS
+    for i, k in ti.ndrange(a, c):
+        for side in ti.static(range(2)):
+            j = y - 1 if side == 0 else y + bb
+            if 0 <= j and j < W:
+                if grid[b, x + i, j, z + k] != _OCC:
+                    score[b, x + i, j, z + k] = (L - x - i) + (W - j) + (H - z - k) + _BONUS
+    for i, j in ti.ndrange(a, bb):
+        for side in ti.static(range(2)):
+            k = z - 1 if side == 0 else z + c
+            if 0 <= k and k < H:
+                if grid[b, x + i, y + j, k] != _OCC:
+                    score[b, x + i, y + j, k] = (L - x - i) + (W - y - j) + (H - k) + _BONUS
+        for k in range(z, z + c):
+            score[b, x + i, y + j, k] = 0
+    # column prefix sums of the scores, over the footprint and its 4 side strips
+    k0 = ti.max(z - 1, 0)
+    for i, j in ti.ndrange((-1, a + 1), (-1, bb + 1)):
+        inside_x = 0 <= i and i < a
+        inside_y = 0 <= j and j < bb
+        if inside_x or inside_y:
+            ci = x + i
+            cj = y + j
+            if 0 <= ci and ci < L and 0 <= cj and cj < W:
+                acc = colsum[b, ci, cj, k0]
+                for k in range(k0, H):
+                    acc += score[b, ci, cj, k]
+                    colsum[b, ci, cj, k + 1] = acc
+    # extreme points: drop those whose column rose, add front, right, upper
+    for e in range(E):
+        if ep_valid[b, e]:
+            if heights[b, ep_pos[b, e, 0], ep_pos[b, e, 1]] != ep_pos[b, e, 2]:
+                ep_valid[b, e] = 0
+    front = -1
+    py = y + bb
+    if py < W:
+        if heights[b, x, py] <= z:
+            px = x
+            while px > 0:
+                if heights[b, px - 1, py] <= z:
+                    px -= 1
+                else:
+                    break
+            front = _insert_ep(ep_pos, ep_valid, ep_birth, stats, b, px, py, heights[b, px, py], birth0)
+    right = -1
+    px2 = x + a
+    if px2 < L:
+        if heights[b, px2, y] <= z:
+            py2 = y
+            while py2 > 0:
+                if heights[b, px2, py2 - 1] <= z:
+                    py2 -= 1
+                else:
+                    break
+            right = _insert_ep(
+                ep_pos, ep_valid, ep_birth, stats, b, px2, py2, heights[b, px2, py2], birth0 + 1
+            )
+    if z + c < H:
+        _insert_ep(ep_pos, ep_valid, ep_birth, stats, b, x, y, z + c, birth0 + 2)
+    last_slots[b, 0] = front
+    last_slots[b, 1] = right
+    last_pos[b, 0] = x
+    last_pos[b, 1] = y
+    last_pos[b, 2] = z
+    stats[b, ST_NUM_ITEMS] += 1
+    stats[b, ST_VOLUME] += a * bb * c
+    stats[b, ST_WASTE] += waste
+    if z == 0:
+        stats[b, ST_FLOOR_CELLS] += a * bb
+    placed[b, PL_SLOT] = slot
+    placed[b, PL_ORI] = ori
+    placed[b, PL_X] = x
+    placed[b, PL_Y] = y
+    placed[b, PL_Z] = z
+    placed[b, PL_A] = a
+    placed[b, PL_B] = bb
+    placed[b, PL_C] = c
+    placed[b, PL_WASTE] = waste
+    placed[b, PL_SCORE] = s_score
+    placed[b, PL_PENALTY] = penalty
+    placed[b, PL_KIND] = kind
 
 
 @ti.kernel
@@ -454,6 +599,7 @@ def place_items(
     colsum: I32_4,
     ep_pos: I32_3,
     ep_valid: I32_2,
+    ep_birth: I32_2,
     last_slots: I32_2,
     last_pos: I32_2,
     stats: I32_2,
@@ -464,9 +610,6 @@ def place_items(
     Bins with ``mask`` 1 must have a feasible candidate (``any_feasible``); ``placed[b]`` gets
     the placement record (``PL_*`` fields).
     """
-    L = grid.shape[1]
-    W = grid.shape[2]
-    H = grid.shape[3]
     for b in range(mask.shape[0]):
         if mask[b]:
             E = cand.shape[1]
@@ -537,95 +680,194 @@ def place_items(
             z = cand[b, slot, ori, CAND_Z]
             waste = cand[b, slot, ori, CAND_WASTE]
             s_score = cand[b, slot, ori, CAND_SCORE]
-            # grid and heights
+            _commit(
+                b,
+                slot,
+                ori,
+                x,
+                y,
+                z,
+                a,
+                bb,
+                c,
+                waste,
+                s_score,
+                penalty,
+                kind,
+                grid,
+                heights,
+                score,
+                colsum,
+                ep_pos,
+                ep_valid,
+                ep_birth,
+                last_slots,
+                last_pos,
+                stats,
+                placed,
+            )
+
+
+@ti.func
+def _footprint(heights: ti.template(), b, x, y, a, bb):
+    """(max, sum) of the heights over a footprint."""
+    zr = 0
+    hsum = 0
+    for i, j in ti.ndrange(a, bb):
+        hv = heights[b, x + i, y + j]
+        zr = ti.max(zr, hv)
+        hsum += hv
+    return zr, hsum
+
+
+@ti.func
+def _target_ok(
+    heights: ti.template(), items: ti.template(), target: ti.template(), b, rule, allow_rotation, H
+):
+    """(feasible, x, y, ori, a, bb, c, z, hsum) of bin b's target placement."""
+    L = heights.shape[1]
+    W = heights.shape[2]
+    x = target[b, 0]
+    y = target[b, 1]
+    ori = target[b, 2]
+    a = items[b, 0]
+    bb = items[b, 1]
+    c = items[b, 2]
+    if ori == 1:
+        a = items[b, 1]
+        bb = items[b, 0]
+    ok = 0
+    if 0 <= x and 0 <= y and x + a <= L and y + bb <= W and (ori == 0 or (ori == 1 and allow_rotation)):
+        ok = 1
+    z = 0
+    hsum = 0
+    if ok:
+        z, hsum = _footprint(heights, b, x, y, a, bb)
+        if z + c > H:
+            ok = 0
+        elif not _support_ok(heights, b, x, y, a, bb, z, rule):
+            ok = 0
+    return ok, x, y, ori, a, bb, c, z, hsum
+
+
+@ti.kernel
+def place_at(
+    mask: U8_1,
+    items: I32_2,
+    target: I32_2,
+    grid: I8_4,
+    heights: I32_3,
+    score: I32_4,
+    colsum: I32_4,
+    ep_pos: I32_3,
+    ep_valid: I32_2,
+    ep_birth: I32_2,
+    last_slots: I32_2,
+    last_pos: I32_2,
+    stats: I32_2,
+    placed: I32_2,
+    num_bad: I32_1,
+    rule: ti.i32,
+    allow_rotation: ti.i32,
+):
+    """Place each masked bin's item at footprint ``target[b] = (x, y, orientation)``.
+
+    Any footprint position, not only extreme points (the record's slot is the EP at ``(x, y)``
+    or -1, its kind -1). If any masked target is infeasible, ``num_bad[0]`` counts them, their
+    ``placed[b, PL_SLOT]`` is -2 and no bin is changed.
+    """
+    H = grid.shape[3]
+    num_bad[0] = 0
+    for b in range(mask.shape[0]):
+        if mask[b]:
+            ok, x, y, ori, a, bb, c, z, hsum = _target_ok(heights, items, target, b, rule, allow_rotation, H)
+            placed[b, PL_SLOT] = -1
+            if not ok:
+                placed[b, PL_SLOT] = -2
+                ti.atomic_add(num_bad[0], 1)
+    for b in range(mask.shape[0]):
+        if mask[b] and num_bad[0] == 0:
+            ok, x, y, ori, a, bb, c, z, hsum = _target_ok(heights, items, target, b, rule, allow_rotation, H)
+            s_score = 0
             for i, j in ti.ndrange(a, bb):
-                for k in range(z, z + c):
-                    grid[b, x + i, y + j, k] = ti.cast(_OCC, ti.i8)
-                if z + c < H:
-                    grid[b, x + i, y + j, z + c] = ti.cast(_SUP, ti.i8)
-                heights[b, x + i, y + j] = z + c
-            # DBLF scores: +3 on the empty face neighbours, 0 inside the item
-            for j, k in ti.ndrange(bb, c):
-                for side in ti.static(range(2)):
-                    i = x - 1 if side == 0 else x + a
-                    if 0 <= i and i < L:
-                        if grid[b, i, y + j, z + k] != _OCC:
-                            score[b, i, y + j, z + k] = (L - i) + (W - y - j) + (H - z - k) + _BONUS
-            for i, k in ti.ndrange(a, c):
-                for side in ti.static(range(2)):
-                    j = y - 1 if side == 0 else y + bb
-                    if 0 <= j and j < W:
-                        if grid[b, x + i, j, z + k] != _OCC:
-                            score[b, x + i, j, z + k] = (L - x - i) + (W - j) + (H - z - k) + _BONUS
-            for i, j in ti.ndrange(a, bb):
-                for side in ti.static(range(2)):
-                    k = z - 1 if side == 0 else z + c
-                    if 0 <= k and k < H:
-                        if grid[b, x + i, y + j, k] != _OCC:
-                            score[b, x + i, y + j, k] = (L - x - i) + (W - y - j) + (H - k) + _BONUS
-                for k in range(z, z + c):
-                    score[b, x + i, y + j, k] = 0
-            # column prefix sums of the scores, over the footprint and its 4 side strips
-            k0 = ti.max(z - 1, 0)
-            for i, j in ti.ndrange((-1, a + 1), (-1, bb + 1)):
-                inside_x = 0 <= i and i < a
-                inside_y = 0 <= j and j < bb
-                if inside_x or inside_y:
-                    ci = x + i
-                    cj = y + j
-                    if 0 <= ci and ci < L and 0 <= cj and cj < W:
-                        acc = colsum[b, ci, cj, k0]
-                        for k in range(k0, H):
-                            acc += score[b, ci, cj, k]
-                            colsum[b, ci, cj, k + 1] = acc
-            # extreme points: drop those whose column rose, add front, right, upper
-            for e in range(E):
-                if ep_valid[b, e]:
-                    if heights[b, ep_pos[b, e, 0], ep_pos[b, e, 1]] != ep_pos[b, e, 2]:
-                        ep_valid[b, e] = 0
-            front = -1
-            py = y + bb
-            if py < W:
-                if heights[b, x, py] <= z:
-                    px = x
-                    while px > 0:
-                        if heights[b, px - 1, py] <= z:
-                            px -= 1
-                        else:
-                            break
-                    front = _insert_ep(ep_pos, ep_valid, stats, b, px, py, heights[b, px, py])
-            right = -1
-            px2 = x + a
-            if px2 < L:
-                if heights[b, px2, y] <= z:
-                    py2 = y
-                    while py2 > 0:
-                        if heights[b, px2, py2 - 1] <= z:
-                            py2 -= 1
-                        else:
-                            break
-                    right = _insert_ep(ep_pos, ep_valid, stats, b, px2, py2, heights[b, px2, py2])
-            if z + c < H:
-                _insert_ep(ep_pos, ep_valid, stats, b, x, y, z + c)
-            last_slots[b, 0] = front
-            last_slots[b, 1] = right
-            last_pos[b, 0] = x
-            last_pos[b, 1] = y
-            last_pos[b, 2] = z
-            stats[b, ST_NUM_ITEMS] += 1
-            stats[b, ST_VOLUME] += a * bb * c
-            stats[b, ST_WASTE] += waste
-            if z == 0:
-                stats[b, ST_FLOOR_CELLS] += a * bb
-            placed[b, PL_SLOT] = slot
-            placed[b, PL_ORI] = ori
-            placed[b, PL_X] = x
-            placed[b, PL_Y] = y
-            placed[b, PL_Z] = z
-            placed[b, PL_A] = a
-            placed[b, PL_B] = bb
-            placed[b, PL_C] = c
-            placed[b, PL_WASTE] = waste
-            placed[b, PL_SCORE] = s_score
-            placed[b, PL_PENALTY] = penalty
-            placed[b, PL_KIND] = kind
+                s_score += colsum[b, x + i, y + j, z + c] - colsum[b, x + i, y + j, z]
+            slot = -1
+            for e in range(ep_valid.shape[1]):
+                if slot < 0:
+                    if ep_valid[b, e]:
+                        if ep_pos[b, e, 0] == x and ep_pos[b, e, 1] == y:
+                            slot = e
+            _commit(
+                b,
+                slot,
+                ori,
+                x,
+                y,
+                z,
+                a,
+                bb,
+                c,
+                a * bb * z - hsum,
+                s_score,
+                0,
+                -1,
+                grid,
+                heights,
+                score,
+                colsum,
+                ep_pos,
+                ep_valid,
+                ep_birth,
+                last_slots,
+                last_pos,
+                stats,
+                placed,
+            )
+
+
+@ti.kernel
+def best_grid_positions(
+    mask: U8_1,
+    items: I32_2,
+    heights: I32_3,
+    target: I32_2,
+    rule: ti.i32,
+    allow_rotation: ti.i32,
+    container_height: ti.i32,
+):
+    """Deepest-bottom-left over every footprint position: the feasible ``(x, y, orientation)``
+    with the lowest resting ``z``, then lowest ``x``, then ``y``, then orientation; ``(-1, -1,
+    -1)`` if none."""
+    L = heights.shape[1]
+    W = heights.shape[2]
+    for b in range(mask.shape[0]):
+        if mask[b]:
+            bx = -1
+            by = -1
+            bo = -1
+            bz = container_height + 1
+            for o in range(2):
+                if o == 0 or allow_rotation:
+                    a = items[b, 0]
+                    bb = items[b, 1]
+                    c = items[b, 2]
+                    if o == 1:
+                        a = items[b, 1]
+                        bb = items[b, 0]
+                    if a <= L and bb <= W:
+                        for x, y in ti.ndrange(L - a + 1, W - bb + 1):
+                            z, _ = _footprint(heights, b, x, y, a, bb)
+                            better = 0
+                            if z < bz:
+                                better = 1
+                            elif z == bz and (x < bx or (x == bx and y < by)):
+                                better = 1
+                            if better and z + c <= container_height:
+                                if _support_ok(heights, b, x, y, a, bb, z, rule):
+                                    bx = x
+                                    by = y
+                                    bo = o
+                                    bz = z
+            target[b, 0] = bx
+            target[b, 1] = by
+            target[b, 2] = bo
