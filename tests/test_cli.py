@@ -1,15 +1,15 @@
-"""The ``tibin`` command: the demo table, and one clear line + exit 2 on bad input."""
+"""``tibin eval`` / ``tibin demo``: tables, the results file, file selection, and bad input."""
 
+import json
 import os
 import subprocess
 import sys
 
-import numpy as np
+import pytest
 
 from tibin.cli import main
-from tibin.env import BinPackVectorEnv
-from tibin.evaluate import priority_policy, run_episodes, summary
-from tibin.reference import ReferenceBin
+
+ZHAO = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "benchmarks", "zhao2021")
 
 
 def _run(*args):
@@ -24,54 +24,82 @@ def test_demo_prints_the_paper_table(capsys):
     out = capsys.readouterr().out
     for row in ("highest", "top 5%", "average", "bottom 5%", "lowest"):
         assert row in out
-    assert "time per placement" in out
+    assert "ms per placement" in out
 
 
-def test_priority_policy_equals_the_best_candidate_of_the_reference():
-    """The ep-priority heuristic picks the overall best (key, -score) candidate each step."""
-    env = BinPackVectorEnv(num_envs=1, preset="pct")
-    obs, _ = env.reset(seed=2)
-    items = env.source.sequence(0)
-    ref = ReferenceBin(env.container)
-    for t in range(200):
-        action = int(priority_policy(obs)[0])
-        cands = ref.candidates(items[t])
-        best = min((c.key, -c.score) for row in cands for c in row if c.feasible)
-        slots = ref.action_slots(cands)
-        chosen = cands[slots[action]][action % 2]
-        assert (chosen.key, -chosen.score) == best
-        slot, o, penalty = ref.resolve(action, cands, slots)
-        assert penalty == 0
-        ref.place(items[t], slot, o)
-        obs, _, terminated, _, _ = env.step(np.array([action]))
-        if terminated[0]:
-            break
-    else:
-        raise AssertionError("episode did not end")
+def test_eval_compare_and_results_file(tmp_path, capsys):
+    out = tmp_path / "r.json"
+    args = ["eval", "--preset", "pct", "--episodes", "8", "--bins", "4", "--quiet"]
+    assert main([*args, "--policy", "ep-priority", "--compare", "random", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "Comparison" in text and ("Increase" in text or "Decrease" in text)
+    data = json.loads(out.read_text())
+    assert data["container"] == [10, 10, 10] and data["policy"] == "ep-priority"
+    assert data["support_rule"] == "partial" and data["allow_rotation"] is True
+    assert [e["index"] for e in data["episodes"]] == list(range(8))
+    for ep in data["episodes"]:
+        vol = sum(p["size"][0] * p["size"][1] * p["size"][2] for p in ep["placements"])
+        assert ep["utilization"] == vol / 1000
+        assert ep["num_items"] == len(ep["placements"])
+        assert ep["unplaced_item"] is not None  # generator sequences end by a misfit
+        for p in ep["placements"]:
+            a, b, c = p["size"]
+            l, w, h = p["item"]
+            assert (a, b, c) == ((l, w, h) if p["orientation"] == 0 else (w, l, h))
+    assert data["compare"]["policy"] == "random"
+    assert not list(tmp_path.glob("*.tmp"))
 
 
-def test_run_episodes_and_summary():
-    env = BinPackVectorEnv(num_envs=2, preset="pct")
-    results = run_episodes(env, priority_policy, episodes=5, seed=0)
-    assert [r.index for r in results] == [0, 1, 2, 3, 4]
-    s = summary([r.utilization for r in results])
-    assert s["lowest"] <= s["bottom 5%"] <= s["average"] <= s["top 5%"] <= s["highest"]
-    # utilization recomputed independently from the reference with the same episode 0
-    ref_env = BinPackVectorEnv(num_envs=1, preset="pct")
-    again = run_episodes(ref_env, priority_policy, episodes=1, seed=0)
-    assert again[0].utilization == results[0].utilization
+@pytest.mark.skipif(not os.path.isdir(ZHAO), reason="shared/benchmarks not beside the repo")
+def test_eval_file_range_keeps_line_numbers(tmp_path):
+    out = tmp_path / "cut2.json"
+    assert (
+        main(
+            [
+                "eval",
+                "--items",
+                os.path.join(ZHAO, "cut_2.jsonl"),
+                "--container",
+                "10",
+                "10",
+                "10",
+                "--support",
+                "drl2021",
+                "--no-rotation",
+                "--first",
+                "5",
+                "--last",
+                "9",
+                "--quiet",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
+    data = json.loads(out.read_text())
+    assert [e["index"] for e in data["episodes"]] == [5, 6, 7, 8, 9]
+    with open(os.path.join(ZHAO, "cut_2.jsonl")) as f:
+        lines = f.read().splitlines()
+    for ep in data["episodes"]:
+        seq = json.loads(lines[ep["index"]])
+        assert [p["item"] for p in ep["placements"]] == seq[: ep["num_items"]]
 
 
 def test_bad_input_gives_one_line_and_exit_2(tmp_path):
     bad = tmp_path / "bad.jsonl"
     bad.write_text("[[1, 2, 3]]\n[[0, 1, 1]]\n")
     cases = [
-        ["demo", "--items", str(bad), "--container", "10", "10", "10"],
-        ["demo", "--items", str(tmp_path / "missing.jsonl"), "--container", "10", "10", "10"],
-        ["demo", "--preset", "nope"],
-        ["demo", "--preset", "pct", "--support", "glue"],
-        ["demo", "--preset", "pct", "--container", "0", "10", "10"],
-        ["demo", "--preset", "pct", "--episodes", "0"],
+        ["eval", "--items", str(bad), "--container", "10", "10", "10"],
+        ["eval", "--items", str(tmp_path / "missing.jsonl"), "--container", "10", "10", "10"],
+        ["eval", "--items", str(bad)],
+        ["eval", "--preset", "nope"],
+        ["eval", "--preset", "pct", "--policy", "best-ever"],
+        ["eval", "--preset", "pct", "--policy", "checkpoint:/nowhere.pt"],
+        ["eval", "--preset", "pct", "--support", "glue"],
+        ["eval", "--preset", "pct", "--container", "0", "10", "10"],
+        ["eval", "--preset", "pct", "--episodes", "0"],
+        ["eval", "--preset", "pct", "--first", "3"],
     ]
     for args in cases:
         proc = _run(*args)

@@ -1,8 +1,13 @@
 """The ``tibin`` command.
 
-``tibin demo``: the main job until a trained agent ships: packs episodes of a preset with the
-paper's heuristic alone (extreme point priority sorting) on parallel bins and prints the paper's
-table. ``tibin presets``: the built-in item settings.
+``tibin eval``      pack item sequences with a policy on parallel bins, print the paper's Tables 3
+                    and 4 (optionally against ``--compare``), write every placement (``--out``).
+``tibin demo``      the main job until a trained agent ships: ``tibin eval`` of the paper's
+                    heuristic (``ep-priority``) on 100 ``paper-m1`` episodes.
+``tibin presets``   the built-in item settings.
+
+Bad input (unknown preset or policy, unreadable or malformed item file, an item that fits no
+container, bad numbers) gives one line ``tibin: error: ...`` and exit status 2.
 """
 
 from __future__ import annotations
@@ -12,42 +17,109 @@ import os
 import sys
 
 
-def _demo(args) -> int:
+def _setting(args):
+    """(spec, source, source name, indices) from the command line."""
+    from .items import FileItemSource, get_preset
+    from .types import ContainerSpec
+
+    if args.items is not None:
+        if args.container is None:
+            raise ValueError("--items needs --container L W H")
+        if args.preset is not None:
+            raise ValueError("give --preset or --items, not both")
+        spec = ContainerSpec(
+            tuple(args.container),
+            args.support or "partial",
+            allow_rotation=not args.no_rotation,
+            max_eps=args.max_eps,
+        )
+        source = FileItemSource(args.items, spec, first=args.first, last=args.last)
+        indices = source.indices()
+        if args.episodes is not None:
+            indices = indices[: args.episodes]
+        return spec, source, os.path.basename(args.items), indices
+    if args.first is not None or args.last is not None:
+        raise ValueError("--first / --last select sequences of an --items file")
+    preset = get_preset(args.preset or "paper-m1")
+    spec = ContainerSpec(
+        tuple(args.container) if args.container else preset.container_dims,
+        args.support or preset.support_rule,
+        allow_rotation=False if args.no_rotation else preset.allow_rotation,
+        max_eps=args.max_eps,
+    )
+    source = preset.make_source(args.seed, spec=spec)
+    episodes = 100 if args.episodes is None else args.episodes
+    return spec, source, preset.name, list(range(episodes))
+
+
+def _run_eval(args, policy_name: str, spec, source, indices):
     from tqdm import tqdm
 
-    from .env import BinPackVectorEnv
-    from .evaluate import POLICIES, run_episodes, summary
+    from .evaluate import evaluate
+    from .heuristics import make_policy
+
+    policy = make_policy(policy_name)
+    with tqdm(total=len(indices), unit="episode", desc=policy_name, disable=args.quiet, leave=False) as bar:
+        result = evaluate(
+            spec,
+            source,
+            policy,
+            indices,
+            num_bins=args.bins,
+            seed=args.seed,
+            taichi_arch=args.taichi_arch,
+            progress=lambda n: bar.update(n - bar.n),
+        )
+    return result
+
+
+def _eval(args) -> int:
+    from .evaluate import format_table, results_dict, summary, write_json_atomic
+    from .heuristics import make_policy
 
     os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
-    if args.episodes < 1 or args.bins < 1:
-        raise ValueError("--episodes and --bins must be >= 1")
-    env = BinPackVectorEnv(
-        num_envs=min(args.bins, args.episodes),
-        preset=args.preset,
-        items=args.items,
-        container_dims=tuple(args.container) if args.container else None,
-        support_rule=args.support,
-        allow_rotation=False if args.no_rotation else None,
-        include_grid=False,
-        taichi_arch=args.taichi_arch,
-    )
-    policy = POLICIES[args.policy]
-    spec = env.container
+    if args.bins < 1:
+        raise ValueError("--bins must be >= 1")
+    if args.episodes is not None and args.episodes < 1:
+        raise ValueError("--episodes must be >= 1")
+    make_policy(args.policy)  # fail fast on a bad name
+    if args.compare:
+        make_policy(args.compare)
+    spec, source, source_name, indices = _setting(args)
+    if not indices:
+        raise ValueError("no sequences selected")
     print(
-        f"tibin demo: {args.policy} on {args.items or args.preset}, container "
+        f"tibin eval: {args.policy} on {source_name}, container "
         f"{' x '.join(map(str, spec.container_dims))}, support {spec.support_rule}, "
-        f"rotation {'on' if spec.allow_rotation else 'off'}, {args.episodes} episodes on {env.num_envs} bins"
+        f"rotation {'on' if spec.allow_rotation else 'off'}, {len(indices)} episodes, "
+        f"{min(args.bins, len(indices))} bins in parallel"
     )
-    with tqdm(total=args.episodes, unit="episode", disable=args.quiet) as bar:
-        results = run_episodes(env, policy, args.episodes, seed=args.seed, progress=lambda n: bar.update(1))
-    util = summary([100 * r.utilization for r in results])
-    items = summary([r.num_items for r in results])
-    print(f"\n{'':12s}{'utilization %':>15s}{'items placed':>15s}")
-    for row in ("highest", "top 5%", "average", "bottom 5%", "lowest"):
-        print(f"{row:12s}{util[row]:15.1f}{items[row]:15.1f}")
-    print(f"{'std':12s}{util['std']:15.1f}{items['std']:15.1f}")
-    ms = run_episodes.last_seconds_per_step * 1e3
-    print(f"\ntime per placement: {ms:.3f} ms (all bins together: one step places one item per bin)")
+    result = _run_eval(args, args.policy, spec, source, indices)
+    other = _run_eval(args, args.compare, spec, source, indices) if args.compare else None
+    util = summary([100 * r.utilization for r in result.episodes])
+    items = summary([r.num_items for r in result.episodes])
+    o_util = summary([100 * r.utilization for r in other.episodes]) if other else None
+    o_items = summary([r.num_items for r in other.episodes]) if other else None
+    print()
+    print(format_table("Utilization", "space utilization %", util, args.policy, o_util, args.compare or ""))
+    print()
+    print(format_table("Items", "items placed per episode", items, args.policy, o_items, args.compare or ""))
+    print(
+        f"\n{args.policy}: {util['average']:.1f} +- {util['std']:.1f} % over {len(indices)} episodes, "
+        f"{result.ms_per_placement:.3f} ms per placement ({result.num_placements} placements, "
+        f"{result.seconds:.1f} s)"
+    )
+    if other:
+        print(
+            f"{args.compare}: {o_util['average']:.1f} +- {o_util['std']:.1f} %, "
+            f"{other.ms_per_placement:.3f} ms per placement"
+        )
+    if args.out:
+        data = results_dict(spec, source_name, result, args.seed)
+        if other:
+            data["compare"] = results_dict(spec, source_name, other, args.seed)
+        write_json_atomic(data, args.out)
+        print(f"wrote {args.out}")
     return 0
 
 
@@ -62,22 +134,37 @@ def _presets(_args) -> int:
     return 0
 
 
+def _add_eval_arguments(p: argparse.ArgumentParser, default_policy: str) -> None:
+    p.add_argument("--preset", default=None, help="item preset (default paper-m1; see `tibin presets`)")
+    p.add_argument("--items", default=None, help="item file (.jsonl, .csv, .pt) instead of a preset")
+    p.add_argument("--container", type=int, nargs=3, metavar=("L", "W", "H"), help="container cells")
+    p.add_argument("--support", default=None, help="support rule: partial, full, drl2021, none")
+    p.add_argument("--no-rotation", action="store_true", help="forbid orientation 1")
+    p.add_argument(
+        "--policy", default=default_policy, help="ep-priority, dblf, first-fit, heightmap-min, ..."
+    )
+    p.add_argument("--compare", default=None, help="a second policy: adds its column and the difference")
+    p.add_argument("--episodes", type=int, default=None, help="episodes (default 100; all of a file)")
+    p.add_argument("--first", type=int, default=None, help="first sequence (0-based line) of --items")
+    p.add_argument("--last", type=int, default=None, help="last sequence (inclusive) of --items")
+    p.add_argument("--bins", type=int, default=100, help="episodes packed in parallel")
+    p.add_argument("--seed", type=int, default=0, help="item generator seed (presets) and random policy")
+    p.add_argument("--max-eps", type=int, default=256, help="extreme points kept per bin")
+    p.add_argument("--out", default=None, help="write every episode and placement to this JSON file")
+    p.add_argument("--taichi-arch", default="cpu", choices=["cpu", "cuda", "vulkan"])
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_eval)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="tibin", description="online 3D bin packing on parallel bins")
     sub = parser.add_subparsers(dest="command", required=True)
-    demo = sub.add_parser("demo", help="pack a preset with the paper's heuristic and print the table")
-    demo.add_argument("--preset", default="paper-m1", help="item preset (see `tibin presets`)")
-    demo.add_argument("--items", default=None, help="item file (.jsonl, .csv, .pt) instead of a preset")
-    demo.add_argument("--container", type=int, nargs=3, metavar=("L", "W", "H"), help="container cells")
-    demo.add_argument("--support", default=None, help="support rule: partial, full, drl2021, none")
-    demo.add_argument("--no-rotation", action="store_true", help="forbid orientation 1")
-    demo.add_argument("--policy", default="ep-priority", choices=["ep-priority"])
-    demo.add_argument("--episodes", type=int, default=100)
-    demo.add_argument("--bins", type=int, default=100, help="episodes run in parallel")
-    demo.add_argument("--seed", type=int, default=0)
-    demo.add_argument("--taichi-arch", default="cpu", choices=["cpu", "cuda", "vulkan"])
-    demo.add_argument("--quiet", action="store_true", help="no progress bar")
-    demo.set_defaults(func=_demo)
+    _add_eval_arguments(
+        sub.add_parser("eval", help="evaluate a policy and print the paper's tables"), "ep-priority"
+    )
+    _add_eval_arguments(
+        sub.add_parser("demo", help="the main job: ep-priority on 100 paper-m1 episodes"), "ep-priority"
+    )
     presets = sub.add_parser("presets", help="list the item presets")
     presets.set_defaults(func=_presets)
     return parser
@@ -88,14 +175,9 @@ def main(argv: list[str] | None = None) -> int:
     from .types import SpecError
 
     args = build_parser().parse_args(argv)
-    if getattr(args, "items", None) and args.preset == "paper-m1" and args.container is None:
-        print("tibin: error: --items needs --container L W H", file=sys.stderr)
-        return 2
-    if getattr(args, "items", None):
-        args.preset = None
     try:
         return args.func(args)
-    except (ItemError, SpecError, ValueError, FileNotFoundError) as exc:
+    except (ItemError, SpecError, ValueError, FileNotFoundError, IndexError) as exc:
         print(f"tibin: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -1,71 +1,164 @@
-"""Run episodes on parallel bins and summarise them like the paper's Tables 3 and 4.
+"""Evaluate a policy on item sequences with many bins in parallel, and summarise like the paper.
 
-:func:`run_episodes` packs episodes ``0 .. episodes - 1`` of an item source (episode ``k`` packs
-sequence ``k``, whatever the number of bins) with a policy that maps the batched observation to
-actions; :func:`summary` gives highest / top 5 % / average / bottom 5 % / lowest.
+:func:`evaluate` packs the sequences ``indices`` of an :class:`~tibin.items.ItemSource` (episode
+``k`` packs sequence ``k`` whatever the number of bins) with a :class:`~tibin.heuristics.Policy`
+and records every placement. Utilization is recomputed from the recorded placements and
+checked against the engine's counter. :func:`summary` gives the rows of the paper's Tables 3
+and 4 (highest, top 5 %, average, bottom 5 %, lowest); :func:`results_dict` the JSON schema of
+``tibin eval --out``.
 """
 
 from __future__ import annotations
 
+import json
+import os
+import tempfile
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
+import torch
 
-
-def priority_policy(obs) -> np.ndarray:
-    """The paper's heuristic alone (extreme point priority sorting, ties by DBLF score).
-
-    The best candidate over *all* extreme points and orientations is always one of the 6
-    actions (front, right or the best other point), so it is the feasible action of rank 0.
-    """
-    feats = obs["action_features"]
-    from .env import FEATURE_NAMES
-
-    rank = feats[..., FEATURE_NAMES.index("rank")].copy()
-    rank[obs["action_mask"] == 0] = np.inf
-    return np.argmin(rank, axis=-1)
-
-
-POLICIES: dict[str, Callable] = {"ep-priority": priority_policy}
+from . import kernels as K
+from .types import ContainerSpec
 
 
 @dataclass
-class EpisodeResult:
+class EpisodeRecord:
     index: int
     utilization: float
     num_items: int
+    placements: list[dict] = field(default_factory=list)
+    unplaced_item: list[int] | None = None
 
 
-def run_episodes(env, policy: Callable, episodes: int, seed: int = 0, progress=None) -> list[EpisodeResult]:
-    """Pack ``episodes`` episodes with ``policy`` on a :class:`~tibin.env.BinPackVectorEnv`.
+@dataclass
+class EvalResult:
+    policy: str
+    episodes: list[EpisodeRecord]
+    seconds: float
+    num_placements: int
 
-    Bins that finish start the next episode index; episodes past ``episodes`` are dropped.
-    ``progress`` (optional) is called with the number of finished episodes.
+    @property
+    def ms_per_placement(self) -> float:
+        """Wall time per placement with all bins working together, in ms."""
+        return 1e3 * self.seconds / max(self.num_placements, 1)
+
+
+def evaluate(
+    spec: ContainerSpec,
+    source,
+    policy,
+    indices: list[int],
+    num_bins: int = 64,
+    seed: int = 0,
+    taichi_arch: str = "cpu",
+    device: str = "cpu",
+    progress: Callable[[int], None] | None = None,
+) -> EvalResult:
+    """Pack the sequences ``indices`` of ``source`` with ``policy``; one episode per sequence.
+
+    An episode ends when the current item fits nowhere (for this policy) or the sequence ends;
+    its bin then starts the next pending sequence. ``progress(n)`` is called as episodes end.
     """
-    obs, _ = env.reset(seed=seed)
-    results: dict[int, EpisodeResult] = {}
-    steps = 0
+    from .engine import PackingEngine
+
+    indices = list(indices)
+    if not indices:
+        raise ValueError("no episodes to evaluate")
+    B = max(1, min(int(num_bins), len(indices)))
+    engine = PackingEngine(spec, B, device=device, taichi_arch=taichi_arch)
+    policy.reset(B, seed)
+    pending = list(reversed(indices))
+    seqs: list[np.ndarray | None] = [None] * B
+    ptr = [0] * B
+    episode_of = [-1] * B
+    records: dict[int, EpisodeRecord] = {}
+    live = np.zeros(B, dtype=bool)
+    volume = spec.volume
     t0 = time.perf_counter()
-    while len(results) < episodes:
-        obs, _, terminated, _, info = env.step(policy(obs))
-        steps += int(env.num_envs)
-        if terminated.any():
-            ep = info["episode"]
-            for b in np.flatnonzero(terminated):
-                k = int(ep["index"][b])
-                if k < episodes and k not in results:
-                    results[k] = EpisodeResult(k, float(ep["utilization"][b]), int(ep["num_items"][b]))
-                    if progress is not None:
-                        progress(len(results))
-    run_episodes.last_seconds_per_step = (time.perf_counter() - t0) / max(steps, 1)
-    return [results[k] for k in sorted(results)]
+    num_placements = 0
+    finished = [0]
+
+    def start(bins: list[int]) -> None:
+        engine.reset(torch.as_tensor(np.isin(np.arange(B), bins)))
+        for b in bins:
+            k = pending.pop()
+            seqs[b] = source.sequence(k)
+            ptr[b] = 0
+            episode_of[b] = k
+            records[k] = EpisodeRecord(k, 0.0, 0)
+            live[b] = True
+
+    def finish(b: int, unplaced) -> None:
+        rec = records[episode_of[b]]
+        placed = sum(int(np.prod(p["size"])) for p in rec.placements)
+        if placed != int(engine.placed_volume[b]):
+            raise RuntimeError(
+                f"episode {rec.index}: recorded volume {placed} != engine {engine.placed_volume[b]}"
+            )
+        rec.num_items = len(rec.placements)
+        rec.utilization = placed / volume
+        rec.unplaced_item = None if unplaced is None else [int(v) for v in unplaced]
+        live[b] = False
+        finished[0] += 1
+        if progress is not None:
+            progress(finished[0])
+
+    start(list(range(B)))
+    while live.any():
+        # sequences that ran out end their episodes without an unplaced item
+        for b in np.flatnonzero(live):
+            if ptr[b] >= len(seqs[b]):
+                finish(b, None)
+        if live.any():
+            items = np.zeros((B, 3), dtype=np.int32)
+            for b in np.flatnonzero(live):
+                items[b] = seqs[b][ptr[b]]
+            mask = torch.as_tensor(live)
+            engine.show(torch.as_tensor(items), mask)
+            decision = policy.act(engine, mask)
+            closed = decision.closed.cpu().numpy() & live
+            for b in np.flatnonzero(closed):
+                finish(b, items[b])
+            go = torch.as_tensor(live)
+            if bool(go.any()):
+                if decision.actions is not None:
+                    placed = engine.place(decision.actions, go)
+                else:
+                    placed = engine.place_at(decision.targets, go)
+                rows = placed.cpu().numpy()
+                for b in np.flatnonzero(live):
+                    r = rows[b]
+                    ori = int(r[K.PL_ORI])
+                    records[episode_of[b]].placements.append(
+                        {
+                            "item": [int(v) for v in items[b]],
+                            "orientation": ori,
+                            "position": [int(r[K.PL_X]), int(r[K.PL_Y]), int(r[K.PL_Z])],
+                            "size": [int(r[K.PL_A]), int(r[K.PL_B]), int(r[K.PL_C])],
+                        }
+                    )
+                    ptr[b] += 1
+                    num_placements += 1
+        idle = [int(b) for b in np.flatnonzero(~live)]
+        if idle and pending:
+            start(idle[: len(pending)])
+    seconds = time.perf_counter() - t0
+    return EvalResult(policy.name, [records[k] for k in indices], seconds, num_placements)
+
+
+SUMMARY_ROWS = ("highest", "top 5%", "average", "bottom 5%", "lowest")
 
 
 def summary(values) -> dict[str, float]:
-    """Highest, mean of the top 5 %, average, mean of the bottom 5 %, lowest (paper Tables 3, 4)."""
+    """Highest, mean of the top 5 %, average, mean of the bottom 5 %, lowest (paper Tables 3,
+    4), plus ``std``. The 5 % groups hold at least one episode."""
     v = np.sort(np.asarray(values, dtype=np.float64))[::-1]
+    if v.size == 0:
+        raise ValueError("no values to summarise")
     k = max(1, int(round(0.05 * len(v))))
     return {
         "highest": float(v[0]),
@@ -75,3 +168,60 @@ def summary(values) -> dict[str, float]:
         "lowest": float(v[-1]),
         "std": float(v.std()),
     }
+
+
+def format_table(title: str, unit: str, main: dict, main_name: str, other=None, other_name="") -> str:
+    """The paper's Table 3 / 4 layout; with ``other``, its column and "Increase x" / "Decrease x"
+    (``main - other``)."""
+    head = f"{title:12s}{main_name:>16s}"
+    if other is not None:
+        head = f"{title:12s}{other_name:>16s}{main_name:>16s}{'Comparison':>18s}"
+    lines = [head]
+    for row in (*SUMMARY_ROWS, "std"):
+        if other is None:
+            lines.append(f"{row:12s}{main[row]:16.1f}")
+        elif row == "std":
+            lines.append(f"{row:12s}{other[row]:16.1f}{main[row]:16.1f}")
+        else:
+            d = main[row] - other[row]
+            word = "Increase" if d >= 0 else "Decrease"
+            lines.append(f"{row:12s}{other[row]:16.1f}{main[row]:16.1f}{word + f' {abs(d):.1f}':>18s}")
+    return "\n".join(lines) + f"\n({unit})"
+
+
+def results_dict(spec: ContainerSpec, source_name: str, result: EvalResult, seed: int) -> dict:
+    """The ``tibin eval --out`` schema (see the README)."""
+    return {
+        "container": list(spec.container_dims),
+        "support_rule": spec.support_rule,
+        "allow_rotation": spec.allow_rotation,
+        "policy": result.policy,
+        "source": source_name,
+        "seed": seed,
+        "ms_per_placement": result.ms_per_placement,
+        "episodes": [
+            {
+                "index": r.index,
+                "utilization": r.utilization,
+                "num_items": r.num_items,
+                "placements": r.placements,
+                "unplaced_item": r.unplaced_item,
+            }
+            for r in result.episodes
+        ],
+    }
+
+
+def write_json_atomic(data: dict, path: str | os.PathLike) -> Path:
+    """Write ``data`` as JSON to ``path`` through a temporary file and a rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(data, f)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path

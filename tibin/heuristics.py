@@ -1,0 +1,160 @@
+"""Heuristic baselines behind one :class:`Policy` interface, batched over many bins.
+
+A policy looks at a :class:`~tibin.engine.PackingEngine` after ``engine.show(items)`` and
+returns a :class:`Decision` for every bin: either HHPPO ``actions`` (``(B,)`` in 0..5, placed
+with ``engine.place``) or ``targets`` (``(B, 3)`` = ``x, y, orientation``, placed with
+``engine.place_at``), plus which bins are *closed* (their item fits nowhere for this policy).
+The trained PPO agent implements the same interface.
+
+=================  ==========================================================================
+``ep-priority``    the paper's heuristic alone: every extreme point x orientation ranked by
+                   the priority sorting of Algorithm 1 (key), ties by the DBLF score
+                   (higher first), then slot, then orientation.
+``dblf``           the highest DBLF score ``S_score`` over every feasible EP candidate.
+``first-fit``      Crainic's extreme points in insertion order (``ep_birth``): the oldest
+                   point that takes the item, orientation 0 before 1.
+``heightmap-min``  Wang & Hauser's height-map minimisation: the candidate that leaves the lowest
+                   height-map sum. That sum grows by ``volume + waste``, and the volume is the
+                   same in both orientations, so this is the least waste, ties by lowest
+                   ``z``, then ``x``, then ``y``.
+``dbl-grid``       deepest-bottom-left over *every* footprint position of the grid, not only
+                   extreme points: lowest ``z``, then ``x``, then ``y``. Closes a bin only when
+                   no grid position takes the item.
+``random``         uniform among the feasible EP candidates (seeded).
+=================  ==========================================================================
+"""
+
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass
+
+import torch
+
+from . import kernels as K
+
+_INF = torch.iinfo(torch.int64).max
+
+
+@dataclass
+class Decision:
+    """What a policy chose for each bin (rows of closed or masked-out bins are ignored)."""
+
+    closed: torch.Tensor  # (B,) bool: the current item fits nowhere for this policy
+    actions: torch.Tensor | None = None  # (B,) int32 HHPPO actions, or
+    targets: torch.Tensor | None = None  # (B, 3) int32 (x, y, orientation)
+
+
+class Policy(abc.ABC):
+    """Chooses a placement for every bin of an engine (see the module docstring)."""
+
+    name: str = "policy"
+
+    def reset(self, num_bins: int, seed: int = 0) -> None:  # noqa: B027  (optional hook)
+        """Called once before an evaluation with its number of bins and seed."""
+
+    @abc.abstractmethod
+    def act(self, engine, mask: torch.Tensor) -> Decision:
+        """Decide for the bins in ``mask`` (``(B,)`` bool) after ``engine.show``."""
+
+
+class CandidatePolicy(Policy):
+    """Picks, per bin, the feasible (EP slot, orientation) candidate with the lowest ``rank``."""
+
+    def rank(self, engine) -> torch.Tensor:
+        """``(B, E, 2)`` int64 ranking of every candidate (lower is better)."""
+        raise NotImplementedError
+
+    def act(self, engine, mask: torch.Tensor) -> Decision:
+        cand = engine.cand
+        feasible = cand[..., K.CAND_FEASIBLE].bool()
+        r = torch.where(feasible, self.rank(engine), _INF)
+        B, E, _ = r.shape
+        best = torch.argmin(r.reshape(B, E * 2), dim=1)  # first minimum: lowest slot, then ori
+        slot = best // 2
+        ori = best % 2
+        pos = engine.state.ep_pos[torch.arange(B, device=r.device), slot]
+        targets = torch.stack([pos[:, 0], pos[:, 1], ori.to(torch.int32)], dim=1).to(torch.int32)
+        return Decision(closed=engine.any_feasible == 0, targets=targets)
+
+
+class EPPriority(CandidatePolicy):
+    name = "ep-priority"
+
+    def rank(self, engine):
+        cand = engine.cand.to(torch.int64)
+        return (cand[..., K.CAND_KEY] << 32) + ((1 << 31) - cand[..., K.CAND_SCORE])
+
+
+class DBLF(CandidatePolicy):
+    name = "dblf"
+
+    def rank(self, engine):
+        return -engine.cand[..., K.CAND_SCORE].to(torch.int64)
+
+
+class FirstFit(CandidatePolicy):
+    name = "first-fit"
+
+    def rank(self, engine):
+        birth = engine.state.ep_birth.to(torch.int64)
+        return (birth[:, :, None] * 2) + torch.arange(2, device=birth.device)
+
+
+class HeightmapMin(CandidatePolicy):
+    name = "heightmap-min"
+
+    def rank(self, engine):
+        cand = engine.cand.to(torch.int64)
+        pos = engine.state.ep_pos.to(torch.int64)[:, :, None, :]
+        return (
+            (cand[..., K.CAND_WASTE] << 30) + (cand[..., K.CAND_Z] << 20) + (pos[..., 0] << 10) + pos[..., 1]
+        )
+
+
+class RandomPolicy(CandidatePolicy):
+    name = "random"
+
+    def __init__(self):
+        self._gen = torch.Generator()
+        self._gen.manual_seed(0)
+
+    def reset(self, num_bins: int, seed: int = 0) -> None:
+        self._gen.manual_seed(int(seed))
+
+    def rank(self, engine):
+        shape = engine.cand.shape[:3]
+        return torch.randint(0, 1 << 62, shape, generator=self._gen, dtype=torch.int64).to(engine.device)
+
+
+class DBLGrid(Policy):
+    name = "dbl-grid"
+
+    def act(self, engine, mask):
+        targets = engine.best_grid_positions(mask)
+        return Decision(closed=targets[:, 0] < 0, targets=targets)
+
+
+class HHPPOActions(Policy):
+    """Wraps a function ``obs-like engine -> (B,) actions`` as a policy of HHPPO actions."""
+
+    def __init__(self, name: str, choose):
+        self.name = name
+        self._choose = choose
+
+    def act(self, engine, mask):
+        return Decision(closed=engine.any_feasible == 0, actions=self._choose(engine))
+
+
+HEURISTICS = {p.name: p for p in (EPPriority, DBLF, FirstFit, HeightmapMin, DBLGrid, RandomPolicy)}
+"""Name -> policy class of every heuristic baseline."""
+
+
+def make_policy(name: str) -> Policy:
+    """A policy by name: a heuristic (:data:`HEURISTICS`); ``checkpoint:PATH`` and
+    ``pretrained:NAME`` arrive with the PPO agent."""
+    if name in HEURISTICS:
+        return HEURISTICS[name]()
+    if name.startswith(("checkpoint:", "pretrained:")):
+        raise ValueError(f"policy {name!r}: trained PPO agents are not available yet (tibin.policy)")
+    raise ValueError(f"unknown policy {name!r}; choose one of {', '.join(HEURISTICS)}")
