@@ -5,6 +5,7 @@ import json
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 from gymnasium.utils.env_checker import check_env
 
 import tibin.env  # noqa: F401  (registers tibin/BinPack-v0)
@@ -214,6 +215,30 @@ def test_file_sequence_longer_than_the_prefetch(tmp_path):
         obs, _, terminated, _, info = env.step(4)
         n += 1
     assert n == 2  # the short second line: nothing left over from the first
+
+
+def test_state_dict_continues_the_episodes_exactly():
+    rng = np.random.default_rng(0)
+    a = BinPackVectorEnv(num_envs=5, preset="pct", seed=2)
+    a.reset(seed=2)
+    for _ in range(23):
+        a.step(rng.integers(0, 6, 5))
+    sd = a.state_dict()
+    b = BinPackVectorEnv(num_envs=5, preset="pct", seed=2)
+    b.load_state_dict(sd)
+    for k, v in a.observation().items():
+        np.testing.assert_array_equal(v, b.observation()[k], err_msg=k)
+    for _ in range(40):
+        actions = rng.integers(0, 6, 5)
+        out_a, out_b = a.step(actions), b.step(actions)
+        for k in out_a[0]:
+            np.testing.assert_array_equal(out_a[0][k], out_b[0][k], err_msg=k)
+        np.testing.assert_array_equal(out_a[1], out_b[1])
+        np.testing.assert_array_equal(out_a[2], out_b[2])
+    for name in ("grid", "heights", "score", "colsum", "ep_pos", "ep_valid", "min_h", "stats"):
+        assert torch.equal(getattr(a.engine.state, name), getattr(b.engine.state, name)), name
+    with pytest.raises(ValueError, match="env state is for 5 bins"):
+        BinPackVectorEnv(num_envs=4, preset="pct").load_state_dict(sd)
 
 
 def test_bad_input_is_a_clear_error(tmp_path):

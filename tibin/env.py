@@ -53,6 +53,50 @@ FEATURE_NAMES = (
 NUM_FEATURES = len(FEATURE_NAMES)
 
 
+def action_features(engine: PackingEngine, idx: torch.Tensor | None = None) -> torch.Tensor:
+    """``(B, 6, NUM_FEATURES)`` float32 features of the 6 HHPPO actions after ``engine.show``
+    (see :data:`FEATURE_NAMES`), for the bins ``idx`` only when given. The env's observation
+    and the trained policy (:mod:`tibin.policy`) both use it."""
+    eng = engine
+    spec = engine.spec
+    L, W, H = spec.container_dims
+    rows = torch.arange(engine.num_bins, device=engine.device) if idx is None else idx
+    slot = eng.action_slot[rows].long().clamp(min=0)  # (n, 6)
+    ori = torch.arange(NUM_ACTIONS, device=engine.device) % 2  # (6,)
+    cand = eng.cand[rows[:, None], slot, ori[None, :]]  # (n, 6, 5)
+    feas = eng.action_feasible[rows].bool()
+    pos = eng.state.ep_pos[rows[:, None], slot].to(torch.float32)  # (n, 6, 3)
+    items = eng.items[rows].to(torch.float32)
+    l, w, h = items[:, 0:1], items[:, 1:2], items[:, 2:3]
+    a = torch.where(ori[None, :] == 0, l, w)
+    b = torch.where(ori[None, :] == 0, w, l)
+    c = h.expand_as(a)
+    vol = (a * b * c).clamp(min=1.0)
+    key = cand[..., K.CAND_KEY].to(torch.float32)
+    num_feasible = eng.num_feasible[rows].clamp(min=1).to(torch.float32)
+    f = torch.stack(
+        [
+            feas.to(torch.float32),
+            pos[..., 0] / L,
+            pos[..., 1] / W,
+            cand[..., K.CAND_Z].to(torch.float32) / H,
+            a / L,
+            b / W,
+            c / H,
+            cand[..., K.CAND_WASTE].to(torch.float32) / vol,
+            torch.where(key > 1, 1.0, key * 0.5),
+            (key - 1).clamp(min=0) / spec.volume,
+            cand[..., K.CAND_SCORE].to(torch.float32) / (vol * (L + W + H + 3)),
+            eng.action_rank[rows].to(torch.float32) / num_feasible[:, None],
+        ],
+        dim=-1,
+    )
+    mask = feas[..., None]
+    f = torch.where(mask, f, 0.0)
+    f[..., FEATURE_NAMES.index("rank")] = torch.where(feas, f[..., -1], 1.0)
+    return f
+
+
 class BinPackVectorEnv(VectorEnv):
     """``num_envs`` bins packed online in parallel, each with its own item stream.
 
@@ -133,6 +177,9 @@ class BinPackVectorEnv(VectorEnv):
         self._sentinel = max(L, W, H) + 1  # an item that fits nowhere ends a finite sequence
         self._buf = torch.full((B, self._buf_len, 3), self._sentinel, dtype=torch.int32, device=dev)
         self._ptr = torch.zeros(B, dtype=torch.int64, device=dev)
+        # (x, y, orientation) of every placement of the current episodes: state_dict() saves
+        # these instead of the grids, load_state_dict() replays them
+        self._history = torch.zeros((B, self._buf_len, 3), dtype=torch.int16, device=dev)
         self._episode_index = torch.zeros(B, dtype=torch.int64, device=dev)
         self._more = torch.zeros(B, dtype=torch.bool, device=dev)  # sequence not fully loaded
         self._prev_s = torch.zeros(B, dtype=torch.float64, device=dev)
@@ -227,10 +274,13 @@ class BinPackVectorEnv(VectorEnv):
             placed[:, K.PL_KIND],
             penalty,
             self._prev_s,
+            volume_fraction=(placed[:, K.PL_A] * placed[:, K.PL_B] * placed[:, K.PL_C]).to(torch.float64)
+            / self.container.volume,
         )
         s_i = torch.where(live, s_i, torch.zeros_like(s_i))
         self._prev_s = torch.where(live, s_i, self._prev_s)
         self._sum_s += s_i
+        self._history[self._ar, self._ptr] = placed[:, [K.PL_X, K.PL_Y, K.PL_ORI]].to(torch.int16)
         self._ptr += live.long()
         any_feasible = eng.show(self._current_items(), None if all_live else live)
         terminated = live & (any_feasible == 0)
@@ -274,6 +324,69 @@ class BinPackVectorEnv(VectorEnv):
             info,
         )
 
+    # ------------------------------------------------------------------ checkpointing
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to continue these episodes exactly (a few MB: the placements of
+        the current episodes, not the grids). Restore with :meth:`load_state_dict` on an env
+        built with the same arguments."""
+        if not self._started:
+            raise RuntimeError("call reset() before state_dict()")
+        n = int(self._ptr.max())
+        return {
+            "num_envs": self.num_envs,
+            "container_dims": list(self.container.container_dims),
+            "source_seed": getattr(self.source, "seed", None),
+            "next_episode": self._next_episode,
+            "episode_index": self._episode_index.cpu().clone(),
+            "ptr": self._ptr.cpu().clone(),
+            "history": self._history[:, :n].cpu().clone(),
+            "prev_s": self._prev_s.cpu().clone(),
+            "sum_s": self._sum_s.cpu().clone(),
+            "return": self._return.cpu().clone(),
+            "done": self._done.cpu().clone(),
+        }
+
+    def load_state_dict(self, sd: dict[str, Any]) -> None:
+        """Rebuild the bins of :meth:`state_dict` by replaying their placements."""
+        if sd["num_envs"] != self.num_envs or list(sd["container_dims"]) != list(
+            self.container.container_dims
+        ):
+            raise ValueError(
+                f"env state is for {sd['num_envs']} bins of {sd['container_dims']}, "
+                f"this env has {self.num_envs} of {list(self.container.container_dims)}"
+            )
+        if sd["source_seed"] is not None and isinstance(self.source, UniformItemGenerator):
+            self.source = self.source.reseeded(int(sd["source_seed"]))
+        dev = self.device
+        self._episode_index = sd["episode_index"].to(dev).clone()
+        ptr = sd["ptr"].to(dev).clone()
+        self._buf.fill_(self._sentinel)
+        for b in range(self.num_envs):
+            seq = self.source.sequence(int(self._episode_index[b]))
+            self._buf[b, : len(seq)] = torch.as_tensor(seq, dtype=torch.int32, device=dev)
+        self._more.fill_(False)
+        history = sd["history"].to(dev)
+        self._history.zero_()
+        self._history[:, : history.shape[1]] = history
+        eng = self.engine
+        eng.reset()
+        for t in range(history.shape[1]):
+            mask = ptr > t
+            eng.show(self._buf[:, t], mask)
+            eng.place_at(history[:, t].to(torch.int32), mask)
+        self._ptr = ptr
+        self._next_episode = int(sd["next_episode"])
+        self._prev_s = sd["prev_s"].to(dev).clone()
+        self._sum_s = sd["sum_s"].to(dev).clone()
+        self._return = sd["return"].to(dev).clone()
+        self._done = sd["done"].to(dev).clone()
+        eng.show(self._current_items())
+        self._started = True
+
+    def observation(self):
+        """The current observation (what the last ``reset`` / ``step`` returned)."""
+        return self._observation()
+
     # ------------------------------------------------------------------ observation
     def _to_out(self, t: torch.Tensor):
         if self.torch_obs:
@@ -283,43 +396,7 @@ class BinPackVectorEnv(VectorEnv):
     def action_features(self, idx: torch.Tensor | None = None) -> torch.Tensor:
         """``(B, 6, NUM_FEATURES)`` float32 features of the 6 actions (see :data:`FEATURE_NAMES`),
         for the bins ``idx`` only when given."""
-        eng = self.engine
-        L, W, H = self.container.container_dims
-        rows = self._ar if idx is None else idx
-        slot = eng.action_slot[rows].long().clamp(min=0)  # (n, 6)
-        ori = torch.arange(NUM_ACTIONS, device=self.device) % 2  # (6,)
-        cand = eng.cand[rows[:, None], slot, ori[None, :]]  # (n, 6, 5)
-        feas = eng.action_feasible[rows].bool()
-        pos = eng.state.ep_pos[rows[:, None], slot].to(torch.float32)  # (n, 6, 3)
-        items = eng.items[rows].to(torch.float32)
-        l, w, h = items[:, 0:1], items[:, 1:2], items[:, 2:3]
-        a = torch.where(ori[None, :] == 0, l, w)
-        b = torch.where(ori[None, :] == 0, w, l)
-        c = h.expand_as(a)
-        vol = (a * b * c).clamp(min=1.0)
-        key = cand[..., K.CAND_KEY].to(torch.float32)
-        num_feasible = eng.num_feasible[rows].clamp(min=1).to(torch.float32)
-        f = torch.stack(
-            [
-                feas.to(torch.float32),
-                pos[..., 0] / L,
-                pos[..., 1] / W,
-                cand[..., K.CAND_Z].to(torch.float32) / H,
-                a / L,
-                b / W,
-                c / H,
-                cand[..., K.CAND_WASTE].to(torch.float32) / vol,
-                torch.where(key > 1, 1.0, key * 0.5),
-                (key - 1).clamp(min=0) / self.container.volume,
-                cand[..., K.CAND_SCORE].to(torch.float32) / (vol * (L + W + H + 3)),
-                eng.action_rank[rows].to(torch.float32) / num_feasible[:, None],
-            ],
-            dim=-1,
-        )
-        mask = feas[..., None]
-        f = torch.where(mask, f, 0.0)
-        f[..., FEATURE_NAMES.index("rank")] = torch.where(feas, f[..., -1], 1.0)
-        return f
+        return action_features(self.engine, idx)
 
     def _observation(self, idx: torch.Tensor | None = None, copy: bool = False):
         """The batched observation, of the bins ``idx`` only when given (then always copied)."""

@@ -74,8 +74,9 @@ class RewardFn:
         if self.eq4_signs not in EQ4_SIGNS:
             raise ValueError(f"eq4_signs must be one of {EQ4_SIGNS}, got {self.eq4_signs!r}")
 
-    def step(self, s_score, waste, kind, penalty, prev_s):
-        """``S_i`` of Eq. 6 minus the Eq. 7 penalty (float64 arrays / tensors, batched)."""
+    def step(self, s_score, waste, kind, penalty, prev_s, volume_fraction=None):
+        """``S_i`` of Eq. 6 minus the Eq. 7 penalty (float64 arrays / tensors, batched).
+        ``volume_fraction`` (the item's share of the container) is unused here."""
         s_score = s_score * self.score_scale
         waste = waste * self.score_scale
         near = self.rho * s_score - self.mu * waste
@@ -94,3 +95,22 @@ class RewardFn:
             + sign * self.beta * waste_first_pct
             + sign * self.beta * (self.sigma - s_ratio_pct)
         )
+
+
+@dataclass(frozen=True)
+class UtilizationReward(RewardFn):
+    """Not the paper's: each step earns the placed item's share of the container in percent
+    (so an episode's return is its utilization, Eq. 5) minus the Eq. 7 penalty scaled by
+    ``penalty_scale``; no episode bonus. A dense, well-scaled reward for PPO baselines."""
+
+    penalty_scale: float = 0.1
+
+    def step(self, s_score, waste, kind, penalty, prev_s, volume_fraction=None):
+        return 100.0 * volume_fraction - self.penalty_scale * penalty
+
+    def episode(self, sum_s, num_items, waste_first_pct, s_ratio_pct):
+        return 0.0 * sum_s
+
+
+REWARDS = {"hhppo": RewardFn, "utilization": UtilizationReward}
+"""Reward functions by name (``--reward`` of the training script)."""
