@@ -58,7 +58,7 @@ def _run_eval(args, policy_name: str, spec, source, indices):
     from .evaluate import evaluate
     from .heuristics import make_policy
 
-    policy = make_policy(policy_name)
+    policy = make_policy(policy_name, spec)
     with tqdm(total=len(indices), unit="episode", desc=policy_name, disable=args.quiet, leave=False) as bar:
         result = evaluate(
             spec,
@@ -82,10 +82,10 @@ def _eval(args) -> int:
         raise ValueError("--bins must be >= 1")
     if args.episodes is not None and args.episodes < 1:
         raise ValueError("--episodes must be >= 1")
-    make_policy(args.policy)  # fail fast on a bad name
-    if args.compare:
-        make_policy(args.compare)
     spec, source, source_name, indices = _setting(args)
+    make_policy(args.policy, spec)  # fail fast on a bad name or checkpoint
+    if args.compare:
+        make_policy(args.compare, spec)
     if not indices:
         raise ValueError("no sequences selected")
     print(

@@ -150,11 +150,15 @@ HEURISTICS = {p.name: p for p in (EPPriority, DBLF, FirstFit, HeightmapMin, DBLG
 """Name -> policy class of every heuristic baseline."""
 
 
-def make_policy(name: str) -> Policy:
-    """A policy by name: a heuristic (:data:`HEURISTICS`); ``checkpoint:PATH`` and
-    ``pretrained:NAME`` arrive with the PPO agent."""
+def make_policy(name: str, spec=None) -> Policy:
+    """A policy by name: a heuristic (:data:`HEURISTICS`), ``checkpoint:PATH`` or
+    ``pretrained:NAME`` (a trained agent; checked against ``spec`` when given)."""
     if name in HEURISTICS:
         return HEURISTICS[name]()
     if name.startswith(("checkpoint:", "pretrained:")):
-        raise ValueError(f"policy {name!r}: trained PPO agents are not available yet (tibin.policy)")
-    raise ValueError(f"unknown policy {name!r}; choose one of {', '.join(HEURISTICS)}")
+        from .policy.agent import PPOPolicy
+
+        return PPOPolicy.from_checkpoint(name, spec)
+    raise ValueError(
+        f"unknown policy {name!r}; choose one of {', '.join(HEURISTICS)}, checkpoint:PATH, pretrained:NAME"
+    )

@@ -1,0 +1,432 @@
+"""HHPPO: PPO over many parallel Taichi bins (paper 2.3), in one readable file (CleanRL style).
+
+    python scripts/train_taichi.py                          # the default run (a few minutes, CPU)
+    python scripts/train_taichi.py --total-timesteps 3000000 --num-bins 1024
+    python scripts/train_taichi.py --resume runs/hhppo-1/latest.pt   # continue a killed run
+
+The agent picks one of the 6 heuristic candidates (front / right / best other point x 2
+orientations) of :class:`tibin.env.BinPackVectorEnv`; its reward is Eq. 6 / 7 / 4 of the paper
+(``--reward hhppo``) or the utilization gained per step (``--reward utilization``). Rollout
+buffers are ``(num_steps, num_bins, ...)`` torch tensors on ``--device``; the env hands torch
+tensors over without copies. Logs go to ``runs/<exp-name>-<seed>/`` (``progress.csv`` and
+TensorBoard), checkpoints to ``latest.pt`` (every ``--save-interval`` updates, written
+atomically) and ``final.pt``. A resumed run continues exactly as if it had not been stopped.
+At the end the agent and ``--compare`` (the paper's heuristic) are evaluated on the same
+held-out episodes and printed as the paper's Tables 3 and 4.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+import tyro  # noqa: E402
+from tqdm import tqdm  # noqa: E402
+
+from tibin.env import BinPackVectorEnv  # noqa: E402
+from tibin.evaluate import evaluate, format_table, summary, write_json_atomic  # noqa: E402
+from tibin.heuristics import make_policy  # noqa: E402
+from tibin.items import ItemError, UniformItemGenerator  # noqa: E402
+from tibin.policy.agent import (  # noqa: E402
+    CheckpointError,
+    PPOPolicy,
+    check_setting,
+    load_checkpoint,
+    save_checkpoint,
+    setting_of,
+)
+from tibin.policy.model import ActorCritic  # noqa: E402
+from tibin.policy.ppo import RewardNormalizer, compute_gae, ppo_loss  # noqa: E402
+from tibin.reward import REWARDS  # noqa: E402
+from tibin.types import SpecError  # noqa: E402
+
+
+@dataclass
+class Args:
+    exp_name: str = "hhppo"
+    """run name: logs and checkpoints go to ``<out-dir>/<exp-name>-<seed>/``"""
+    out_dir: str = "runs"
+    """folder of the runs"""
+    seed: int = 1
+    """seed of torch, the item streams and the env"""
+    preset: str | None = "paper-m1"
+    """item preset (container, support rule, rotation, item sizes); see ``tibin presets``"""
+    items: str | None = None
+    """item file (.jsonl, .csv, .pt) instead of a preset; needs ``--container``"""
+    container: tuple[int, int, int] | None = None
+    """container cells L W H (default: the preset's)"""
+    support: str | None = None
+    """support rule: partial, full, drl2021, none (default: the preset's)"""
+    no_rotation: bool = False
+    """forbid orientation 1"""
+    reward: str = "hhppo"
+    """hhppo (paper Eq. 4, 6, 7) or utilization (item volume share per step)"""
+    invalid_action: str = "penalty"
+    """penalty (paper Eq. 7, fallback placement) or mask (infeasible actions masked out)"""
+    num_bins: int = 256
+    """bins packed in parallel (the vector env's num_envs)"""
+    num_steps: int = 64
+    """steps per bin per rollout"""
+    total_timesteps: int = 600_000
+    """env steps (placements) of the whole run"""
+    learning_rate: float = 3e-4
+    """Adam learning rate"""
+    anneal_lr: bool = True
+    """decay the learning rate linearly to 0"""
+    gamma: float = 0.99
+    """discount"""
+    gae_lambda: float = 0.95
+    """GAE lambda"""
+    num_minibatches: int = 4
+    """minibatches per epoch"""
+    update_epochs: int = 4
+    """epochs over each rollout"""
+    norm_adv: bool = True
+    """normalise advantages per minibatch"""
+    clip_coef: float = 0.2
+    """PPO clip"""
+    clip_vloss: bool = True
+    """clip the value loss too"""
+    ent_coef: float = 0.01
+    """entropy bonus"""
+    vf_coef: float = 0.5
+    """value loss weight"""
+    max_grad_norm: float = 0.5
+    """gradient clipping"""
+    target_kl: float | None = None
+    """stop an update's epochs early above this KL"""
+    norm_reward: bool = True
+    """divide rewards by the running std of the discounted return"""
+    hidden: int = 64
+    """width of the actor-critic"""
+    encoder: str = "pool"
+    """height-map encoder: pool (pooled + linear, fast on CPU) or conv (strided convolutions)"""
+    channels: int = 16
+    """channels of the conv encoder"""
+    device: str = "cpu"
+    """torch device of the model, the buffers and the env state (cpu, cuda)"""
+    taichi_arch: str = "cpu"
+    """Taichi backend: cpu, cuda (with --device cuda) or vulkan"""
+    torch_threads: int = 0
+    """torch intra-op threads (0: torch's default)"""
+    eval_interval: int = 10
+    """evaluate every N updates on the held-out episodes (0: only at the end)"""
+    eval_episodes: int = 20
+    """held-out episodes of the periodic evaluation"""
+    eval_seed: int = 10_000
+    """item seed of the held-out episodes (never used for training)"""
+    final_eval_episodes: int = 100
+    """episodes of the final table"""
+    compare: str = "ep-priority"
+    """policy printed next to the agent in the final table"""
+    save_interval: int = 10
+    """write latest.pt every N updates"""
+    resume: str | None = None
+    """continue from this checkpoint (latest.pt of a stopped run)"""
+    stop_after_updates: int | None = None
+    """stop after this many updates of this process, without saving (as if killed; for tests)"""
+    quiet: bool = False
+    """no progress bar"""
+
+
+def make_env(args: Args, seed: int, num_bins: int) -> BinPackVectorEnv:
+    return BinPackVectorEnv(
+        num_envs=num_bins,
+        preset=None if args.items else args.preset,
+        items=args.items,
+        container_dims=args.container,
+        support_rule=args.support,
+        allow_rotation=False if args.no_rotation else None,
+        invalid_action=args.invalid_action,
+        reward_fn=REWARDS[args.reward](),
+        include_grid=False,
+        torch_obs=True,
+        device=args.device,
+        taichi_arch=args.taichi_arch,
+        seed=seed,
+    )
+
+
+def held_out_source(env: BinPackVectorEnv, seed: int):
+    """The item source of the evaluations: a generator reseeded with ``seed``; a file as is."""
+    src = env.source
+    return src.reseeded(seed) if isinstance(src, UniformItemGenerator) else src
+
+
+def eval_indices(source, n: int) -> list[int]:
+    return list(range(n)) if source.num_sequences is None else source.indices()[:n]
+
+
+def train(args: Args) -> dict:
+    if args.reward not in REWARDS:
+        raise ValueError(f"--reward must be one of {', '.join(REWARDS)}")
+    if args.num_bins < 1 or args.num_steps < 1 or args.num_minibatches < 1:
+        raise ValueError("--num-bins, --num-steps and --num-minibatches must be >= 1")
+    if args.torch_threads > 0:
+        torch.set_num_threads(args.torch_threads)
+    resume = load_checkpoint(args.resume) if args.resume else None
+    if resume is not None:
+        saved = resume["args"]
+        keep = {"resume", "stop_after_updates", "quiet"}
+        args = Args(**{**saved, **{k: getattr(args, k) for k in keep}})
+    run_dir = Path(args.out_dir) / f"{args.exp_name}-{args.seed}"
+    run_dir.mkdir(parents=True, exist_ok=True)
+    device = torch.device(args.device)
+    torch.manual_seed(args.seed)  # the only RNG of training (the env seeds its item streams)
+
+    envs = make_env(args, args.seed, args.num_bins)
+    spec = envs.container
+    source_name = args.items or args.preset
+    B, T = args.num_bins, args.num_steps
+    batch_size = B * T
+    minibatch_size = batch_size // args.num_minibatches
+    num_updates = max(1, args.total_timesteps // batch_size)
+    model = ActorCritic(spec.container_dims, args.hidden, args.channels, args.encoder).to(device)
+    optimizer = torch.optim.Adam(model.parameters(), lr=args.learning_rate, eps=1e-5)
+    normalizer = RewardNormalizer(B, args.gamma, device=device)
+    masked = args.invalid_action == "mask"
+    L, W, _ = spec.container_dims
+
+    start_update, global_step = 0, 0
+    next_done = torch.zeros(B, dtype=torch.float32, device=device)
+    if resume is not None:
+        check_setting(resume, spec, args.resume)
+        model.load_state_dict(resume["model"])
+        optimizer.load_state_dict(resume["optimizer"])
+        normalizer.load_state_dict(resume["normalizer"])
+        torch.set_rng_state(resume["torch_rng"])
+        envs.load_state_dict(resume["env"])
+        next_obs = envs.observation()
+        next_done = resume["next_done"].to(device)
+        start_update, global_step = resume["update"], resume["global_step"]
+    else:
+        next_obs, _ = envs.reset(seed=args.seed)
+
+    # rollout buffers (num_steps, num_bins, ...) on the device
+    buf_heights = torch.zeros((T, B, L, W), dtype=torch.uint8, device=device)
+    buf_item = torch.zeros((T, B, 3), dtype=torch.int32, device=device)
+    buf_feat = torch.zeros((T, B, *next_obs["action_features"].shape[1:]), device=device)
+    buf_mask = torch.zeros((T, B, 6), dtype=torch.bool, device=device)
+    buf_action = torch.zeros((T, B), dtype=torch.long, device=device)
+    buf_logprob = torch.zeros((T, B), device=device)
+    buf_reward = torch.zeros((T, B), device=device)
+    buf_done = torch.zeros((T, B), device=device)
+    buf_value = torch.zeros((T, B), device=device)
+
+    csv_path = run_dir / "progress.csv"
+    fields = ["update", "global_step", "steps_per_s", "lr", "episodes", "utilization", "return"]
+    fields += ["items", "policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction"]
+    fields += ["eval_utilization"]
+    if resume is None or not csv_path.exists():
+        with open(csv_path, "w", newline="") as f:
+            csv.writer(f).writerow(fields)
+    writer = None
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+
+        writer = SummaryWriter(str(run_dir))
+    except ImportError:  # pragma: no cover - tensorboard is a dependency
+        pass
+
+    eval_source = held_out_source(envs, args.eval_seed)
+    first_eval = None
+    history = []
+    bar = tqdm(total=num_updates * batch_size, initial=global_step, unit="step", disable=args.quiet)
+    updates_here = 0
+    for update in range(start_update, num_updates):
+        if args.stop_after_updates is not None and updates_here >= args.stop_after_updates:
+            bar.close()
+            print(
+                f"stopped after {updates_here} updates (as if killed); resume: --resume {run_dir}/latest.pt"
+            )
+            return {"stopped": True, "update": update}
+        t_start = time.perf_counter()
+        lr = args.learning_rate * (1.0 - update / num_updates) if args.anneal_lr else args.learning_rate
+        for group in optimizer.param_groups:
+            group["lr"] = lr
+        ep_util, ep_return, ep_items = [], [], []
+        for step in range(T):
+            global_step += B
+            buf_heights[step] = next_obs["heights"].to(torch.uint8)
+            buf_item[step] = next_obs["item"]
+            buf_feat[step] = next_obs["action_features"]
+            buf_mask[step] = next_obs["action_mask"].bool()
+            buf_done[step] = next_done
+            with torch.no_grad():
+                logits, value = model(
+                    next_obs["heights"], next_obs["item"], next_obs["action_features"], buf_mask[step], masked
+                )
+            dist = torch.distributions.Categorical(logits=logits)
+            action = dist.sample()
+            buf_action[step] = action
+            buf_logprob[step] = dist.log_prob(action)
+            buf_value[step] = value
+            next_obs, reward, terminated, _, info = envs.step(action)
+            reward = reward.to(device)
+            if args.norm_reward:
+                reward = normalizer(reward, terminated)
+            buf_reward[step] = reward.to(torch.float32)
+            next_done = terminated.to(torch.float32)
+            if "episode" in info:
+                m = info["_episode"]
+                ep_util += info["episode"]["utilization"][m].tolist()
+                ep_return += info["episode"]["r"][m].tolist()
+                ep_items += info["episode"]["num_items"][m].tolist()
+        with torch.no_grad():
+            obs = next_obs
+            _, next_value = model(
+                obs["heights"], obs["item"], obs["action_features"], obs["action_mask"], masked
+            )
+            advantages, returns = compute_gae(
+                buf_reward, buf_value, buf_done, next_value, next_done, args.gamma, args.gae_lambda
+            )
+
+        b_heights = buf_heights.reshape(batch_size, L, W)
+        b_item = buf_item.reshape(batch_size, 3)
+        b_feat = buf_feat.reshape(batch_size, *buf_feat.shape[2:])
+        b_mask = buf_mask.reshape(batch_size, 6)
+        b_action = buf_action.reshape(-1)
+        b_logprob = buf_logprob.reshape(-1)
+        b_adv = advantages.reshape(-1)
+        b_ret = returns.reshape(-1)
+        b_val = buf_value.reshape(-1)
+        info_loss = None
+        for _epoch in range(args.update_epochs):
+            order = torch.randperm(batch_size, device=device)
+            for start in range(0, batch_size, minibatch_size):
+                mb = order[start : start + minibatch_size]
+                logits, new_value = model(b_heights[mb], b_item[mb], b_feat[mb], b_mask[mb], masked)
+                dist = torch.distributions.Categorical(logits=logits)
+                loss, info_loss = ppo_loss(
+                    dist.log_prob(b_action[mb]),
+                    b_logprob[mb],
+                    b_adv[mb],
+                    new_value,
+                    b_val[mb],
+                    b_ret[mb],
+                    dist.entropy(),
+                    args.clip_coef,
+                    args.clip_vloss,
+                    args.ent_coef,
+                    args.vf_coef,
+                    args.norm_adv,
+                )
+                optimizer.zero_grad()
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(model.parameters(), args.max_grad_norm)
+                optimizer.step()
+            if args.target_kl is not None and info_loss.approx_kl > args.target_kl:
+                break
+        updates_here += 1
+        sps = batch_size / (time.perf_counter() - t_start)
+
+        eval_util = None
+        if args.eval_interval > 0 and (update + 1) % args.eval_interval == 0:
+            res = evaluate(
+                spec,
+                eval_source,
+                PPOPolicy(model, masked),
+                eval_indices(eval_source, args.eval_episodes),
+                num_bins=args.eval_episodes,
+                device=args.device,
+                taichi_arch=args.taichi_arch,
+            )
+            model.train()
+            eval_util = 100 * summary([e.utilization for e in res.episodes])["average"]
+            first_eval = eval_util if first_eval is None else first_eval
+        row = {
+            "update": update + 1,
+            "global_step": global_step,
+            "steps_per_s": sps,
+            "lr": lr,
+            "episodes": len(ep_util),
+            "utilization": 100 * float(np.mean(ep_util)) if ep_util else None,
+            "return": float(np.mean(ep_return)) if ep_return else None,
+            "items": float(np.mean(ep_items)) if ep_items else None,
+            **{k: getattr(info_loss, k) for k in ("policy_loss", "value_loss", "entropy", "approx_kl")},
+            "clip_fraction": info_loss.clip_fraction,
+            "eval_utilization": eval_util,
+        }
+        history.append(row)
+        with open(csv_path, "a", newline="") as f:
+            csv.writer(f).writerow([row[k] for k in fields])
+        if writer is not None:
+            for k, v in row.items():
+                if v is not None and k not in ("update", "global_step"):
+                    writer.add_scalar(f"train/{k}", v, global_step)
+        bar.update(batch_size)
+        bar.set_postfix(
+            sps=f"{sps:.0f}",
+            util=f"{row['utilization']:.1f}" if row["utilization"] is not None else "-",
+            ret=f"{row['return']:.1f}" if row["return"] is not None else "-",
+            eval=f"{eval_util:.1f}" if eval_util is not None else "-",
+        )
+        if (update + 1) % args.save_interval == 0 or update + 1 == num_updates:
+            payload = {
+                "args": asdict(args),
+                "setting": setting_of(spec, source_name),
+                "model": model.state_dict(),
+                "optimizer": optimizer.state_dict(),
+                "normalizer": normalizer.state_dict(),
+                "torch_rng": torch.get_rng_state(),
+                "env": envs.state_dict(),
+                "next_done": next_done.cpu(),
+                "update": update + 1,
+                "global_step": global_step,
+            }
+            save_checkpoint(run_dir / "latest.pt", payload)
+    bar.close()
+    if writer is not None:
+        writer.close()
+
+    # the final checkpoint: the agent and its setting, without the optimizer and env state
+    final = {
+        "args": asdict(args),
+        "setting": setting_of(spec, source_name),
+        "model": model.state_dict(),
+        "update": num_updates,
+        "global_step": global_step,
+    }
+    save_checkpoint(run_dir / "final.pt", final)
+
+    summary_out = {"run_dir": str(run_dir), "global_step": global_step, "history": history}
+    if args.final_eval_episodes > 0:
+        idx = eval_indices(eval_source, args.final_eval_episodes)
+        kw = dict(num_bins=min(len(idx), 100), device=args.device, taichi_arch=args.taichi_arch)
+        mine = evaluate(spec, eval_source, PPOPolicy(model, masked), idx, **kw)
+        other = evaluate(spec, eval_source, make_policy(args.compare, spec), idx, **kw)
+        u, ou = (summary([100 * e.utilization for e in r.episodes]) for r in (mine, other))
+        n, on = (summary([e.num_items for e in r.episodes]) for r in (mine, other))
+        print()
+        print(format_table("Utilization", "space utilization %", u, "HHPPO", ou, args.compare))
+        print()
+        print(format_table("Items", "items placed per episode", n, "HHPPO", on, args.compare))
+        mean_sps = float(np.mean([h["steps_per_s"] for h in history]))
+        print(f"\ntraining: {global_step} steps, {mean_sps:.0f} steps/s (env + policy + update)")
+        print(f"checkpoint: {run_dir / 'final.pt'} (tibin eval --policy checkpoint:{run_dir / 'final.pt'})")
+        summary_out.update(final_utilization=u, compare_utilization=ou, final_items=n, compare_items=on)
+        summary_out["first_eval_utilization"] = first_eval
+    write_json_atomic(summary_out, run_dir / "summary.json")
+    return summary_out
+
+
+def main(argv=None) -> int:
+    args = tyro.cli(Args, args=argv)
+    try:
+        train(args)
+    except (CheckpointError, ItemError, SpecError, ValueError) as exc:
+        print(f"train_taichi: error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

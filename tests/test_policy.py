@@ -1,0 +1,190 @@
+"""PPO pieces against plain loops, checkpoints, exact resume, determinism, and a tiny learning run."""
+
+import csv
+import importlib.util
+import math
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from tibin.cli import main as cli_main
+from tibin.heuristics import make_policy
+from tibin.policy.agent import CheckpointError, load_checkpoint, save_checkpoint
+from tibin.policy.model import ActorCritic
+from tibin.policy.ppo import RewardNormalizer, compute_gae, ppo_loss
+from tibin.types import ContainerSpec
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _load_train():
+    spec = importlib.util.spec_from_file_location("train_taichi", ROOT / "scripts" / "train_taichi.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["train_taichi"] = mod  # dataclasses look their module up
+    spec.loader.exec_module(mod)
+    return mod
+
+
+train_mod = _load_train()
+
+
+def test_gae_matches_a_plain_python_loop():
+    g = torch.Generator().manual_seed(0)
+    T, B = 7, 3
+    rewards = torch.randn(T, B, generator=g)
+    values = torch.randn(T, B, generator=g)
+    dones = (torch.rand(T, B, generator=g) < 0.3).float()
+    next_value = torch.randn(B, generator=g)
+    next_done = torch.tensor([0.0, 1.0, 0.0])
+    gamma, lam = 0.9, 0.8
+    adv, ret = compute_gae(rewards, values, dones, next_value, next_done, gamma, lam)
+    for b in range(B):
+        running = 0.0
+        for t in reversed(range(T)):
+            if t == T - 1:
+                nv, nd = float(next_value[b]), float(next_done[b])
+            else:
+                nv, nd = float(values[t + 1, b]), float(dones[t + 1, b])
+            delta = float(rewards[t, b]) + gamma * nv * (1 - nd) - float(values[t, b])
+            running = delta + gamma * lam * (1 - nd) * running
+            assert math.isclose(float(adv[t, b]), running, rel_tol=1e-5, abs_tol=1e-6)
+            assert math.isclose(float(ret[t, b]), running + float(values[t, b]), rel_tol=1e-5, abs_tol=1e-6)
+
+
+def test_ppo_loss_pieces_on_hand_made_tensors():
+    adv = torch.tensor([1.0, -1.0])
+    old = torch.log(torch.tensor([0.5, 0.5]))
+    new = torch.log(torch.tensor([0.8, 0.8]))  # ratio 1.6 on both
+    value = torch.tensor([1.0, 2.0])
+    old_value = torch.tensor([0.0, 2.0])
+    returns = torch.tensor([2.0, 2.0])
+    ent = torch.tensor([0.5, 0.5])
+    loss, info = ppo_loss(new, old, adv, value, old_value, returns, ent, 0.2, True, 0.0, 1.0, norm_adv=False)
+    # policy: max(-A r, -A clip(r)) = max(-1.6, -1.2) = -1.2 for A=1; max(1.6, 1.2) = 1.6 for A=-1
+    assert math.isclose(info.policy_loss, (-1.2 + 1.6) / 2, rel_tol=1e-6)
+    # value: bin 0 unclipped (1-2)^2 = 1, clipped (0+0.2-2)^2 = 3.24 -> 3.24; bin 1: 0 -> 0.5*mean
+    assert math.isclose(info.value_loss, 0.5 * (3.24 + 0.0) / 2, rel_tol=1e-6)
+    assert math.isclose(info.clip_fraction, 1.0)
+    assert math.isclose(float(loss), info.policy_loss + info.value_loss, rel_tol=1e-6)
+    _, unclipped = ppo_loss(
+        new, old, adv, value, old_value, returns, ent, 0.2, False, 0.0, 1.0, norm_adv=False
+    )
+    assert math.isclose(unclipped.value_loss, 0.5 * (1.0 + 0.0) / 2, rel_tol=1e-6)
+
+
+def test_reward_normalizer_scales_by_return_std():
+    n = RewardNormalizer(4, gamma=0.0)
+    for _ in range(200):
+        out = n(torch.full((4,), 10.0, dtype=torch.float64), torch.zeros(4, dtype=torch.bool))
+    # gamma 0: the return is the reward itself (constant 10): var -> 0, mean -> 10
+    assert float(n.mean) == pytest.approx(10.0)
+    assert torch.isfinite(out).all()
+    sd = n.state_dict()
+    m = RewardNormalizer(4, gamma=0.0)
+    m.load_state_dict(sd)
+    assert torch.equal(m.var, n.var)
+
+
+def test_model_shapes_and_masking():
+    model = ActorCritic((10, 8, 6), hidden=32, channels=4)
+    logits, value = model(
+        torch.zeros(5, 10, 8),
+        torch.ones(5, 3),
+        torch.zeros(5, 6, 12),
+        torch.tensor([[1, 0, 1, 0, 0, 0]] * 5),
+        True,
+    )
+    assert logits.shape == (5, 6) and value.shape == (5,)
+    assert (torch.softmax(logits, 1)[:, [1, 3, 4, 5]] == 0).all()
+
+
+def _tiny(tmp_path, **kw):
+    base = dict(
+        preset="pct",
+        num_bins=16,
+        num_steps=8,
+        total_timesteps=16 * 8 * 6,
+        eval_interval=0,
+        final_eval_episodes=0,
+        save_interval=2,
+        hidden=32,
+        channels=4,
+        out_dir=str(tmp_path),
+        quiet=True,
+    )
+    base.update(kw)
+    return train_mod.Args(**base)
+
+
+def _rows(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def test_resume_continues_exactly_like_an_uninterrupted_run(tmp_path):
+    full = train_mod.train(_tiny(tmp_path / "a"))
+    run_b = tmp_path / "b"
+    stopped = train_mod.train(_tiny(run_b, stop_after_updates=3))  # dies after update 3, saved at 2
+    assert stopped["stopped"]
+    resumed = train_mod.train(_tiny(run_b, resume=str(run_b / "hhppo-1" / "latest.pt")))
+    a = load_checkpoint(tmp_path / "a" / "hhppo-1" / "final.pt")["model"]
+    b = load_checkpoint(run_b / "hhppo-1" / "final.pt")["model"]
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    assert full["global_step"] == resumed["global_step"]
+    # the CSV of the resumed run repeats update 3 (it was lost with the "kill") and ends the same
+    ra, rb = _rows(tmp_path / "a" / "hhppo-1" / "progress.csv"), _rows(run_b / "hhppo-1" / "progress.csv")
+    assert ra[-1]["policy_loss"] == rb[-1]["policy_loss"]
+
+
+def test_same_seed_same_first_updates(tmp_path):
+    a = train_mod.train(_tiny(tmp_path / "a", total_timesteps=16 * 8 * 2))
+    b = train_mod.train(_tiny(tmp_path / "b", total_timesteps=16 * 8 * 2))
+    c = train_mod.train(_tiny(tmp_path / "c", total_timesteps=16 * 8 * 2, seed=2))
+    key = ("policy_loss", "value_loss", "entropy")
+    assert [[h[k] for k in key] for h in a["history"]] == [[h[k] for k in key] for h in b["history"]]
+    assert [[h[k] for k in key] for h in a["history"]] != [[h[k] for k in key] for h in c["history"]]
+
+
+def test_tiny_run_improves_over_its_first_evaluation(tmp_path):
+    """On `pct` (10 x 10 x 10) with the utilization reward, a short run beats its first evaluation."""
+    args = _tiny(
+        tmp_path,
+        preset="pct",
+        reward="utilization",
+        invalid_action="mask",
+        num_bins=32,
+        num_steps=16,
+        total_timesteps=32 * 16 * 24,
+        eval_interval=1,
+        eval_episodes=16,
+        learning_rate=1e-3,
+        save_interval=100,
+    )
+    out = train_mod.train(args)
+    evals = [h["eval_utilization"] for h in out["history"]]
+    assert max(evals[-5:]) > evals[0] + 1.0, evals
+
+
+def test_checkpoints_load_in_eval_and_refuse_other_settings(tmp_path, capsys):
+    train_mod.train(_tiny(tmp_path, total_timesteps=16 * 8 * 2))
+    final = tmp_path / "hhppo-1" / "final.pt"
+    assert (
+        cli_main(["eval", "--preset", "pct", "--policy", f"checkpoint:{final}", "--episodes", "4", "--quiet"])
+        == 0
+    )
+    assert "checkpoint" in capsys.readouterr().out
+    with pytest.raises(CheckpointError, match="trained for container_dims"):
+        make_policy(f"checkpoint:{final}", ContainerSpec((40, 30, 20)))
+    with pytest.raises(CheckpointError, match="does not exist"):
+        make_policy(f"checkpoint:{tmp_path / 'nope.pt'}")
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="not readable"):
+        make_policy(f"checkpoint:{junk}")
+    save_checkpoint(tmp_path / "x.pt", {"model": {}})  # atomic write leaves no temp file
+    assert not list(tmp_path.glob("*.tmp"))
+    with pytest.raises(CheckpointError, match="no pretrained model"):
+        make_policy("pretrained:nothing")

@@ -1,0 +1,7 @@
+"""The HHPPO agent (torch): actor-critic, PPO pieces, checkpoints; trained by
+``scripts/train_taichi.py``."""
+
+from .agent import CheckpointError, PPOPolicy, load_checkpoint, save_checkpoint
+from .model import ActorCritic
+
+__all__ = ["ActorCritic", "CheckpointError", "PPOPolicy", "load_checkpoint", "save_checkpoint"]

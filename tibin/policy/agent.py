@@ -1,0 +1,135 @@
+"""The trained agent as a :class:`~tibin.heuristics.Policy`, and its checkpoint files.
+
+A checkpoint (``torch.save`` of a dict, written atomically) holds the model, the optimizer, the
+RNG states, the training arguments, the step counter, the env state (for an exact resume) and
+the *setting* it was trained for: container, support rule, rotation, item source. Loading it
+for another setting is a clear error.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import torch
+
+from ..heuristics import Decision, Policy
+from .model import ActorCritic
+
+CHECKPOINT_FORMAT = "tibin-hhppo/1"
+PRETRAINED_DIR = Path(__file__).with_name("pretrained")
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that is missing, unreadable, or for another setting (one clear line)."""
+
+
+def setting_of(spec, source_name: str) -> dict:
+    return {
+        "container_dims": list(spec.container_dims),
+        "support_rule": spec.support_rule,
+        "allow_rotation": bool(spec.allow_rotation),
+        "max_eps": int(spec.max_eps),
+        "items": source_name,
+    }
+
+
+def save_checkpoint(path: str | os.PathLike, payload: dict) -> Path:
+    """``torch.save(payload)`` through a temporary file and a rename (never a torn file)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    payload = {"format": CHECKPOINT_FORMAT, **payload}
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        torch.save(payload, tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def load_checkpoint(path: str | os.PathLike) -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {path} does not exist")
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:  # noqa: BLE001 - any unreadable file is the same error for the user
+        raise CheckpointError(f"checkpoint {path} is not readable: {type(exc).__name__}") from None
+    if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"{path} is not a tibin HHPPO checkpoint")
+    return data
+
+
+def check_setting(data: dict, spec, where: str) -> None:
+    """Raise :class:`CheckpointError` unless the checkpoint was trained for ``spec``."""
+    s = data["setting"]
+    mine = setting_of(spec, s["items"])
+    for key in ("container_dims", "support_rule", "allow_rotation"):
+        if s[key] != mine[key]:
+            raise CheckpointError(
+                f"{where} was trained for {key} {s[key]}, not {mine[key]} "
+                f"(container {s['container_dims']}, {s['support_rule']}, rotation {s['allow_rotation']})"
+            )
+
+
+def resolve_checkpoint(name: str) -> Path:
+    """``checkpoint:PATH`` -> PATH; ``pretrained:NAME`` -> the file shipped in the package."""
+    if name.startswith("checkpoint:"):
+        return Path(name.split(":", 1)[1])
+    key = name.split(":", 1)[1]
+    available = sorted(p.stem for p in PRETRAINED_DIR.glob("*.pt")) if PRETRAINED_DIR.is_dir() else []
+    path = PRETRAINED_DIR / f"{key}.pt"
+    if not path.is_file():
+        listed = ", ".join(available) if available else "none are shipped yet"
+        raise CheckpointError(f"no pretrained model {key!r} ({listed})")
+    return path
+
+
+class PPOPolicy(Policy):
+    """Chooses HHPPO actions with a trained :class:`ActorCritic` (greedy by default)."""
+
+    def __init__(self, model: ActorCritic, masked: bool, greedy: bool = True, name: str = "hhppo"):
+        self.model = model.eval()
+        self.masked = masked
+        self.greedy = greedy
+        self.name = name
+        self._gen = torch.Generator()
+
+    def reset(self, num_bins: int, seed: int = 0) -> None:
+        self._gen.manual_seed(int(seed))
+
+    @classmethod
+    def from_checkpoint(cls, name: str, spec=None) -> PPOPolicy:
+        path = resolve_checkpoint(name)
+        data = load_checkpoint(path)
+        if spec is not None:
+            check_setting(data, spec, str(path))
+        args = data["args"]
+        model = ActorCritic(
+            data["setting"]["container_dims"], hidden=args["hidden"], channels=args["channels"]
+        )
+        model.load_state_dict(data["model"])
+        return cls(model, masked=args["invalid_action"] == "mask", name=name)
+
+    @torch.no_grad()
+    def act(self, engine, mask) -> Decision:
+        from ..env import action_features
+
+        model_device = next(self.model.parameters()).device
+        logits, _ = self.model(
+            engine.state.heights.to(model_device),
+            engine.items.to(model_device),
+            action_features(engine).to(model_device),
+            engine.action_feasible.to(model_device),
+            masked=self.masked,
+        )
+        if self.greedy:
+            actions = logits.argmax(dim=1)
+        else:
+            probs = torch.softmax(logits.cpu(), dim=1)
+            actions = torch.multinomial(probs, 1, generator=self._gen).squeeze(1)
+        return Decision(closed=engine.any_feasible == 0, actions=actions.to(engine.device).to(torch.int32))

@@ -1,0 +1,86 @@
+"""The HHPPO actor-critic: scores the 6 heuristic candidates and values the bin.
+
+Inputs (batched, ``B`` bins):
+    heights          ``(B, L, W)``: the height map (divided by ``H`` inside)
+    item             ``(B, 3)``: the current item (divided by the container sides inside)
+    action_features  ``(B, 6, F)``: :data:`tibin.env.FEATURE_NAMES` of each action
+    action_mask      ``(B, 6)``: 1 where feasible (used only when ``masked`` is true)
+
+Architecture (sized for 2 CPU cores): an encoder of the height map (the 3-state grid collapses
+to it for top-down placement: every cell below the height map is out of reach) and the item
+gives a bin context; a shared MLP scores each action from its features, a learned embedding of
+its slot (front / right / other x orientation) and the context; the critic reads the context
+and the mean action embedding.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from ..env import NUM_FEATURES
+from ..types import NUM_ACTIONS
+
+
+def _init(layer: nn.Module, gain: float = 2**0.5) -> nn.Module:
+    if isinstance(layer, nn.Linear | nn.Conv2d):
+        nn.init.orthogonal_(layer.weight, gain)
+        nn.init.zeros_(layer.bias)
+    return layer
+
+
+ENCODERS = ("pool", "conv")
+
+
+class ActorCritic(nn.Module):
+    """``encoder="pool"`` (default): the height map average-pooled to at most 16 x 16 and a linear
+    layer; ``"conv"``: two strided convolutions. Measured on 2 CPU cores (paper-m1, 256 bins x 64
+    steps, whole PPO iterations): 7,000-10,500 steps/s with the pooled encoder, 850-2,000 with
+    the convolutions, whose backward pass dominates; so the default is the pooled encoder and
+    the convolutions are an option for GPUs. Their packing quality has not been compared yet."""
+
+    def __init__(self, container_dims, hidden: int = 64, channels: int = 16, encoder: str = "pool"):
+        super().__init__()
+        if encoder not in ENCODERS:
+            raise ValueError(f"encoder must be one of {ENCODERS}, got {encoder!r}")
+        L, W, H = (int(v) for v in container_dims)
+        self.container_dims = (L, W, H)
+        if encoder == "conv":
+            self.encoder = nn.Sequential(
+                _init(nn.Conv2d(1, channels, 4, stride=2, padding=1)),
+                nn.ReLU(),
+                _init(nn.Conv2d(channels, 2 * channels, 3, stride=2, padding=1)),
+                nn.ReLU(),
+                nn.AdaptiveAvgPool2d((4, 4)),
+                nn.Flatten(),
+            )
+            enc_out = 2 * channels * 16
+        else:
+            pooled = (min(L, 16), min(W, 16))
+            self.encoder = nn.Sequential(nn.AdaptiveAvgPool2d(pooled), nn.Flatten())
+            enc_out = pooled[0] * pooled[1]
+        self.context = nn.Sequential(_init(nn.Linear(enc_out + 3, hidden)), nn.ReLU())
+        # first layer of the per-action MLP, split: features + slot embedding per action, the
+        # bin context once per bin (the same as concatenating them, without repeating it 6x)
+        self.slot_embedding = nn.Parameter(torch.zeros(NUM_ACTIONS, hidden))
+        self.action_in = _init(nn.Linear(NUM_FEATURES, hidden))
+        self.context_in = _init(nn.Linear(hidden, hidden))
+        self.action_mlp = nn.Sequential(nn.ReLU(), _init(nn.Linear(hidden, hidden)), nn.ReLU())
+        self.logit = _init(nn.Linear(hidden, 1), gain=0.01)
+        self.critic = nn.Sequential(
+            _init(nn.Linear(2 * hidden, hidden)), nn.ReLU(), _init(nn.Linear(hidden, 1), gain=1.0)
+        )
+
+    def forward(self, heights, item, action_features, action_mask=None, masked: bool = False):
+        """``(logits (B, 6), value (B,))``."""
+        L, W, H = self.container_dims
+        h = heights.to(torch.float32).unsqueeze(1) / H
+        scale = torch.tensor([L, W, H], dtype=torch.float32, device=h.device)
+        ctx = self.context(torch.cat([self.encoder(h), item.to(torch.float32) / scale], dim=1))
+        x = self.action_in(action_features.to(torch.float32)) + self.slot_embedding
+        e = self.action_mlp(x + self.context_in(ctx)[:, None, :])  # (B, 6, hidden)
+        logits = self.logit(e).squeeze(-1)
+        if masked and action_mask is not None:
+            logits = torch.where(action_mask.bool(), logits, torch.finfo(logits.dtype).min / 2)
+        value = self.critic(torch.cat([ctx, e.mean(dim=1)], dim=-1)).squeeze(-1)
+        return logits, value
