@@ -5,7 +5,7 @@
 #   make test     bootstrap, ruff check, ruff format --check, pytest -n 2 over tests/
 #   make lint     ruff check + ruff format --check
 #   make format   ruff format + ruff check --fix
-#   make bench    benchmarks (env throughput)
+#   make bench    benchmarks (env throughput, heuristics)
 #   make clean    caches and build artefacts; `make distclean` also removes .venv
 #
 # TIBIN_SKIP_ROBOT=1 make test   skips the ManiSkill/SAPIEN extra and the Mesa/Vulkan step.
@@ -49,6 +49,7 @@ format: bootstrap
 
 bench: bootstrap
 	$(BIN)/python benchmarks/env_throughput.py
+	$(BIN)/python benchmarks/heuristics.py
 
 clean:
 	rm -rf build dist .pytest_cache .ruff_cache .hypothesis *.egg-info

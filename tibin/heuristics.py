@@ -20,7 +20,8 @@ The trained PPO agent implements the same interface.
 ``dbl-grid``       deepest-bottom-left over *every* footprint position of the grid, not only
                    extreme points: lowest ``z``, then ``x``, then ``y``. Closes a bin only when
                    no grid position takes the item.
-``random``         uniform among the feasible EP candidates (seeded).
+``random``         uniform among the feasible EP candidates (seeded; unlike the others its
+                   choices depend on the number of bins, which share one generator).
 =================  ==========================================================================
 """
 
@@ -82,8 +83,10 @@ class EPPriority(CandidatePolicy):
     name = "ep-priority"
 
     def rank(self, engine):
-        cand = engine.cand.to(torch.int64)
-        return (cand[..., K.CAND_KEY] << 32) + ((1 << 31) - cand[..., K.CAND_SCORE])
+        cand = engine.cand  # convert only the fields used: the whole tensor is ~10 MB
+        return (cand[..., K.CAND_KEY].to(torch.int64) << 32) + (
+            (1 << 31) - cand[..., K.CAND_SCORE].to(torch.int64)
+        )
 
 
 class DBLF(CandidatePolicy):
