@@ -1,7 +1,7 @@
 # tibin developer entry points. Every target that needs Python bootstraps .venv first
 # (scripts/bootstrap.sh is a < 2 s no-op when nothing changed).
 #
-#   make demo     bootstrap, then run the main job (tibin demo)
+#   make demo     bootstrap, then the main job: train HHPPO (scripts/train_taichi.py, ~5 min on 2 cores)
 #   make test     bootstrap, ruff check, ruff format --check, pytest -n 2 over tests/
 #   make lint     ruff check + ruff format --check
 #   make format   ruff format + ruff check --fix
@@ -30,7 +30,7 @@ bootstrap:
 	@bash scripts/bootstrap.sh
 
 demo: bootstrap
-	$(BIN)/tibin demo
+	$(BIN)/python scripts/train_taichi.py
 
 test: bootstrap
 	$(BIN)/ruff check .

@@ -16,7 +16,7 @@
 #
 # Environment knobs:
 #   TIBIN_SKIP_ROBOT=1   skip the robot extra and the Mesa/Vulkan step
-#   TIBIN_SKIP_APT=1     skip only the Mesa/Vulkan step
+#   TIBIN_SKIP_APT=1     skip the system packages (Mesa/Vulkan, Chromium)
 #   PYTHON=/path/python  interpreter used to create the venv
 #   TIBIN_VENV=path      venv location (default: <repo>/.venv)
 #
@@ -155,6 +155,23 @@ ensure_vulkan() {
     log "Mesa Vulkan $(pkg_version mesa-vulkan-drivers) installed"
 }
 
+chromium_ok() { command -v chromium >/dev/null 2>&1; }
+
+ensure_chromium() { # headless Chromium renders `tibin view` pages in the tests
+    if chromium_ok; then
+        return 0
+    fi
+    local id
+    id="$(. /etc/os-release 2>/dev/null && echo "${ID:-}")"
+    if [[ "$(id -u)" != "0" || "$id" != "debian" ]] || ! command -v apt-get >/dev/null 2>&1; then
+        log "notice: not root on Debian; install Chromium yourself for the viewer's browser test"
+        return 0
+    fi
+    log "apt-get install chromium (headless browser for the viewer test)"
+    quietly apt-get -q -o DPkg::Lock::Timeout=300 update
+    quietly apt-get install -y -q -o DPkg::Lock::Timeout=300 --no-install-recommends chromium
+}
+
 # --- stamp: fast path ----------------------------------------------------------------------
 stamp_key() { # $1 = core|full
     { cat pyproject.toml "$SELF"; echo "$1"; } | sha256sum | cut -d' ' -f1
@@ -166,6 +183,7 @@ if robot_wanted; then WANT_KEY="$KEY_FULL"; else WANT_KEY="$KEY_CORE"; fi
 if [[ -f "$STAMP" && -x "$VENV/bin/python" ]] && "$VENV/bin/python" -c '' 2>/dev/null; then
     have="$(cat "$STAMP")"
     if [[ "$have" == "$WANT_KEY" || "$have" == "$KEY_FULL" ]]; then
+        if [[ "$SKIP_APT" != "1" ]]; then ensure_chromium; fi
         if ! apt_wanted || mesa_ok; then
             exit 0 # up to date
         fi
@@ -225,6 +243,8 @@ elif robot_wanted; then
 else
     log "TIBIN_SKIP_ROBOT=1: skipping robot extra and Mesa/Vulkan"
 fi
+
+if [[ "$SKIP_APT" != "1" ]]; then ensure_chromium; fi
 
 echo "$WANT_KEY" >"$STAMP"
 log "done ($VENV)"

@@ -75,7 +75,7 @@ class Args:
     """bins packed in parallel (the vector env's num_envs)"""
     num_steps: int = 64
     """steps per bin per rollout"""
-    total_timesteps: int = 600_000
+    total_timesteps: int = 1_500_000
     """env steps (placements) of the whole run"""
     learning_rate: float = 3e-4
     """Adam learning rate"""

@@ -108,3 +108,23 @@ def test_bad_input_gives_one_line_and_exit_2(tmp_path):
         assert len(err) == 1 and err[0].startswith("tibin: error:"), (args, proc.stderr)
         assert "Traceback" not in proc.stderr
     assert "line 2" in _run(*cases[0]).stderr
+
+
+def test_plot_and_view_from_an_eval_results_file(tmp_path, capsys):
+    res = tmp_path / "r.json"
+    assert main(["eval", "--preset", "pct", "--episodes", "5", "--quiet", "--out", str(res)]) == 0
+    assert main(["plot", str(res), "--out", str(tmp_path / "plots")]) == 0
+    pngs = sorted(p.name for p in (tmp_path / "plots").glob("*.png"))
+    assert pngs == ["best_bin.png", "histograms.png", "items.png", "utilization.png", "worst_bin.png"]
+    assert main(["view", str(res), "--episode", "3"]) == 0
+    page = tmp_path / "r-episode3.html"
+    assert page.exists() and "<canvas" in page.read_text()
+    capsys.readouterr()
+    assert main(["view", str(res), "--episode", "42"]) == 2
+    assert "no episode with index 42" in capsys.readouterr().err
+    (tmp_path / "broken.json").write_text('{"container": [10, 10]}')
+    assert main(["plot", str(tmp_path / "broken.json")]) == 2
+    assert (
+        main(["eval", "--preset", "pct", "--episodes", "3", "--quiet", "--plot", str(tmp_path / "p2")]) == 0
+    )
+    assert len(list((tmp_path / "p2").glob("*.png"))) == 5

@@ -4,6 +4,9 @@
                     and 4 (optionally against ``--compare``), write every placement (``--out``).
 ``tibin demo``      the main job until a trained agent ships: ``tibin eval`` of the paper's
                     heuristic (``ep-priority``) on 100 ``paper-m1`` episodes.
+``tibin plot``      PNG figures of a results file (the paper's Fig. 8: per-episode utilization
+                    and items, histograms, the best and worst bins in 3D from top and bottom).
+``tibin view``      one self-contained interactive HTML page of an episode (rotate, step through).
 ``tibin presets``   the built-in item settings.
 
 Bad input (unknown preset or policy, unreadable or malformed item file, an item that fits no
@@ -120,6 +123,31 @@ def _eval(args) -> int:
             data["compare"] = results_dict(spec, source_name, other, args.seed)
         write_json_atomic(data, args.out)
         print(f"wrote {args.out}")
+    if args.plot:
+        from .viewer import plot_results, validate_results
+
+        data = validate_results(results_dict(spec, source_name, result, args.seed), source_name)
+        for path in plot_results(data, args.plot):
+            print(f"wrote {path}")
+    return 0
+
+
+def _plot(args) -> int:
+    from .viewer import load_results, plot_results
+
+    data = load_results(args.results)
+    for path in plot_results(data, args.out, prefix=args.prefix):
+        print(f"wrote {path}")
+    return 0
+
+
+def _view(args) -> int:
+    from .viewer import load_results, write_viewer
+
+    data = load_results(args.results)
+    out = args.out or f"{os.path.splitext(args.results)[0]}-episode{args.episode}.html"
+    path = write_viewer(data, args.episode, out)
+    print(f"wrote {path} (open it in a browser: drag to rotate, slider to step through placements)")
     return 0
 
 
@@ -151,6 +179,7 @@ def _add_eval_arguments(p: argparse.ArgumentParser, default_policy: str) -> None
     p.add_argument("--seed", type=int, default=0, help="item generator seed (presets) and random policy")
     p.add_argument("--max-eps", type=int, default=256, help="extreme points kept per bin")
     p.add_argument("--out", default=None, help="write every episode and placement to this JSON file")
+    p.add_argument("--plot", default=None, metavar="DIR", help="also write the PNG figures to DIR")
     p.add_argument("--taichi-arch", default="cpu", choices=["cpu", "cuda", "vulkan"])
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_eval)
@@ -165,6 +194,16 @@ def build_parser() -> argparse.ArgumentParser:
     _add_eval_arguments(
         sub.add_parser("demo", help="the main job: ep-priority on 100 paper-m1 episodes"), "ep-priority"
     )
+    plot = sub.add_parser("plot", help="PNG figures of a results file (per-episode series, best/worst bins)")
+    plot.add_argument("results", help="a results.json written by `tibin eval --out`")
+    plot.add_argument("--out", default="plots", help="folder of the PNG files (default ./plots)")
+    plot.add_argument("--prefix", default="", help="prefix of the file names")
+    plot.set_defaults(func=_plot)
+    view = sub.add_parser("view", help="one interactive, self-contained HTML page of an episode")
+    view.add_argument("results", help="a results.json written by `tibin eval --out`")
+    view.add_argument("--episode", type=int, default=0, help="the episode's index field (default 0)")
+    view.add_argument("--out", default=None, help="HTML file (default RESULTS-episodeK.html)")
+    view.set_defaults(func=_view)
     presets = sub.add_parser("presets", help="list the item presets")
     presets.set_defaults(func=_presets)
     return parser
