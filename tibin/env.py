@@ -187,15 +187,18 @@ class BinPackVectorEnv(VectorEnv):
         self._return = torch.zeros(B, dtype=torch.float64, device=dev)
         self._ar = torch.arange(B, device=dev)
         self._next_episode = 0
+        # a file's kept sequence indices (a file source is never replaced; a generator is reseeded)
+        self._file_indices = None if self.source.num_sequences is None else self.source.indices()
         self._done = torch.zeros(B, dtype=torch.bool, device=dev)
         self._started = False
 
     # ------------------------------------------------------------------ episodes
     def _episode_source_index(self, k: int) -> int:
-        if self.source.num_sequences is None:
+        """Sequence index of the ``k``-th episode: ``k`` for a generator; a file's kept
+        sequences in order, cycling."""
+        if self._file_indices is None:
             return k
-        idx = self.source.indices()
-        return idx[k % len(idx)]
+        return self._file_indices[k % len(self._file_indices)]
 
     def _start_episodes(self, bins: torch.Tensor) -> None:
         """Reset ``bins`` (1-D index tensor), load their next sequences, show their first items.
