@@ -299,42 +299,44 @@ def evaluate_candidates(
     """Fill ``cand[b, e, o, :]`` = (feasible, z, waste, key, score) for every EP and orientation."""
     L = heights.shape[1]
     W = heights.shape[2]
-    for b, e, o in ti.ndrange(cand.shape[0], cand.shape[1], 2):
+    # parallel over bins (a masked-out bin costs one read), serial over its candidates
+    for b in range(cand.shape[0]):
         if mask[b]:
-            feasible = 0
-            zr = 0
-            waste = 0
-            key = 0
-            s_score = 0
-            if ep_valid[b, e] and (o == 0 or allow_rotation):
-                a = items[b, 0]
-                bb = items[b, 1]
-                c = items[b, 2]
-                if o == 1:
-                    a = items[b, 1]
-                    bb = items[b, 0]
-                x = ep_pos[b, e, 0]
-                y = ep_pos[b, e, 1]
-                if x + a <= L and y + bb <= W:
-                    hsum = 0
-                    for i, j in ti.ndrange(a, bb):
-                        hv = heights[b, x + i, y + j]
-                        zr = ti.max(zr, hv)
-                        hsum += hv
-                    if zr + c <= container_height:
-                        if _support_ok(heights, b, x, y, a, bb, zr, rule):
-                            feasible = 1
-                            waste = a * bb * zr - hsum
-                            for i, j in ti.ndrange(a, bb):
-                                s_score += colsum[b, x + i, y + j, zr + c] - colsum[b, x + i, y + j, zr]
-                            key = _priority_key(heights, min_h, b, x, y, a, bb, c, zr)
-            if not feasible:
+            for e, o in ti.ndrange(cand.shape[1], 2):
+                feasible = 0
                 zr = 0
-            cand[b, e, o, CAND_FEASIBLE] = feasible
-            cand[b, e, o, CAND_Z] = zr
-            cand[b, e, o, CAND_WASTE] = waste
-            cand[b, e, o, CAND_KEY] = key
-            cand[b, e, o, CAND_SCORE] = s_score
+                waste = 0
+                key = 0
+                s_score = 0
+                if ep_valid[b, e] and (o == 0 or allow_rotation):
+                    a = items[b, 0]
+                    bb = items[b, 1]
+                    c = items[b, 2]
+                    if o == 1:
+                        a = items[b, 1]
+                        bb = items[b, 0]
+                    x = ep_pos[b, e, 0]
+                    y = ep_pos[b, e, 1]
+                    if x + a <= L and y + bb <= W:
+                        hsum = 0
+                        for i, j in ti.ndrange(a, bb):
+                            hv = heights[b, x + i, y + j]
+                            zr = ti.max(zr, hv)
+                            hsum += hv
+                        if zr + c <= container_height:
+                            if _support_ok(heights, b, x, y, a, bb, zr, rule):
+                                feasible = 1
+                                waste = a * bb * zr - hsum
+                                for i, j in ti.ndrange(a, bb):
+                                    s_score += colsum[b, x + i, y + j, zr + c] - colsum[b, x + i, y + j, zr]
+                                key = _priority_key(heights, min_h, b, x, y, a, bb, c, zr)
+                if not feasible:
+                    zr = 0
+                cand[b, e, o, CAND_FEASIBLE] = feasible
+                cand[b, e, o, CAND_Z] = zr
+                cand[b, e, o, CAND_WASTE] = waste
+                cand[b, e, o, CAND_KEY] = key
+                cand[b, e, o, CAND_SCORE] = s_score
 
 
 @ti.kernel
