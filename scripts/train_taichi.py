@@ -233,7 +233,7 @@ def train(args: Args) -> dict:
         from torch.utils.tensorboard import SummaryWriter
 
         writer = SummaryWriter(str(run_dir))
-    except ImportError:  # pragma: no cover - tensorboard is a dependency
+    except ImportError:  # pragma: no cover - tensorboard is a dependency; CSV logs still work
         pass
 
     eval_source = held_out_source(envs, args.eval_seed)

@@ -188,3 +188,12 @@ def test_checkpoints_load_in_eval_and_refuse_other_settings(tmp_path, capsys):
     assert not list(tmp_path.glob("*.tmp"))
     with pytest.raises(CheckpointError, match="no pretrained model"):
         make_policy("pretrained:nothing")
+
+
+def test_training_script_bad_input_is_one_line(tmp_path, capsys):
+    assert train_mod.main(["--resume", str(tmp_path / "nope.pt"), "--out-dir", str(tmp_path)]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert train_mod.main(["--reward", "glory", "--out-dir", str(tmp_path)]) == 2
+    assert train_mod.main(["--preset", "nope", "--out-dir", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "unknown preset" in err and "Traceback" not in err
