@@ -128,3 +128,8 @@ def test_plot_and_view_from_an_eval_results_file(tmp_path, capsys):
         main(["eval", "--preset", "pct", "--episodes", "3", "--quiet", "--plot", str(tmp_path / "p2")]) == 0
     )
     assert len(list((tmp_path / "p2").glob("*.png"))) == 5
+
+
+def test_audit_subcommand_is_wired(tmp_path, capsys):
+    assert main(["audit", str(tmp_path / "missing.json")]) == 2
+    assert "tibin audit: error:" in capsys.readouterr().err

@@ -7,6 +7,8 @@
 ``tibin plot``      PNG figures of a results file (the paper's Fig. 8: per-episode utilization
                     and items, histograms, the best and worst bins in 3D from top and bottom).
 ``tibin view``      one self-contained interactive HTML page of an episode (rotate, step through).
+``tibin audit``     physics check of a results file: the planned boxes spawned in SAPIEN one
+                    after another; how many moved more than 1 cm or tilted more than 5 deg.
 ``tibin presets``   the built-in item settings.
 
 Bad input (unknown preset or policy, unreadable or malformed item file, an item that fits no
@@ -204,6 +206,11 @@ def build_parser() -> argparse.ArgumentParser:
     view.add_argument("--episode", type=int, default=0, help="the episode's index field (default 0)")
     view.add_argument("--out", default=None, help="HTML file (default RESULTS-episodeK.html)")
     view.set_defaults(func=_view)
+    sub.add_parser(
+        "audit",
+        help="physics check of a results file in SAPIEN (see `tibin audit --help`)",
+        add_help=False,
+    )
     presets = sub.add_parser("presets", help="list the item presets")
     presets.set_defaults(func=_presets)
     return parser
@@ -213,6 +220,11 @@ def main(argv: list[str] | None = None) -> int:
     from .items import ItemError
     from .types import SpecError
 
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv and argv[0] == "audit":  # its own parser (tibin.maniskill_task.audit)
+        from .maniskill_task.audit import main_audit
+
+        return main_audit(argv[1:])
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
