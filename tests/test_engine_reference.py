@@ -63,16 +63,8 @@ def _run(spec: ContainerSpec, num_bins: int, sides, seed: int) -> dict:
             pl = ref.place(items[b], slot, orientation, penalty, kind=int(actions[b]) // 2)
             record = [pl.slot, pl.orientation, *pl.position, *pl.size, pl.waste, pl.score]
             assert record + [pl.penalty, pl.kind] == placed[b].tolist()
-            st = eng.state
-            np.testing.assert_array_equal(ref.grid, st.grid[b].numpy())
-            np.testing.assert_array_equal(ref.heights, st.heights[b].numpy())
-            np.testing.assert_array_equal(ref.score, st.score[b].numpy())
-            np.testing.assert_array_equal(ref.ep_valid, st.ep_valid[b].numpy())
-            live = ref.ep_valid == 1
-            np.testing.assert_array_equal(ref.ep_pos[live], st.ep_pos[b].numpy()[live])
-            np.testing.assert_array_equal(ref.ep_birth[live], st.ep_birth[b].numpy()[live])
-            assert ref.last_slots == st.last_slots[b].tolist()
-            stats = st.stats[b].tolist()
+            _assert_same_state(ref, eng, b)
+            stats = eng.state.stats[b].tolist()
             assert stats[K.ST_NUM_ITEMS] == ref.num_items
             assert stats[K.ST_VOLUME] == ref.placed_volume
             assert stats[K.ST_WASTE] == ref.total_waste

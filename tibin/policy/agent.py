@@ -9,11 +9,11 @@ for another setting is a clear error.
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 
 import torch
 
+from .._io import atomic_write
 from ..heuristics import Decision, Policy
 from .model import ActorCritic
 
@@ -37,18 +37,8 @@ def setting_of(spec, source_name: str) -> dict:
 
 def save_checkpoint(path: str | os.PathLike, payload: dict) -> Path:
     """``torch.save(payload)`` through a temporary file and a rename (never a torn file)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     payload = {"format": CHECKPOINT_FORMAT, **payload}
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        torch.save(payload, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return atomic_write(path, lambda tmp: torch.save(payload, tmp))
 
 
 def load_checkpoint(path: str | os.PathLike) -> dict:
