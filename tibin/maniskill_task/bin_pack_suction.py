@@ -1,0 +1,821 @@
+"""BinPackSuction-v1: a suction Panda packs boxes that arrive one by one into an open container.
+
+**Task Description:**
+Online 3D bin packing executed by a robot. Boxes appear one at a time on a pick pad next to an
+open container (default 40 x 30 x 20 cm inner size, 1 cm cells). A fixed RGB-D camera above
+the pad measures each box (size and pose from depth + segmentation,
+:mod:`tibin.maniskill_task.perception`); the measured size in cells goes to tibin's packing
+engine (:class:`tibin.engine.PackingEngine`), a policy chooses the placement (one of the 6
+HHPPO actions, or any ``(x, y, orientation)`` target, e.g. from a heuristic), and the arm
+executes it: above the box, descend, attach (suction: a PhysX drive, only with the cup within
+1 cm of the top face), lift to a safe height, move above the target (turning the box 90 degrees
+about ``z`` for orientation 1), descend, release 2 mm above its support, retreat. Motions are
+straight Cartesian lines on ``pd_ee_pose`` with an IK reachability check
+(:mod:`tibin.maniskill_task.motion`).
+
+With ``high_level=True`` (default) one ``env.step(action)`` is one whole box; with
+``high_level=False`` the env steps the chosen controller (``control_mode``, any of the agent's)
+like any ManiSkill task, and ``attach()`` / ``release()`` / ``spawn_next_box()`` are available.
+
+**Randomizations:**
+- each box's position on the pick pad: uniform in a ``pick_xy_range_m`` (default +-2 cm) square
+  around the pad centre;
+- each box's yaw: uniform in [-45, 45) degrees;
+- box colours (pictures only). Box sizes come from the item sequence (a preset such as
+  ``paper-m1``, an item file, or an explicit list), sequence ``options["sequence"]`` (default 0).
+
+**Success Conditions:**
+- the episode is over (the next box fits nowhere in the bin, the sequence or ``num_boxes`` is
+  exhausted, or the policy closed the bin with action ``None``), and
+- every placed box is within ``xy_tol_m`` (5 mm) of its planned centre in ``x, y``, within
+  ``z_tol_m`` (5 mm) in ``z``, within ``yaw_tol_deg`` (5 degrees) of its planned yaw and tilted
+  less than ``tilt_tol_deg`` (5 degrees): nothing toppled, nothing was misplaced.
+``fail`` is set as soon as a placed box is out of tolerance or a pick failed.
+
+**Observation** (``obs_mode="state_dict"``; ``state`` flattens it; ``rgbd`` adds sensor data):
+- ``agent``: ``qpos (1, 9)``, ``qvel (1, 9)`` (ManiSkill's);
+- ``extra``: ``tcp_pose (1, 7)``, ``heightmap (1, L, W)`` (cells), ``voxels (1, L, W, H)``
+  (1 where the engine's grid is occupied), ``box_size_cells (1, 3)`` (the measured box waiting
+  on the pad, 0 if none), ``box_pose (1, 7)`` (measured top-face centre and yaw as a quaternion),
+  ``holding (1,)``;
+- with ``rgbd``: ``sensor_data/pick_camera`` and ``sensor_data/bin_camera`` RGB and depth
+  (``image_px`` square, default 128; the pick camera renders at ``pick_camera_px``).
+
+**Action:** ``high_level=True``: an int in 0..5 (HHPPO action, placed by ``engine.place``), an
+``(x, y, orientation)`` triple of cells (``engine.place_at``; declared space
+``MultiDiscrete([L, W, 2])``), or ``None`` to close the bin. ``high_level=False``: the agent's
+controller action (default ``pd_ee_pose``: ``(1, 6)`` position + XYZ Euler angles).
+
+**Info** (batched tensors, ``(1,)`` unless noted): ``success``, ``fail``, ``done``,
+``num_placed``, ``num_as_planned``, ``planned_utilization``, ``executed_utilization`` (planned
+cell volume of the boxes within tolerance / bin volume), and for the last box:
+``box_true_size_m (1, 3)``, ``box_measured_size_m (1, 3)``, ``box_measured_cells (1, 3)``,
+``box_true_cells (1, 3)``, ``placement_error_xy_m``, ``placement_error_z_m``,
+``placement_error_yaw_deg``, ``placement_tilt_deg``, ``placed_as_planned``. Per-box records
+(dicts) are in ``env.unwrapped.records``.
+
+Frames: world metres, ``z`` up, robot base at the origin. Container cell ``(i, j, k)`` occupies
+``container_origin_m + [i, j, k] * cell_size_m`` to ``+ cell_size_m``; ``container_origin_m`` is
+the inner floor corner (default ``(0.22, -0.23, 0.01)``). Boxes are ``clearance_m`` (default a
+0.3 cells) narrower than their cells in ``x`` and ``y`` so that neighbours never touch while
+one is lowered between them, and the walls stand ``clearance_m / 2`` outside the cell grid (the
+same gap to a wall as to a neighbour); heights are exact.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+import sapien
+import torch
+from gymnasium import spaces
+from mani_skill.envs.sapien_env import BaseEnv
+from mani_skill.sensors.camera import CameraConfig
+from mani_skill.utils import sapien_utils
+from mani_skill.utils.building.ground import build_ground
+from mani_skill.utils.registration import register_env
+from mani_skill.utils.structs.types import DefaultMaterialsConfig, SceneConfig, SimConfig
+
+from .agents import PandaSuction  # noqa: F401  (registers the agent)
+from .motion import CartesianMotion, MotionConfig, Suction, SuctionError, UnreachableError, yaw_of
+from .perception import PerceptionError, estimate_box
+
+__all__ = ["BinPackSuctionEnv", "UnreachableError", "SuctionError", "PerceptionError"]
+
+#: Wall and floor thickness of the container, metres (the audit's default, 1 cell at 1 cm cells).
+WALL_M = 0.01
+#: Box density, kg/m^3 (cardboard-like; the audit's default).
+DENSITY_KG_M3 = 200.0
+#: Friction of every contact (the audit's default), restitution 0.
+FRICTION = 0.6
+#: Pick pad: centre (world xy, m), half side (m) and top height (m).
+PAD_XY_M = (0.30, 0.36)
+PAD_HALF_M = 0.10
+PAD_TOP_M = 0.02
+#: Pick camera height above the pad top (m) and field of view (rad): +-0.1 m seen at the pad.
+PICK_CAMERA_HEIGHT_M = 0.5
+PICK_CAMERA_FOV = 2 * math.atan(0.10 / 0.5)
+#: Clearance between the held box's bottom and the wall tops / stacks while travelling (m).
+TRAVEL_CLEARANCE_M = 0.03
+#: Height of the cup above the box top before descending onto it (m).
+APPROACH_M = 0.04
+#: The box is released this far above its support (m): it drops onto it.
+RELEASE_GAP_M = 0.002
+#: Control steps with the box held still before release and after attach.
+HOLD_STEPS = 2
+#: PhysX contact offset of every shape, in cells. The audit uses 0.2 cells for boxes at rest; a
+#: box moving down past a wall edge or a neighbour at 0.6 m/s with two 2 mm offsets gets a
+#: speculative contact on the edge that shoves it sideways, so here it is 0.05 cells per shape
+#: (1 mm for a pair at 1 cm cells, below the 3 mm clearance).
+CONTACT_OFFSET_CELLS = 0.05
+#: Sim seconds after a spawn before the camera measures the box.
+SPAWN_SETTLE_S = 0.05
+
+
+def _quat_z(yaw: float) -> list[float]:
+    return [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+
+
+def _rot_angle_deg(q) -> float:
+    w = min(1.0, abs(float(q[0])))
+    return math.degrees(2 * math.acos(w))
+
+
+def _parse_items(items, container_dims, support_rule, allow_rotation):
+    """(spec, source or array, name) from a preset name, an item file or an (n, 3) list."""
+    from tibin.items import PRESETS, load_source, validate_items
+    from tibin.types import ContainerSpec
+
+    if isinstance(items, str) and items in PRESETS:
+        p = PRESETS[items]
+        spec = ContainerSpec(
+            tuple(container_dims) if container_dims is not None else p.container_dims,
+            support_rule if support_rule is not None else p.support_rule,
+            p.allow_rotation if allow_rotation is None else bool(allow_rotation),
+        )
+        return spec, load_source(items, spec), items
+    spec = ContainerSpec(
+        tuple(container_dims) if container_dims is not None else (40, 30, 20),
+        support_rule if support_rule is not None else "partial",
+        True if allow_rotation is None else bool(allow_rotation),
+    )
+    if isinstance(items, str):
+        return spec, load_source(items, spec), items
+    return spec, validate_items(items, spec, "items"), "items"
+
+
+@register_env("BinPackSuction-v1", max_episode_steps=100_000)
+class BinPackSuctionEnv(BaseEnv):
+    __doc__ = __doc__
+
+    SUPPORTED_ROBOTS = ["panda_suction"]
+    SUPPORTED_REWARD_MODES = ("dense", "normalized_dense", "sparse", "none")
+
+    def __init__(
+        self,
+        *args,
+        robot_uids: str = "panda_suction",
+        items: Any = "paper-m1",
+        container_dims=None,
+        support_rule: str | None = None,
+        allow_rotation: bool | None = None,
+        cell_size_m: float = 0.01,
+        container_origin_m=(0.22, -0.23, WALL_M),
+        clearance_m: float | None = None,
+        num_boxes: int | None = None,
+        high_level: bool = True,
+        perception: str = "camera",
+        pick_camera_px: int = 192,
+        image_px: int = 128,
+        pick_xy_range_m: float = 0.02,
+        xy_tol_m: float = 0.005,
+        z_tol_m: float = 0.005,
+        yaw_tol_deg: float = 5.0,
+        tilt_tol_deg: float = 5.0,
+        motion: MotionConfig | None = None,
+        pick_max_side_m: float = 0.12,
+        **kwargs,
+    ):
+        if not (isinstance(cell_size_m, int | float) and math.isfinite(cell_size_m) and cell_size_m > 0):
+            raise ValueError(f"cell_size_m must be a positive number, got {cell_size_m!r}")
+        if perception not in ("camera", "ground_truth"):
+            raise ValueError(f"perception must be 'camera' or 'ground_truth', got {perception!r}")
+        if num_boxes is not None and (isinstance(num_boxes, bool) or int(num_boxes) < 1):
+            raise ValueError(f"num_boxes must be >= 1, got {num_boxes!r}")
+        self.container_spec, self._source, self.source_name = _parse_items(
+            items, container_dims, support_rule, allow_rotation
+        )
+        self.cell_size_m = float(cell_size_m)
+        self.container_origin_m = np.asarray(container_origin_m, dtype=np.float64).reshape(3)
+        self.clearance_m = 0.3 * self.cell_size_m if clearance_m is None else float(clearance_m)
+        if not 0 <= self.clearance_m < self.cell_size_m:
+            raise ValueError(f"clearance_m must be in [0, cell_size_m), got {clearance_m!r}")
+        self.num_boxes = None if num_boxes is None else int(num_boxes)
+        self.high_level = bool(high_level)
+        self.perception = perception
+        self.pick_camera_px = int(pick_camera_px)
+        self.image_px = int(image_px)
+        self.pick_xy_range_m = float(pick_xy_range_m)
+        self.pick_max_side_m = float(pick_max_side_m)
+        self.xy_tol_m, self.z_tol_m = float(xy_tol_m), float(z_tol_m)
+        self.yaw_tol_deg, self.tilt_tol_deg = float(yaw_tol_deg), float(tilt_tol_deg)
+        self.motion_config = motion or MotionConfig()
+        if isinstance(self._source, np.ndarray):
+            self._check_pickable(self._source)
+        if self.high_level and kwargs.get("control_mode", "pd_ee_pose") != "pd_ee_pose":
+            raise ValueError(
+                "high_level=True drives the arm with pd_ee_pose; pass high_level=False for other modes"
+            )
+        if self.high_level:
+            kwargs["control_mode"] = "pd_ee_pose"
+
+        from tibin.engine import PackingEngine
+
+        self.engine = PackingEngine(self.container_spec, 1)
+        self._mask = torch.ones(1, dtype=torch.bool)
+        self.boxes: list = []  # actors, spawn order
+        self.records: list[dict] = []
+        self.frames: list[np.ndarray] = []
+        self.storyboard: list[tuple[str, np.ndarray]] = []
+        self.capture_frames = False  # every `frame_every` control steps during high-level moves
+        self.capture_storyboard = False  # one frame per pick and per place
+        self.frame_every = 2
+        self.render_seconds = 0.0  # wall time spent on frames / storyboard pictures
+        self.perception_seconds = 0.0
+        self._current = None  # the box on the pad: dict
+        self._done = False
+        self._failed = False
+        self._broken = None
+        self.end_reason = ""
+        super().__init__(*args, robot_uids=robot_uids, **kwargs)
+        L, W, _ = self.container_spec.container_dims
+        if self.high_level:
+            self.single_action_space = spaces.MultiDiscrete([L, W, 2])
+            self.action_space = spaces.MultiDiscrete(np.array([[L, W, 2]]))
+
+    # ------------------------------------------------------------------ configuration
+    @property
+    def _default_sim_config(self):
+        return SimConfig(
+            sim_freq=100,
+            control_freq=20,
+            scene_config=SceneConfig(
+                contact_offset=CONTACT_OFFSET_CELLS * self.cell_size_m, solver_position_iterations=15
+            ),
+            default_materials_config=DefaultMaterialsConfig(
+                static_friction=FRICTION, dynamic_friction=FRICTION, restitution=0.0
+            ),
+        )
+
+    @property
+    def _pad_center(self) -> np.ndarray:
+        return np.array([PAD_XY_M[0], PAD_XY_M[1], PAD_TOP_M])
+
+    @property
+    def _container_center(self) -> np.ndarray:
+        L, W, H = (v * self.cell_size_m for v in self.container_spec.container_dims)
+        return self.container_origin_m + np.array([L / 2, W / 2, H / 2])
+
+    @property
+    def _default_sensor_configs(self):
+        pad = self._pad_center
+        pick_pose = sapien_utils.look_at(
+            eye=[pad[0], pad[1], pad[2] + PICK_CAMERA_HEIGHT_M], target=[pad[0] + 1e-4, pad[1], pad[2]]
+        )
+        c = self._container_center
+        bin_pose = sapien_utils.look_at(eye=[c[0] + 0.45, c[1] - 0.45, c[2] + 0.55], target=c.tolist())
+        return [
+            CameraConfig(
+                "pick_camera", pick_pose, self.pick_camera_px, self.pick_camera_px, PICK_CAMERA_FOV, 0.05, 2.0
+            ),
+            CameraConfig("bin_camera", bin_pose, self.image_px, self.image_px, 0.9, 0.05, 3.0),
+        ]
+
+    @property
+    def _default_human_render_camera_configs(self):
+        pose = sapien_utils.look_at(eye=[1.25, -0.75, 0.95], target=[0.3, 0.1, 0.1])
+        return CameraConfig("render_camera", pose, 640, 480, 0.85, 0.05, 10.0)
+
+    def _load_agent(self, options: dict):
+        super()._load_agent(options, sapien.Pose(p=[0.0, 0.0, 0.0]))
+
+    def _static_box(self, half, centre, name, colour):
+        b = self.scene.create_actor_builder()
+        b.add_box_collision(half_size=[float(v) for v in half])
+        b.add_box_visual(
+            half_size=[float(v) for v in half], material=sapien.render.RenderMaterial(base_color=colour)
+        )
+        b.initial_pose = sapien.Pose(p=[float(v) for v in centre])
+        return b.build_static(name=name)
+
+    def _load_scene(self, options: dict):
+        build_ground(self.scene)
+        cell = self.cell_size_m
+        L, W, H = (v * cell for v in self.container_spec.container_dims)
+        # the walls stand clearance_m / 2 outside the cell grid: a box against a wall has the same
+        # gap to it as to a neighbour box (each box is clearance_m narrower than its cells)
+        half_gap = self.clearance_m / 2
+        o = self.container_origin_m - [half_gap, half_gap, 0.0]
+        L, W = L + 2 * half_gap, W + 2 * half_gap
+        t = WALL_M
+        wall = [0.55, 0.42, 0.3, 1.0]
+        self._static_box([L / 2 + t, W / 2 + t, t / 2], o + [L / 2, W / 2, -t / 2], "bin_floor", wall)
+        for sx in (-1.0, 1.0):
+            self._static_box(
+                [t / 2, W / 2 + t, H / 2],
+                o + [L / 2 + sx * (L / 2 + t / 2), W / 2, H / 2],
+                f"bin_wall_x{int(sx):+d}",
+                wall,
+            )
+        for sy in (-1.0, 1.0):
+            self._static_box(
+                [L / 2, t / 2, H / 2],
+                o + [L / 2, W / 2 + sy * (W / 2 + t / 2), H / 2],
+                f"bin_wall_y{int(sy):+d}",
+                wall,
+            )
+        pad = self._pad_center
+        self._static_box(
+            [PAD_HALF_M, PAD_HALF_M, PAD_TOP_M / 2],
+            [pad[0], pad[1], PAD_TOP_M / 2],
+            "pick_pad",
+            [0.2, 0.2, 0.22, 1.0],
+        )
+        self.motion = CartesianMotion(self, self.motion_config, on_step=self._on_control_step)
+        self.suction = Suction(self, self.motion_config)
+        self._home_qpos = None
+        self.boxes = []  # a new scene: the old boxes went with the old one
+        self._check_layout()
+
+    # ------------------------------------------------------------------ geometry helpers
+    @property
+    def wall_top_z(self) -> float:
+        return float(self.container_origin_m[2] + self.container_spec.z_len * self.cell_size_m)
+
+    def _max_item_height_m(self) -> float:
+        if isinstance(self._source, np.ndarray):
+            hmax = int(self._source[:, 2].max())
+        else:
+            sides_z = getattr(self._source, "sides_z", None)
+            hmax = max(sides_z) if sides_z else self.container_spec.z_len
+            hmax = min(hmax, self.container_spec.z_len)
+        return hmax * self.cell_size_m
+
+    def _travel_z(self, box_h: float) -> float:
+        return max(self.wall_top_z, PAD_TOP_M) + box_h + TRAVEL_CLEARANCE_M
+
+    def _home_tcp(self) -> np.ndarray:
+        c = self._container_center
+        return np.array([c[0], c[1], self._travel_z(self._max_item_height_m())])
+
+    def _check_pickable(self, items: np.ndarray) -> None:
+        side = np.max(items[:, :2]) * self.cell_size_m
+        if side > self.pick_max_side_m:
+            raise ValueError(
+                f"a box side of {side:.3f} m does not fit the pick area "
+                f"(largest side {self.pick_max_side_m:.3f} m): "
+                "use smaller items or a smaller cell_size_m"
+            )
+
+    def _check_layout(self) -> None:
+        """Every container corner at the floor and at travel height, the pad and home reachable."""
+        cell = self.cell_size_m
+        L, W, _ = (v * cell for v in self.container_spec.container_dims)
+        o = self.container_origin_m
+        hmin = cell
+        tz = self._travel_z(self._max_item_height_m())
+        m = 0.5 * cell  # the TCP stays at least half a cell inside
+        pts = []
+        for x in (o[0] + m, o[0] + L - m):
+            for y in (o[1] + m, o[1] + W - m):
+                pts += [
+                    (f"container corner ({x:.2f}, {y:.2f}) at travel height", (x, y, tz), 0.0),
+                    (f"container corner ({x:.2f}, {y:.2f}) on the floor", (x, y, o[2] + hmin), 0.0),
+                    (f"container corner ({x:.2f}, {y:.2f}) turned", (x, y, o[2] + hmin), math.pi / 2),
+                ]
+        pad = self._pad_center
+        for dx in (-self.pick_xy_range_m, self.pick_xy_range_m):
+            pts.append(
+                (f"pick pad ({pad[0] + dx:.2f}, {pad[1]:.2f})", (pad[0] + dx, pad[1], pad[2] + cell), 0.0)
+            )
+        home = self._home_tcp()
+        rest = torch.as_tensor(self.agent.keyframes["rest"].qpos, dtype=torch.float32)[None]
+        self.agent.robot.set_qpos(rest)
+        try:
+            self.motion.check_reachable([("home", tuple(home), 0.0)])
+            for w in pts:
+                self.motion.check_reachable([("home", tuple(home), 0.0), w])
+        except UnreachableError as err:
+            raise UnreachableError(f"layout out of reach, move container_origin_m: {err}") from None
+
+    # ------------------------------------------------------------------ episode
+    def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
+        self.suction.release()
+        for actor in self.boxes:  # (ManiSkill 3.0.1's scene.remove_actor fails on CPU actors)
+            self.scene.sub_scenes[0].remove_entity(actor._objs[0])
+            self.scene.actors.pop(actor.name, None)
+            self.scene.remove_from_state_dict_registry(actor)
+        self.boxes, self.records = [], []
+        self.frames, self.storyboard = [], []
+        self.render_seconds = self.perception_seconds = 0.0
+        self._current = None
+        self._done = self._failed = False
+        self._broken = None
+        self.end_reason = ""
+        self._rng = np.random.default_rng(int(self._episode_seed[0]))
+        seq = int(options.get("sequence", 0)) if options else 0
+        self._sequence = self._source if isinstance(self._source, np.ndarray) else self._source.sequence(seq)
+        self._check_pickable(self._sequence)
+        self._next_item = 0
+        self.engine.reset()
+        robot = self.agent.robot
+        if self._home_qpos is None:
+            q0 = torch.as_tensor(self.agent.keyframes["rest"].qpos, dtype=torch.float32)[None]
+            robot.set_qpos(q0)
+            sol = self.motion.ik(self._home_tcp(), 0.0, q0)
+            if sol is None:
+                raise UnreachableError("home pose out of reach")
+            self._home_qpos = sol.to(torch.float32).reshape(1, -1)
+        robot.set_qpos(self._home_qpos)
+        robot.set_qvel(torch.zeros_like(self._home_qpos))
+        robot.set_joint_drive_targets(self._home_qpos, robot.active_joints)  # or the arm sags
+        self.motion.cmd_p = self._home_tcp()
+        self.motion.cmd_yaw = 0.0
+        self.spawn_next_box()
+
+    def _finish(self, reason: str) -> None:
+        self._done = True
+        self.end_reason = reason
+        self._current = None
+
+    def spawn_next_box(self) -> dict | None:
+        """Spawn the next item on the pick pad, measure it and show it to the engine.
+
+        Ends the episode (``info["done"]``) when there is no next item or it fits nowhere.
+        """
+        if self.num_boxes is not None and self._next_item >= self.num_boxes:
+            self._finish(f"{self.num_boxes} boxes done")
+            return None
+        if self._next_item >= len(self._sequence):
+            self._finish("item sequence exhausted")
+            return None
+        k = self._next_item
+        self._next_item += 1
+        cells = np.asarray(self._sequence[k], dtype=np.int64)
+        cell = self.cell_size_m
+        size = np.array(
+            [cells[0] * cell - self.clearance_m, cells[1] * cell - self.clearance_m, cells[2] * cell]
+        )
+        half = size / 2
+        pad = self._pad_center
+        r = self.pick_xy_range_m
+        xy = pad[:2] + self._rng.uniform(-r, r, size=2)
+        yaw = float(self._rng.uniform(-math.pi / 4, math.pi / 4))
+        colour = [*self._rng.uniform(0.25, 0.95, size=3).tolist(), 1.0]
+        b = self.scene.create_actor_builder()
+        mat = sapien.physx.PhysxMaterial(FRICTION, FRICTION, 0.0)
+        b.add_box_collision(half_size=half.tolist(), material=mat, density=DENSITY_KG_M3)
+        b.add_box_visual(half_size=half.tolist(), material=sapien.render.RenderMaterial(base_color=colour))
+        b.initial_pose = sapien.Pose(p=[xy[0], xy[1], PAD_TOP_M + half[2] + 1e-4], q=_quat_z(yaw))
+        actor = b.build(name=f"box_{k}")
+        body = actor._bodies[0]
+        for shape in body.collision_shapes:
+            shape.set_contact_offset(CONTACT_OFFSET_CELLS * cell)
+            shape.set_rest_offset(0.0)
+        self.boxes.append(actor)
+        for _ in range(max(1, round(SPAWN_SETTLE_S * self.sim_freq))):
+            self.scene.step()
+        est = self._measure(actor, size, cells)
+        self._current = {"index": k, "actor": actor, "true_cells": cells, "true_size_m": size, **est}
+        items = torch.as_tensor(np.asarray(est["cells"], dtype=np.int32)[None])
+        if not self.container_spec.fits_empty(est["cells"]):
+            self._finish(f"measured box {est['cells'].tolist()} cells is larger than the container")
+            return self._current
+        self.engine.show(items, self._mask)
+        if int(self.engine.best_grid_positions(self._mask)[0, 0]) < 0:
+            self._finish(f"box {est['cells'].tolist()} fits nowhere")
+        return self._current
+
+    def _measure(self, actor, size, cells) -> dict:
+        """Perception (or the ground truth with ``perception="ground_truth"``)."""
+        t0 = time.perf_counter()
+        if self.perception == "ground_truth":
+            p = actor.pose.p[0].numpy().astype(np.float64)
+            yaw = yaw_of(actor.pose.q[0].numpy())
+            out = {
+                "measured_size_m": size.copy(),
+                "cells": cells.copy(),
+                "top_center_m": p + [0, 0, size[2] / 2],
+                "yaw": yaw,
+                "num_points": 0,
+            }
+        else:
+            cam = self._sensors["pick_camera"]
+            self.scene.update_render(update_sensors=True, update_human_render_cameras=False)
+            rc = cam.camera._render_cameras[0]
+            rc.take_picture()
+            data = rc.get_picture("PositionSegmentation")
+            pos = data[..., :3].astype(np.float64) / 1000.0  # integer millimetres
+            seg = data[..., 3]
+            est = estimate_box(
+                pos,
+                seg,
+                np.asarray(rc.get_model_matrix(), dtype=np.float64),
+                int(actor._objs[0].per_scene_id),
+                PAD_TOP_M,
+                self.cell_size_m,
+                2 * math.tan(PICK_CAMERA_FOV / 2) / self.pick_camera_px,
+            )
+            out = {
+                "measured_size_m": est.size_m,
+                "cells": est.cells,
+                "top_center_m": est.top_center_m,
+                "yaw": est.yaw_rad,
+                "num_points": est.num_points,
+            }
+        self.perception_seconds += time.perf_counter() - t0
+        return out
+
+    # ------------------------------------------------------------------ pictures
+    def _picture(self) -> np.ndarray:
+        t0 = time.perf_counter()
+        img = self.render_rgb_array()
+        img = img[0].cpu().numpy() if hasattr(img, "cpu") else np.asarray(img)[0]
+        self.render_seconds += time.perf_counter() - t0
+        return img.astype(np.uint8)
+
+    def _on_control_step(self) -> None:
+        if self.capture_frames and self.motion.control_steps % self.frame_every == 0:
+            self.frames.append(self._picture())
+
+    # ------------------------------------------------------------------ suction (low level too)
+    def attach(self) -> None:
+        """Suction on: hold the box on the pad (SuctionError unless the cup is on its top face)."""
+        if self._current is None:
+            raise SuctionError("no box on the pick pad")
+        self.suction.attach(self._current["actor"], self._current["true_size_m"] / 2)
+
+    def release(self) -> None:
+        """Suction off."""
+        self.suction.release()
+
+    # ------------------------------------------------------------------ planning
+    def policy_action(self, policy):
+        """What ``policy`` (a :class:`tibin.heuristics.Policy`) does with the box on the pad, as
+        an action for :meth:`step`: an HHPPO action int, an ``(x, y, orientation)`` list, or None
+        (the policy closes the bin). Mirrors :func:`tibin.evaluate.evaluate`."""
+        if self._done or self._current is None:
+            return None
+        d = policy.act(self.engine, self._mask)
+        if bool(d.closed[0]):
+            return None
+        if d.actions is not None:
+            return int(d.actions[0])
+        return [int(v) for v in d.targets[0]]
+
+    def _plan(self, action) -> np.ndarray:
+        """Commit ``action`` to the engine; the placement row (``PL_*`` fields)."""
+        from tibin import kernels as K
+
+        a = action.cpu().numpy() if isinstance(action, torch.Tensor) else np.asarray(action)
+        a = a.reshape(-1)
+        if a.size == 1:
+            act = int(a[0])
+            if not 0 <= act < 6:
+                raise ValueError(f"an HHPPO action must be in 0..5, got {act}")
+            if int(self.engine.any_feasible[0]) == 0:
+                raise ValueError(
+                    f"box {self._current['cells'].tolist()} fits no extreme point: HHPPO actions "
+                    "are unavailable (give an (x, y, orientation) target or close the bin)"
+                )
+            placed = self.engine.place(torch.tensor([act], dtype=torch.int32), self._mask)
+        elif a.size == 3:
+            placed = self.engine.place_at(torch.as_tensor(a.astype(np.int32)[None]), self._mask)
+        else:
+            raise ValueError(f"action must be an HHPPO action (int) or (x, y, orientation), got {a.tolist()}")
+        r = placed[0].cpu().numpy()
+        return np.array([r[K.PL_ORI], r[K.PL_X], r[K.PL_Y], r[K.PL_Z], r[K.PL_A], r[K.PL_B], r[K.PL_C]])
+
+    # ------------------------------------------------------------------ high-level step
+    def step(self, action):
+        if not self.high_level:
+            return super().step(action)
+        if self._broken:
+            raise RuntimeError(f"the episode was aborted ({self._broken}); call reset()")
+        if self._done:
+            raise RuntimeError(f"the episode is over ({self.end_reason}); call reset()")
+        before = self._executed_utilization()
+        if action is None:
+            self._finish("closed by the policy")
+        else:
+            plan = self._plan(action)  # ValueError here leaves everything as it was
+            try:
+                self._pick_and_place(plan)
+            except UnreachableError as err:
+                self._broken = f"unreachable: {err}"
+                raise
+            if not self._failed:
+                self.spawn_next_box()
+        self._elapsed_steps += 1
+        info = self.get_info()
+        obs = self.get_obs(info)
+        after = float(info["executed_utilization"][0])
+        if self._reward_mode in ("dense", "normalized_dense"):
+            reward = torch.tensor([after - before], dtype=torch.float32)
+        elif self._reward_mode == "sparse":
+            reward = info["success"].to(torch.float32)
+        else:
+            reward = torch.zeros(1)
+        terminated = info["success"] | info["fail"]
+        self._last_obs = obs
+        return obs, reward, terminated, torch.zeros(1, dtype=torch.bool), info
+
+    def _pick_and_place(self, plan: np.ndarray) -> dict:
+        t0 = time.perf_counter()
+        steps0 = self.motion.control_steps
+        render0 = self.render_seconds
+        cur = self._current
+        ori, x, y, z, a, b, c = (int(v) for v in plan)
+        cell = self.cell_size_m
+        o = self.container_origin_m
+        h = float(cur["measured_size_m"][2])
+        top = np.asarray(cur["top_center_m"], dtype=np.float64)
+        pick_yaw = float(cur["yaw"])
+        if ori == 0:
+            place_yaw = 0.0
+        else:
+            place_yaw = math.pi / 2 if pick_yaw >= 0 else -math.pi / 2
+        target_xy = o[:2] + np.array([(x + a / 2) * cell, (y + b / 2) * cell])
+        place_z = o[2] + z * cell + h + RELEASE_GAP_M
+        travel = self._travel_z(h)
+        waypoints = [
+            ("above the box", (top[0], top[1], max(travel, top[2] + APPROACH_M)), pick_yaw),
+            ("on the box", (top[0], top[1], top[2]), pick_yaw),
+            ("lift", (top[0], top[1], travel), pick_yaw),
+            ("above the target", (target_xy[0], target_xy[1], travel), place_yaw),
+            ("release", (target_xy[0], target_xy[1], place_z), place_yaw),
+            ("retreat", (target_xy[0], target_xy[1], travel), place_yaw),
+        ]
+        label = f"box {cur['index']} at cells ({x}, {y}, {z}) orientation {ori}"
+        try:
+            self.motion.check_reachable(waypoints)
+        except UnreachableError as err:
+            raise UnreachableError(f"{label}: {err}") from None
+        rec = {
+            "index": cur["index"],
+            "true_cells": cur["true_cells"].tolist(),
+            "true_size_m": cur["true_size_m"].tolist(),
+            "measured_cells": cur["cells"].tolist(),
+            "measured_size_m": [float(v) for v in cur["measured_size_m"]],
+            "orientation": ori,
+            "position": [x, y, z],
+            "size": [a, b, c],
+            "picked": False,
+            "as_planned": False,
+        }
+        actor = cur["actor"]
+        try:
+            (name, p, yw), (name2, p2, yw2) = waypoints[0], waypoints[1]
+            self.motion.move_to(p, yw, name, settle=False)
+            self.motion.move_to(p2, yw2, name2)
+            self.attach()
+            rec["picked"] = True
+            rel = actor.pose.sp.inv() * self.agent.tcp.pose.sp  # the cup in the box frame
+            rec["grip_offset_m"] = [float(v) for v in rel.p[:2]]
+            rec["grip_yaw_deg"] = math.degrees(yaw_of(rel.q))  # cup yaw in the box frame (~0)
+            if self.capture_storyboard:
+                self.storyboard.append((f"pick {cur['index']}", self._picture()))
+            self.motion.hold(HOLD_STEPS, "attach")
+            for name, p, yw in waypoints[2:5]:
+                self.motion.move_to(p, yw, name, settle=name != "lift")
+            self.motion.hold(HOLD_STEPS, "before release")
+            self.release()
+            if self.capture_storyboard:
+                self.storyboard.append((f"place {cur['index']}", self._picture()))
+            name, p, yw = waypoints[5]
+            self.motion.move_to(p, yw, name, settle=False)
+        except SuctionError as err:
+            self.release()
+            rec["error"] = str(err)
+            self._failed = True
+            self.end_reason = f"box {cur['index']}: {err}"
+        except UnreachableError:
+            self.release()
+            raise
+        rec["actor"] = actor
+        rec["planned_center_m"] = [
+            float(target_xy[0]),
+            float(target_xy[1]),
+            float(o[2] + z * cell + cur["true_size_m"][2] / 2),
+        ]
+        rec.update(self._box_error(rec))
+        rec["as_planned"] = bool(rec["picked"] and rec["ok"])
+        rec["control_steps"] = self.motion.control_steps - steps0
+        rec["wall_s"] = time.perf_counter() - t0 - (self.render_seconds - render0)
+        self.records.append(rec)
+        self._current = None
+        return rec
+
+    # ------------------------------------------------------------------ evaluation
+    def _box_error(self, rec: dict) -> dict:
+        actor = rec["actor"]
+        p = actor.pose.p[0].numpy().astype(np.float64)
+        q = actor.pose.q[0].numpy().astype(np.float64)
+        planned = np.asarray(rec["planned_center_m"])
+        err_xy = float(np.linalg.norm(p[:2] - planned[:2]))
+        err_z = float(abs(p[2] - planned[2]))
+        w, qx, qy, qz = q
+        r22 = 1 - 2 * (qx * qx + qy * qy)
+        tilt = math.degrees(math.acos(max(-1.0, min(1.0, r22))))
+        alpha = math.degrees(yaw_of(q))  # direction of the box's own x axis (its true l side)
+        l_cells, w_cells = rec["true_cells"][0], rec["true_cells"][1]
+        a, b = rec["size"][0], rec["size"][1]
+        if l_cells == w_cells:
+            want, period = 0.0, 90.0
+        elif (l_cells, w_cells) == (a, b):
+            want, period = 0.0, 180.0
+        elif (l_cells, w_cells) == (b, a):
+            want, period = 90.0, 180.0
+        else:  # mis-measured: compare with the nearer axis
+            want, period = 0.0, 90.0
+        d = (alpha - want) % period
+        err_yaw = float(min(d, period - d))
+        size_ok = sorted([l_cells, w_cells]) == sorted([a, b]) and rec["true_cells"][2] == rec["size"][2]
+        ok = (
+            err_xy < self.xy_tol_m
+            and err_z < self.z_tol_m
+            and err_yaw < self.yaw_tol_deg
+            and tilt < self.tilt_tol_deg
+            and size_ok
+        )
+        return {
+            "error_xy_m": err_xy,
+            "error_z_m": err_z,
+            "error_yaw_deg": err_yaw,
+            "tilt_deg": tilt,
+            "ok": bool(ok),
+        }
+
+    def _executed_utilization(self) -> float:
+        vol = sum(int(np.prod(r["size"])) for r in self.records if r["picked"] and self._box_error(r)["ok"])
+        return vol / self.container_spec.volume
+
+    def evaluate(self) -> dict:
+        oks = []
+        for r in self.records:
+            if r["picked"]:
+                oks.append(self._box_error(r)["ok"])
+            else:
+                oks.append(False)
+        n_ok = int(sum(oks))
+        vol_ok = sum(int(np.prod(r["size"])) for r, ok in zip(self.records, oks) if ok)
+        all_ok = all(oks)
+        fail = self._failed or not all_ok or bool(self._broken)
+        last = self.records[-1] if self.records else None
+        cur = self._current
+
+        def t(v, dtype=torch.float32):
+            return torch.as_tensor(np.asarray(v), dtype=dtype)[None]
+
+        def box_field(key, default):
+            if last is not None:
+                return last[key]
+            return default
+
+        out = {
+            "success": t(self._done and all_ok and not fail, torch.bool),
+            "fail": t(fail, torch.bool),
+            "done": t(self._done, torch.bool),
+            "num_placed": t(len(self.records), torch.int32),
+            "num_as_planned": t(n_ok, torch.int32),
+            "planned_utilization": t(float(self.engine.utilization[0])),
+            "executed_utilization": t(vol_ok / self.container_spec.volume),
+            "box_true_size_m": t(box_field("true_size_m", [0.0] * 3)),
+            "box_true_cells": t(box_field("true_cells", [0] * 3), torch.int32),
+            "box_measured_size_m": t(box_field("measured_size_m", [0.0] * 3)),
+            "box_measured_cells": t(box_field("measured_cells", [0] * 3), torch.int32),
+            "placement_error_xy_m": t(box_field("error_xy_m", 0.0)),
+            "placement_error_z_m": t(box_field("error_z_m", 0.0)),
+            "placement_error_yaw_deg": t(box_field("error_yaw_deg", 0.0)),
+            "placement_tilt_deg": t(box_field("tilt_deg", 0.0)),
+            "placed_as_planned": t(last is not None and oks[-1], torch.bool),
+            "next_box_measured_cells": t(cur["cells"] if cur is not None else [0, 0, 0], torch.int32),
+            "next_box_true_cells": t(cur["true_cells"] if cur is not None else [0, 0, 0], torch.int32),
+        }
+        return out
+
+    def _get_obs_extra(self, info: dict):
+        s = self.engine.state
+        from tibin.types import OCCUPIED
+
+        cur = self._current
+        if cur is not None:
+            cells = torch.as_tensor(np.asarray(cur["cells"], dtype=np.float32))[None]
+            top = np.asarray(cur["top_center_m"], dtype=np.float32)
+            pose = torch.as_tensor(np.concatenate([top, np.asarray(_quat_z(cur["yaw"]), dtype=np.float32)]))[
+                None
+            ]
+        else:
+            cells = torch.zeros(1, 3)
+            pose = torch.zeros(1, 7)
+        heightmap = s.heights[:1].to(torch.float32)
+        voxels = (s.grid[:1] == OCCUPIED).to(torch.float32)
+        if self.obs_mode == "state":  # one flat vector: ManiSkill concatenates (1, D) pieces
+            heightmap, voxels = heightmap.reshape(1, -1), voxels.reshape(1, -1)
+        return dict(
+            tcp_pose=self.agent.tcp.pose.raw_pose,
+            heightmap=heightmap,
+            voxels=voxels,
+            box_size_cells=cells,
+            box_pose=pose,
+            holding=torch.tensor([float(self.suction.holding)]),
+        )
+
+    def compute_dense_reward(self, obs, action, info):
+        return info["executed_utilization"]
+
+    def compute_normalized_dense_reward(self, obs, action, info):
+        return info["executed_utilization"]

@@ -1,0 +1,254 @@
+"""Straight Cartesian moves of the suction tool on ``pd_ee_pose``, reachability checks, suction.
+
+Frames and units: world metres, ``z`` up; the robot base is the world origin (the controller's
+root frame), so world poses are controller poses. The tool always points straight down; its
+*yaw* (radians) is the rotation about world ``z`` of the TCP frame from the keyframe's
+orientation (the TCP frame's ``x`` axis at yaw 0 is world ``x``).
+
+:class:`CartesianMotion`
+    Interpolates the TCP from the last commanded pose to a target along a straight line (and the
+    yaw linearly) at ``speed_m_s`` / ``yaw_speed_rad_s``, one ``pd_ee_pose`` action per control
+    step, then holds the target until the TCP is within ``settle_tol_m`` (at most
+    ``max_settle_steps`` steps). On the CPU the controller's IK (Pinocchio, 100 iterations) returns
+    no solution for an unreachable pose and the controller then *holds position silently*: every
+    control step here checks for that and raises :class:`UnreachableError` instead.
+    :meth:`CartesianMotion.check_reachable` chains the IK through a list of waypoints (each
+    solution seeds the next, as the motion would) before any motion starts.
+
+:class:`Suction`
+    ``attach(box)`` succeeds only when the TCP (the cup's face) is within ``attach_tol_m``
+    (default 1 cm) of the box's top face and above it; it then creates a PhysX drive between the
+    TCP link and the box at their current relative pose, with the three linear axes locked
+    (limits ``[0, 0]``) and a stiff slerp drive on the rotation (a free rotational joint lets the
+    box swing and yaw). ``release()`` removes the drive.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import sapien
+import torch
+from mani_skill.utils.geometry.rotation_conversions import matrix_to_euler_angles
+from mani_skill.utils.structs.pose import Pose
+
+__all__ = ["UnreachableError", "SuctionError", "MotionConfig", "CartesianMotion", "Suction", "tool_down_quat"]
+
+
+class UnreachableError(ValueError):
+    """A waypoint of a motion is out of the arm's reach (no IK solution)."""
+
+
+class SuctionError(RuntimeError):
+    """The cup was not on the box's top face when suction was asked for."""
+
+
+@dataclass
+class MotionConfig:
+    """Speeds and tolerances of :class:`CartesianMotion` (defaults: fast but within millimetres)."""
+
+    speed_m_s: float = 0.6
+    yaw_speed_rad_s: float = 3.0
+    settle_tol_m: float = 3e-4
+    max_settle_steps: int = 12
+    #: rotation drive of the suction joint (N m / rad, N m s / rad)
+    suction_stiffness: float = 1e4
+    suction_damping: float = 1e2
+    attach_tol_m: float = 0.01
+
+
+def _pose_text(p, yaw: float) -> str:
+    return f"tool pose ({', '.join(f'{float(v):.3f}' for v in p)}) m, yaw {math.degrees(yaw):.0f} deg"
+
+
+def tool_down_rotation(yaw: float) -> np.ndarray:
+    """3x3 rotation of the TCP frame: ``Rz(yaw) @ Rx(pi)`` (tool axis ``+z`` pointing down)."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    rx = np.diag([1.0, -1.0, -1.0])
+    return rz @ rx
+
+
+def tool_down_quat(yaw: float) -> np.ndarray:
+    """``(w, x, y, z)`` quaternion of :func:`tool_down_rotation` (``Rx(pi)`` then yaw)."""
+    h = 0.5 * yaw
+    # Rz(yaw) * Rx(pi) = (cos h, 0, 0, sin h) * (0, 1, 0, 0)
+    return np.array([0.0, math.cos(h), math.sin(h), 0.0])
+
+
+def yaw_of(q) -> float:
+    """Yaw (about world z) of a unit quaternion ``(w, x, y, z)``: angle of its rotated x axis."""
+    w, x, y, z = (float(v) for v in q)
+    # first column of the rotation matrix
+    r00 = 1 - 2 * (y * y + z * z)
+    r10 = 2 * (x * y + w * z)
+    return math.atan2(r10, r00)
+
+
+class CartesianMotion:
+    """Straight-line TCP moves for an env whose agent runs ``pd_ee_pose`` (see the module doc).
+
+    ``step(action)`` runs one control step (the env's ``_step_action``); ``on_step()`` is called
+    after each (frame capture); both are given by the env.
+    """
+
+    def __init__(self, env, config: MotionConfig | None = None, on_step: Callable[[], None] | None = None):
+        self.env = env
+        self.config = config or MotionConfig()
+        self.on_step = on_step
+        self.cmd_p: np.ndarray | None = None
+        self.cmd_yaw: float = 0.0
+        self.control_steps = 0
+
+    # ------------------------------------------------------------------ helpers
+    @property
+    def controller(self):
+        ctrl = self.env.agent.controller
+        if hasattr(ctrl, "controllers"):
+            ctrl = ctrl.controllers["arm"]
+        return ctrl
+
+    @property
+    def tcp(self):
+        return self.env.agent.tcp
+
+    def tcp_p(self) -> np.ndarray:
+        return self.tcp.pose.p[0].cpu().numpy().astype(np.float64)
+
+    def tcp_yaw(self) -> float:
+        return yaw_of(self.tcp.pose.q[0].cpu().numpy())
+
+    def action(self, p: Sequence[float], yaw: float) -> torch.Tensor:
+        """The ``pd_ee_pose`` action ``(1, 6)``: position and XYZ Euler angles in the root frame."""
+        rot = torch.as_tensor(tool_down_rotation(yaw), dtype=torch.float32)[None]
+        euler = matrix_to_euler_angles(rot, "XYZ")[0]
+        return torch.cat([torch.as_tensor(np.asarray(p, dtype=np.float32)), euler])[None]
+
+    def sync(self) -> None:
+        """Take the current TCP pose as the last commanded one (after a reset)."""
+        self.cmd_p = self.tcp_p()
+        self.cmd_yaw = self.tcp_yaw()
+
+    def ik(self, p: Sequence[float], yaw: float, q0: torch.Tensor) -> torch.Tensor | None:
+        pose = Pose.create_from_pq(
+            torch.as_tensor(np.asarray(p, dtype=np.float32))[None],
+            torch.as_tensor(tool_down_quat(yaw), dtype=torch.float32)[None],
+        )
+        return self.controller.kinematics.compute_ik(pose, q0)
+
+    def check_reachable(self, waypoints: Sequence[tuple[str, Sequence[float], float]]) -> None:
+        """Chain the IK through ``(label, p, yaw)`` waypoints; UnreachableError at the first miss."""
+        robot = self.env.agent.robot
+        q = robot.get_qpos().clone()
+        idx = self.controller.active_joint_indices
+        for label, p, yaw in waypoints:
+            sol = self.ik(p, yaw, q)
+            if sol is None:
+                raise UnreachableError(
+                    f"{label}: {_pose_text(p, yaw)} is out of the arm's reach (no IK solution)"
+                )
+            q = q.clone()
+            q[:, idx] = sol.to(q.dtype)
+
+    # ------------------------------------------------------------------ moves
+    def _control_step(self, p, yaw, label: str) -> None:
+        ctrl = self.controller
+        self.env._step_action(self.action(p, yaw))
+        self.control_steps += 1
+        # CPU IK failure: the controller keeps its start qpos as the target, silently
+        if ctrl._target_qpos is ctrl._start_qpos:
+            raise UnreachableError(
+                f"{label}: {_pose_text(p, yaw)} is out of the arm's reach (IK failed during the move)"
+            )
+        if self.on_step is not None:
+            self.on_step()
+
+    def move_to(self, p: Sequence[float], yaw: float | None = None, label: str = "move", settle: bool = True):
+        """Straight line from the last commanded pose to ``p`` (yaw interpolated linearly)."""
+        if self.cmd_p is None:
+            self.sync()
+        p = np.asarray(p, dtype=np.float64)
+        yaw = self.cmd_yaw if yaw is None else float(yaw)
+        dt = self.env.control_timestep
+        dist = float(np.linalg.norm(p - self.cmd_p))
+        dyaw = yaw - self.cmd_yaw
+        n = max(
+            1,
+            math.ceil(dist / (self.config.speed_m_s * dt)),
+            math.ceil(abs(dyaw) / (self.config.yaw_speed_rad_s * dt)),
+        )
+        start, yaw0 = self.cmd_p.copy(), self.cmd_yaw
+        for i in range(1, n + 1):
+            s = i / n
+            s = s * s * (3 - 2 * s)  # smoothstep: zero velocity at both ends
+            self._control_step(start + s * (p - start), yaw0 + s * dyaw, label)
+        self.cmd_p, self.cmd_yaw = p, yaw
+        if settle:
+            for _ in range(self.config.max_settle_steps):
+                if np.linalg.norm(self.tcp_p() - p) <= self.config.settle_tol_m:
+                    break
+                self._control_step(p, yaw, label)
+
+    def hold(self, steps: int, label: str = "hold") -> None:
+        """Hold the last commanded pose for ``steps`` control steps."""
+        if self.cmd_p is None:
+            self.sync()
+        for _ in range(steps):
+            self._control_step(self.cmd_p, self.cmd_yaw, label)
+
+
+class Suction:
+    """A suction cup on the agent's TCP link: a PhysX drive to the held box (module doc)."""
+
+    def __init__(self, env, config: MotionConfig | None = None):
+        self.env = env
+        self.config = config or MotionConfig()
+        self.drive = None
+        self.box = None
+
+    @property
+    def holding(self) -> bool:
+        return self.drive is not None
+
+    def gap_to_top(self, box, half_size) -> tuple[float, bool]:
+        """TCP height above ``box``'s top face (m, in the box frame) and whether the TCP is over it."""
+        tcp = self.env.agent.tcp.pose.sp
+        local = box.pose.sp.inv() * tcp
+        x, y, z = (float(v) for v in local.p)
+        over = abs(x) <= half_size[0] and abs(y) <= half_size[1]
+        return z - float(half_size[2]), over
+
+    def attach(self, box, half_size) -> None:
+        """Hold ``box`` (an Actor, ``half_size`` its half extents, m) if the cup is on its top."""
+        if self.drive is not None:
+            raise SuctionError("suction is already holding a box")
+        gap, over = self.gap_to_top(box, half_size)
+        if not over or not (-self.config.attach_tol_m <= gap <= self.config.attach_tol_m):
+            raise SuctionError(
+                f"the cup is not on the box top (height above it {1e3 * gap:.1f} mm, over it: {over}); "
+                f"suction needs the cup within {1e3 * self.config.attach_tol_m:.0f} mm of the top face"
+            )
+        tcp_link = self.env.agent.tcp._objs[0]
+        box_entity = box._objs[0]
+        rel = box.pose.sp.inv() * tcp_link.entity_pose  # TCP frame in the box frame
+        scene = self.env.scene.sub_scenes[0]
+        drive = scene.create_drive(tcp_link.entity, sapien.Pose(), box_entity, rel)
+        for set_limit in (drive.set_limit_x, drive.set_limit_y, drive.set_limit_z):
+            set_limit(0.0, 0.0)
+        drive.set_drive_property_slerp(self.config.suction_stiffness, self.config.suction_damping)
+        drive.set_drive_target(sapien.Pose())
+        self.drive, self.box = drive, box
+        box_body = box._bodies[0]
+        box_body.wake_up()
+
+    def release(self) -> None:
+        """Drop the held box (no-op when none is held)."""
+        if self.drive is None:
+            return
+        entity = self.drive.entity
+        if entity is not None:
+            entity.remove_component(self.drive)
+        self.drive, self.box = None, None
