@@ -31,7 +31,7 @@ import torch  # noqa: E402
 import tyro  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
-from tibin.env import BinPackVectorEnv  # noqa: E402
+from tibin.env import FEATURE_NAMES, BinPackVectorEnv  # noqa: E402
 from tibin.evaluate import evaluate, format_table, summary, write_json_atomic  # noqa: E402
 from tibin.heuristics import make_policy  # noqa: E402
 from tibin.items import ItemError, UniformItemGenerator  # noqa: E402
@@ -103,6 +103,15 @@ class Args:
     """gradient clipping"""
     target_kl: float | None = None
     """stop an update's epochs early above this KL"""
+    prior: float = 0.0
+    """heuristic prior of the actor: each action's logit is lowered by this (learned) scale times
+    the number of feasible actions the priority sorting ranks better, so that the untrained
+    policy already prefers ep-priority's choice; 0 = no prior (the paper's agent)"""
+    bc_coef: float = 0.0
+    """weight of an imitation loss (cross-entropy towards the best-ranked feasible action, the
+    choice of ep-priority) added to the PPO loss; 0 = pure PPO"""
+    bc_fraction: float = 0.3
+    """the imitation weight decays linearly from bc_coef to 0 over this fraction of the updates"""
     norm_reward: bool = True
     """divide rewards by the running std of the discounted return"""
     hidden: int = 64
@@ -189,7 +198,7 @@ def train(args: Args) -> dict:
     batch_size = B * T
     minibatch_size = batch_size // args.num_minibatches
     num_updates = max(1, args.total_timesteps // batch_size)
-    model = ActorCritic(spec.container_dims, args.hidden, args.channels, args.encoder).to(device)
+    model = ActorCritic(spec.container_dims, args.hidden, args.channels, args.encoder, args.prior).to(device)
     optimizer = torch.optim.Adam(model.parameters(), lr=args.learning_rate, eps=1e-5)
     normalizer = RewardNormalizer(B, args.gamma, device=device)
     masked = args.invalid_action == "mask"
@@ -298,6 +307,10 @@ def train(args: Args) -> dict:
         b_adv = advantages.reshape(-1)
         b_ret = returns.reshape(-1)
         b_val = buf_value.reshape(-1)
+        bc_weight = args.bc_coef * max(0.0, 1.0 - update / max(args.bc_fraction * num_updates, 1e-9))
+        if bc_weight > 0:
+            feas = b_feat[..., FEATURE_NAMES.index("feasible")]
+            b_teacher = torch.argmin(b_feat[..., FEATURE_NAMES.index("rank")] + 2.0 * (1.0 - feas), dim=1)
         info_loss = None
         for _epoch in range(args.update_epochs):
             order = torch.randperm(batch_size, device=device)
@@ -319,6 +332,8 @@ def train(args: Args) -> dict:
                     args.vf_coef,
                     args.norm_adv,
                 )
+                if bc_weight > 0:
+                    loss = loss + bc_weight * torch.nn.functional.cross_entropy(logits, b_teacher[mb])
                 optimizer.zero_grad()
                 loss.backward()
                 torch.nn.utils.clip_grad_norm_(model.parameters(), args.max_grad_norm)

@@ -259,3 +259,54 @@ def test_bad_input_is_a_clear_error(tmp_path):
     envs.reset(seed=0)
     with pytest.raises(ValueError, match="actions must be"):
         envs.step(np.array([0, 9]))
+
+
+def _surface_full(h, H):
+    """Gap volume and bumpiness of a whole height map, walls at height H (the definition)."""
+    L, W = h.shape
+    pad = np.full((L + 2, W + 2), H, dtype=np.int64)
+    pad[1:-1, 1:-1] = h
+    gap = 0
+    for i in range(L):
+        for j in range(W):
+            c = pad[i + 1, j + 1]
+            gx = max(0, min(pad[i, j + 1], pad[i + 2, j + 1]) - c)
+            gy = max(0, min(pad[i + 1, j], pad[i + 1, j + 2]) - c)
+            gap += max(gx, gy)
+    bump = int(np.abs(np.diff(h, axis=0)).sum() + np.abs(np.diff(h, axis=1)).sum())
+    return gap, bump
+
+
+def test_surface_change_matches_the_whole_map_definition():
+    rng = np.random.default_rng(3)
+    for _ in range(60):
+        L, W, H = (int(v) for v in rng.integers(1, 9, 3))
+        n, k = 2, 3
+        h = rng.integers(0, H + 1, (n, L, W))
+        a, b = rng.integers(1, L + 1, (n, k)), rng.integers(1, W + 1, (n, k))
+        x, y = rng.integers(0, L - a + 1), rng.integers(0, W - b + 1)
+        top = rng.integers(0, H + 1, (n, k))
+        gap, bump = tibin.env.surface_change(*(torch.as_tensor(t) for t in (h, x, y, a, b, top)), H)
+        for i in range(n):
+            for j in range(k):
+                after = h[i].copy()
+                after[x[i, j] : x[i, j] + a[i, j], y[i, j] : y[i, j] + b[i, j]] = top[i, j]
+                (g0, b0), (g1, b1) = _surface_full(h[i], H), _surface_full(after, H)
+                assert (gap[i, j], bump[i, j]) == (g1 - g0, b1 - b0)
+
+
+def test_surface_change_sees_a_one_cell_trench():
+    # a 2 x 4 box resting on an empty 6 x 4 floor with its top at 3 (H = 5): against the wall
+    # (x = 0) it leaves no trench; at x = 1 the row x = 0 lies between the wall and the box
+    h = torch.zeros((1, 6, 4), dtype=torch.int32)
+    gap, _ = tibin.env.surface_change(
+        h,
+        torch.tensor([[0, 1]]),
+        torch.tensor([[0, 0]]),
+        torch.tensor([[2, 2]]),
+        torch.tensor([[4, 4]]),
+        torch.tensor([[3, 3]]),
+        5,
+    )
+    # 4 cells deep min(5, 3) - 0 = 3 each
+    assert gap.tolist() == [[0.0, 12.0]]

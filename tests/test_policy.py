@@ -6,14 +6,20 @@ import math
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
+from tibin import kernels as K
 from tibin.cli import main as cli_main
+from tibin.env import FEATURE_NAMES, NUM_FEATURES, BinPackVectorEnv
+from tibin.evaluate import evaluate
 from tibin.heuristics import make_policy
-from tibin.policy.agent import CheckpointError, load_checkpoint, save_checkpoint
-from tibin.policy.model import ActorCritic
+from tibin.items import get_preset
+from tibin.policy.agent import CheckpointError, PPOPolicy, load_checkpoint, save_checkpoint
+from tibin.policy.model import ActorCritic, heuristic_order
 from tibin.policy.ppo import RewardNormalizer, compute_gae, ppo_loss
+from tibin.reward import REWARDS
 from tibin.types import ContainerSpec
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -92,7 +98,7 @@ def test_model_shapes_and_masking():
     logits, value = model(
         torch.zeros(5, 10, 8),
         torch.ones(5, 3),
-        torch.zeros(5, 6, 12),
+        torch.zeros(5, 6, NUM_FEATURES),
         torch.tensor([[1, 0, 1, 0, 0, 0]] * 5),
         True,
     )
@@ -197,3 +203,71 @@ def test_training_script_bad_input_is_one_line(tmp_path, capsys):
     assert train_mod.main(["--preset", "nope", "--out-dir", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert "unknown preset" in err and "Traceback" not in err
+
+
+def test_heuristic_order_counts_better_feasible_actions():
+    f = torch.zeros(1, 6, NUM_FEATURES)
+    rank, feas = FEATURE_NAMES.index("rank"), FEATURE_NAMES.index("feasible")
+    f[0, :, rank] = torch.tensor([0.5, 0.0, 0.25, 1.0, 0.25, 1.0])
+    f[0, :, feas] = torch.tensor([1, 1, 1, 0, 1, 0], dtype=torch.float32)
+    assert heuristic_order(f).tolist() == [[3, 0, 1, 4, 1, 4]]
+
+
+def test_untrained_agent_with_the_prior_packs_like_ep_priority():
+    """Rank 0 is ep-priority's choice, so a fresh actor with the heuristic prior (its own logits
+    start near 0) places every item where ep-priority does; without the prior it does not."""
+    spec = ContainerSpec((10, 10, 10))
+    src = get_preset("pct").make_source(seed=5, spec=spec)
+
+    def placements(policy):
+        res = evaluate(spec, src, policy, list(range(6)), num_bins=6)
+        return [[p["position"] + p["size"] for p in e.placements] for e in res.episodes]
+
+    torch.manual_seed(0)
+    with_prior = PPOPolicy(ActorCritic((10, 10, 10), hidden=16, prior=2.0), masked=True)
+    without = PPOPolicy(ActorCritic((10, 10, 10), hidden=16), masked=True)
+    expected = placements(make_policy("ep-priority"))
+    assert placements(with_prior) == expected
+    assert placements(without) != expected
+
+
+def test_imitation_loss_teaches_the_ranked_choice(tmp_path):
+    """With a large imitation weight and no prior, a short run learns to pick rank 0."""
+    out = train_mod.train(
+        _tiny(
+            tmp_path,
+            num_bins=32,
+            num_steps=16,
+            total_timesteps=32 * 16 * 12,
+            bc_coef=5.0,
+            bc_fraction=1.0,
+            learning_rate=3e-3,
+            ent_coef=0.0,
+            invalid_action="mask",
+        )
+    )
+    data = load_checkpoint(tmp_path / "hhppo-1" / "final.pt")
+    model = ActorCritic((10, 10, 10), hidden=32, channels=4)
+    model.load_state_dict(data["model"])
+    env = BinPackVectorEnv(num_envs=64, preset="pct", torch_obs=True, include_grid=False, seed=123)
+    obs, _ = env.reset(seed=123)
+    agree = []
+    for _ in range(10):
+        with torch.no_grad():
+            logits, _ = model(obs["heights"], obs["item"], obs["action_features"], obs["action_mask"], True)
+        teacher = heuristic_order(obs["action_features"]).argmin(1)
+        agree.append((logits.argmax(1) == teacher).float().mean().item())
+        obs, *_ = env.step(teacher)
+    assert out["global_step"] > 0 and np.mean(agree) > 0.9, agree
+
+
+def test_space_reward_is_volume_minus_waste():
+    env = BinPackVectorEnv(num_envs=8, preset="pct", reward_fn=REWARDS["space"](), seed=4)
+    env.reset(seed=4)
+    for _ in range(20):
+        _, reward, term, _, info = env.step(np.zeros(8, dtype=np.int64))
+        pl = info["placement"]
+        vol = pl[:, K.PL_A] * pl[:, K.PL_B] * pl[:, K.PL_C]
+        np.testing.assert_allclose(
+            reward, 100.0 * (vol - pl[:, K.PL_WASTE]) / 1000.0 - 0.1 * pl[:, K.PL_PENALTY]
+        )

@@ -48,7 +48,9 @@ FEATURE_NAMES = (
     "residual_class",  # 0 = no residual, 0.5 = available, 1 = wasted (priority sorting)
     "residual_waste",  # wasted residual volume / container volume
     "score",  # S_score / (item volume * (L + W + H + 3))
-    "rank",  # feasible candidates ranked better / feasible candidates (0 = best)
+    "rank",  # feasible candidates ranked before / feasible candidates (0 = ep-priority choice)
+    "gap_change",  # change of the 1-cell-wide gap volume next to the item / item volume
+    "bump_change",  # change of the height map's bumpiness around the item / (side sum * H)
 )
 NUM_FEATURES = len(FEATURE_NAMES)
 
@@ -91,10 +93,66 @@ def action_features(engine: PackingEngine, idx: torch.Tensor | None = None) -> t
         ],
         dim=-1,
     )
+    gap, bump = surface_change(
+        eng.state.heights[rows], pos[..., 0], pos[..., 1], a, b, cand[..., K.CAND_Z] + c, H
+    )
+    f = torch.cat([f, (gap / vol)[..., None], (bump / ((a + b) * H))[..., None]], dim=-1)
     mask = feas[..., None]
     f = torch.where(mask, f, 0.0)
-    f[..., FEATURE_NAMES.index("rank")] = torch.where(feas, f[..., -1], 1.0)
+    rank = FEATURE_NAMES.index("rank")
+    f[..., rank] = torch.where(feas, f[..., rank], 1.0)
     return f
+
+
+def surface_change(heights, x, y, a, b, top, H: int):
+    """How placing boxes changes the surface around them, for ``n`` bins and ``k`` candidates.
+
+    ``heights`` ``(n, L, W)``; per candidate ``(n, k)``: footprint corner ``x, y``, sides ``a, b``
+    and the top ``top`` (resting height + height) it would leave. Returns ``(gap, bump)``, float
+    ``(n, k)``, the change in
+
+    - *gap volume*: over cells ``c``, ``max(0, min(h[left], h[right]) - h[c])`` along x or along
+      y, whichever is larger, walls counting as height ``H``: the volume of one-cell-wide
+      trenches, which no item with sides >= 2 can fill;
+    - *bumpiness*: the sum of ``|h[c] - h[c']|`` over neighbouring cells inside the container.
+
+    Only a window of 2 cells around each footprint is read (nothing farther changes), so the
+    cost does not grow with the container."""
+    n, L, W = heights.shape
+    k = x.shape[1]
+    dev = heights.device
+    x, y, a, b, top = (t.to(torch.int64) for t in (x, y, a, b, top))
+    sx, sy = int(a.max()) + 4, int(b.max()) + 4
+    hp = torch.nn.functional.pad(heights.to(torch.int64), (2, 2, 2, 2), value=H)  # walls are high
+    u = torch.arange(sx, device=dev)
+    v = torch.arange(sy, device=dev)
+    ix = (x[..., None] + u).clamp(max=L + 3)  # padded coordinates: window starts 2 before x
+    iy = (y[..., None] + v).clamp(max=W + 3)
+    bins = torch.arange(n, device=dev)[:, None, None, None]
+    old = hp[bins, ix[..., :, None], iy[..., None, :]]  # (n, k, sx, sy)
+    U, V = u[:, None], v[None, :]
+    A, B = a[..., None, None], b[..., None, None]
+    foot = (U >= 2) & (U < 2 + A) & (V >= 2) & (V < 2 + B)
+    new = torch.where(foot, top[..., None, None], old)
+    real_x = (ix >= 2) & (ix < L + 2)
+    real_y = (iy >= 2) & (iy < W + 2)
+    inside = real_x[..., :, None] & real_y[..., None, :] & (U < A + 4) & (V < B + 4)
+    ring = inside & (U >= 1) & (U < A + 3) & (V >= 1) & (V < B + 3)
+
+    def gap(m):
+        gx = (torch.minimum(m[..., :-2, 1:-1], m[..., 2:, 1:-1]) - m[..., 1:-1, 1:-1]).clamp(min=0)
+        gy = (torch.minimum(m[..., 1:-1, :-2], m[..., 1:-1, 2:]) - m[..., 1:-1, 1:-1]).clamp(min=0)
+        return torch.where(ring[..., 1:-1, 1:-1], torch.maximum(gx, gy), 0).sum((-1, -2))
+
+    def bump(m):
+        px = ring[..., 1:, :] & ring[..., :-1, :] & inside[..., 1:, :] & inside[..., :-1, :]
+        py = ring[..., :, 1:] & ring[..., :, :-1]
+        dx = torch.where(px, (m[..., 1:, :] - m[..., :-1, :]).abs(), 0).sum((-1, -2))
+        dy = torch.where(py, (m[..., :, 1:] - m[..., :, :-1]).abs(), 0).sum((-1, -2))
+        return dx + dy
+
+    del k
+    return (gap(new) - gap(old)).to(torch.float32), (bump(new) - bump(old)).to(torch.float32)
 
 
 class BinPackVectorEnv(VectorEnv):
@@ -279,6 +337,7 @@ class BinPackVectorEnv(VectorEnv):
             self._prev_s,
             volume_fraction=(placed[:, K.PL_A] * placed[:, K.PL_B] * placed[:, K.PL_C]).to(torch.float64)
             / self.container.volume,
+            waste_fraction=placed[:, K.PL_WASTE].to(torch.float64) / self.container.volume,
         )
         s_i = torch.where(live, s_i, torch.zeros_like(s_i))
         self._prev_s = torch.where(live, s_i, self._prev_s)
@@ -501,12 +560,19 @@ def _unbatch(tree):
 def _observation_space(spec: ContainerSpec, include_grid: bool) -> spaces.Dict:
     L, W, H = spec.container_dims
     big = max(L, W, H)
+    # every feature is in [0, 1] but "waste" (<= H: wasted cells per item cell), "residual_waste"
+    # (<= 2: two residuals, each at most the container) and the surface changes: the gap volume
+    # of the (a+2) x (b+2) window is at most (a+2)(b+2)H <= 9 abH cells, the bumpiness of its
+    # pairs at most 2(a+2)(b+2)H <= 2(max(L, W) + 4)(a+b)H
+    feat_high = np.full((NUM_ACTIONS, NUM_FEATURES), float(max(H, 2)), np.float32)
+    feat_low = np.zeros_like(feat_high)
+    for name, bound in (("gap_change", 9.0 * H), ("bump_change", 2.0 * (max(L, W) + 4))):
+        feat_low[:, FEATURE_NAMES.index(name)] = -bound
+        feat_high[:, FEATURE_NAMES.index(name)] = bound
     d = {
         "heights": spaces.Box(0, H, (L, W), np.int32),
         "item": spaces.Box(0, big, (3,), np.int32),
-        # every feature is in [0, 1] but "waste" (<= H: wasted cells per item cell) and
-        # "residual_waste" (<= 2: two residuals, each at most the container)
-        "action_features": spaces.Box(0.0, float(max(H, 2)), (NUM_ACTIONS, NUM_FEATURES), np.float32),
+        "action_features": spaces.Box(feat_low, feat_high, dtype=np.float32),
         "action_mask": spaces.Box(0, 1, (NUM_ACTIONS,), np.int8),
     }
     if include_grid:

@@ -325,17 +325,24 @@ class ReferenceBin:
         return [slots[a] >= 0 and cands[slots[a]][a % 2].feasible for a in range(NUM_ACTIONS)]
 
     def action_ranks(self, cands, slots) -> list[int]:
-        """Per action: feasible candidates strictly better by (key, -score); all of them if the
-        action is infeasible."""
+        """Per action: feasible candidates ranked before it by (key, -score, slot * 2 +
+        orientation), so that rank 0 is ep-priority's choice; all of them if the action is
+        infeasible."""
         feas = self.action_feasible(cands, slots)
-        flat = [cd for row in cands for cd in row if cd.feasible]
+        flat = [
+            (cd.key, -cd.score, e * 2 + o)
+            for e, row in enumerate(cands)
+            for o, cd in enumerate(row)
+            if cd.feasible
+        ]
         ranks = []
         for a in range(NUM_ACTIONS):
             if not feas[a]:
                 ranks.append(len(flat))
                 continue
             me = cands[slots[a]][a % 2]
-            ranks.append(sum(1 for cd in flat if (cd.key, -cd.score) < (me.key, -me.score)))
+            mine = (me.key, -me.score, slots[a] * 2 + a % 2)
+            ranks.append(sum(1 for other in flat if other < mine))
         return ranks
 
     def any_feasible(self, cands) -> bool:

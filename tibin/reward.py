@@ -74,9 +74,10 @@ class RewardFn:
         if self.eq4_signs not in EQ4_SIGNS:
             raise ValueError(f"eq4_signs must be one of {EQ4_SIGNS}, got {self.eq4_signs!r}")
 
-    def step(self, s_score, waste, kind, penalty, prev_s, volume_fraction=None):
+    def step(self, s_score, waste, kind, penalty, prev_s, volume_fraction=None, waste_fraction=None):
         """``S_i`` of Eq. 6 minus the Eq. 7 penalty (float64 arrays / tensors, batched).
-        ``volume_fraction`` (the item's share of the container) is unused here."""
+        ``volume_fraction`` (the item's share of the container) and ``waste_fraction`` (the
+        cells wasted under it, as a share of the container) are unused here."""
         s_score = s_score * self.score_scale
         waste = waste * self.score_scale
         near = self.rho * s_score - self.mu * waste
@@ -105,12 +106,26 @@ class UtilizationReward(RewardFn):
 
     penalty_scale: float = 0.1
 
-    def step(self, s_score, waste, kind, penalty, prev_s, volume_fraction=None):
+    def step(self, s_score, waste, kind, penalty, prev_s, volume_fraction=None, waste_fraction=None):
         return 100.0 * volume_fraction - self.penalty_scale * penalty
 
     def episode(self, sum_s, num_items, waste_first_pct, s_ratio_pct):
         return 0.0 * sum_s
 
 
-REWARDS = {"hhppo": RewardFn, "utilization": UtilizationReward}
+@dataclass(frozen=True)
+class SpaceReward(UtilizationReward):
+    """Not the paper's: :class:`UtilizationReward` less the cells the placement wastes under the
+    item, both in percent of the container: ``100 * (volume - waste) / V`` per step. The item
+    volume is the same whatever the action; the waste is what the action decides at once, and
+    wasted cells are space no later item can use. The return is the utilization minus the
+    share of the container wasted under items (so it still rewards long episodes); train it
+    with a discount close to 1 (``--gamma 0.999``), since the end of the episode, the other
+    thing an action decides, is hundreds of steps away."""
+
+    def step(self, s_score, waste, kind, penalty, prev_s, volume_fraction=None, waste_fraction=None):
+        return 100.0 * (volume_fraction - waste_fraction) - self.penalty_scale * penalty
+
+
+REWARDS = {"hhppo": RewardFn, "utilization": UtilizationReward, "space": SpaceReward}
 """Reward functions by name (``--reward`` of the training script)."""

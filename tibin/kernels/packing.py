@@ -353,9 +353,10 @@ def select_actions(
 ):
     """The EP slot of each of the 6 HHPPO actions, whether it is feasible, and whether any is.
 
-    ``action_rank[b, a]`` counts the feasible candidates (any slot, any orientation) strictly
-    better than the action's by (key ascending, score descending); the number of feasible
-    candidates when the action is infeasible. ``num_feasible[b]`` counts the feasible ones.
+    ``action_rank[b, a]`` counts the feasible candidates (any slot, any orientation) ranked
+    before the action's by (key ascending, score descending, ``slot * 2 + orientation``
+    ascending): rank 0 is ep-priority's choice. It is the number of feasible candidates when
+    the action is infeasible. ``num_feasible[b]`` counts the feasible ones.
     """
     for b in range(cand.shape[0]):
         if mask[b]:
@@ -411,11 +412,17 @@ def select_actions(
                 if cand[b, e, oo, CAND_FEASIBLE]:
                     ke = cand[b, e, oo, CAND_KEY]
                     se = cand[b, e, oo, CAND_SCORE]
+                    flat = e * 2 + oo
                     for act in ti.static(range(6)):
                         if not fv[act]:
                             rv[act] += 1
-                        elif ke < kv[act] or (ke == kv[act] and se > sv[act]):
+                        elif ke < kv[act]:
                             rv[act] += 1
+                        elif ke == kv[act]:
+                            if se > sv[act]:
+                                rv[act] += 1
+                            elif se == sv[act] and flat < action_slot[b, act] * 2 + act % 2:
+                                rv[act] += 1
             for act in ti.static(range(6)):
                 action_rank[b, act] = rv[act]
             any_feasible[b] = anyf

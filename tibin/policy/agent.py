@@ -100,7 +100,11 @@ class PPOPolicy(Policy):
             check_setting(data, spec, str(path))
         args = data["args"]
         model = ActorCritic(
-            data["setting"]["container_dims"], hidden=args["hidden"], channels=args["channels"]
+            data["setting"]["container_dims"],
+            hidden=args["hidden"],
+            channels=args["channels"],
+            encoder=args.get("encoder", "pool"),
+            prior=args.get("prior", 0.0),
         )
         model.load_state_dict(data["model"])
         return cls(model, masked=args["invalid_action"] == "mask", name=name)

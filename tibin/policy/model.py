@@ -18,7 +18,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from ..env import NUM_FEATURES
+from ..env import FEATURE_NAMES, NUM_FEATURES
 from ..types import NUM_ACTIONS
 
 
@@ -31,6 +31,18 @@ def _init(layer: nn.Module, gain: float = 2**0.5) -> nn.Module:
 
 ENCODERS = ("pool", "conv")
 
+_RANK = FEATURE_NAMES.index("rank")
+_FEASIBLE = FEATURE_NAMES.index("feasible")
+
+
+def heuristic_order(action_features: torch.Tensor) -> torch.Tensor:
+    """``(B, 6)`` float: for each action, how many feasible actions the priority sorting ranks
+    strictly better (0 for ep-priority's choice and any action that ties with it)."""
+    rank = action_features[..., _RANK]
+    feasible = action_features[..., _FEASIBLE] > 0
+    better = (rank[:, None, :] < rank[:, :, None]) & feasible[:, None, :]
+    return better.sum(-1).to(action_features.dtype)
+
 
 class ActorCritic(nn.Module):
     """``encoder="pool"`` (default): the height map average-pooled to at most 16 x 16 and a linear
@@ -39,7 +51,14 @@ class ActorCritic(nn.Module):
     the convolutions, whose backward pass dominates; so the default is the pooled encoder and
     the convolutions are an option for GPUs. Their packing quality has not been compared yet."""
 
-    def __init__(self, container_dims, hidden: int = 64, channels: int = 16, encoder: str = "pool"):
+    def __init__(
+        self,
+        container_dims,
+        hidden: int = 64,
+        channels: int = 16,
+        encoder: str = "pool",
+        prior: float = 0.0,
+    ):
         super().__init__()
         if encoder not in ENCODERS:
             raise ValueError(f"encoder must be one of {ENCODERS}, got {encoder!r}")
@@ -67,6 +86,8 @@ class ActorCritic(nn.Module):
         self.context_in = _init(nn.Linear(hidden, hidden))
         self.action_mlp = nn.Sequential(nn.ReLU(), _init(nn.Linear(hidden, hidden)), nn.ReLU())
         self.logit = _init(nn.Linear(hidden, 1), gain=0.01)
+        # the heuristic prior: logit -= prior_scale * (how many feasible actions rank better)
+        self.prior_scale = nn.Parameter(torch.tensor(float(prior)), requires_grad=prior != 0.0)
         self.critic = nn.Sequential(
             _init(nn.Linear(2 * hidden, hidden)), nn.ReLU(), _init(nn.Linear(hidden, 1), gain=1.0)
         )
@@ -80,6 +101,8 @@ class ActorCritic(nn.Module):
         x = self.action_in(action_features.to(torch.float32)) + self.slot_embedding
         e = self.action_mlp(x + self.context_in(ctx)[:, None, :])  # (B, 6, hidden)
         logits = self.logit(e).squeeze(-1)
+        if self.prior_scale.requires_grad:
+            logits = logits - self.prior_scale * heuristic_order(action_features)
         if masked and action_mask is not None:
             logits = torch.where(action_mask.bool(), logits, torch.finfo(logits.dtype).min / 2)
         value = self.critic(torch.cat([ctx, e.mean(dim=1)], dim=-1)).squeeze(-1)
