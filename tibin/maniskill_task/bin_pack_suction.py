@@ -276,8 +276,11 @@ class BinPackSuctionEnv(BaseEnv):
 
     @property
     def _default_human_render_camera_configs(self):
-        pose = sapien_utils.look_at(eye=[1.25, -0.75, 0.95], target=[0.3, 0.1, 0.1])
-        return CameraConfig("render_camera", pose, 640, 480, 0.85, 0.05, 10.0)
+        c = self._container_center
+        pad = self._pad_center
+        target = [(c[0] + pad[0]) / 2, (c[1] + pad[1]) / 2, 0.05]
+        pose = sapien_utils.look_at(eye=[target[0] + 0.6, target[1] - 0.45, 0.95], target=target)
+        return CameraConfig("render_camera", pose, 512, 384, 0.75, 0.05, 10.0)
 
     def _load_agent(self, options: dict):
         super()._load_agent(options, sapien.Pose(p=[0.0, 0.0, 0.0]))
@@ -322,7 +325,7 @@ class BinPackSuctionEnv(BaseEnv):
             [PAD_HALF_M, PAD_HALF_M, PAD_TOP_M / 2],
             [pad[0], pad[1], PAD_TOP_M / 2],
             "pick_pad",
-            [0.2, 0.2, 0.22, 1.0],
+            [0.8, 0.8, 0.75, 1.0],
         )
         self.motion = CartesianMotion(self, self.motion_config, on_step=self._on_control_step)
         self.suction = Suction(self, self.motion_config)

@@ -1,0 +1,320 @@
+"""Run one BinPackSuction-v1 episode: a policy plans, the suction Panda executes every box.
+
+Usage::
+
+    python scripts/run_maniskill.py --policy ep-priority --boxes 20 --seed 0 --out runs/robot
+    python scripts/run_maniskill.py --policy checkpoint:runs/ppo/ckpt.pt --items boxes.jsonl \
+        --container 40 30 20 --boxes 10 --no-video
+
+Writes into ``--out`` (default ``runs/maniskill``): ``results.json`` (settings, per-box records,
+summary), ``storyboard.png`` (one frame per pick and per place, like the paper's Fig. 10) and
+``episode.mp4`` (every second control step, 10 frames per simulated second, played at 20 fps;
+needs the ``imageio-ffmpeg`` wheel, which ships its own ffmpeg binary). Prints one line per box
+and a final table: planned vs executed utilization, mean placement and measurement errors, wall
+time per box. The per-box wall time excludes the pictures (frames for the video and the
+storyboard are rendered on the CPU and timed separately); ``--no-video --no-storyboard`` gives
+the plain benchmark.
+
+Bad input (unknown policy or preset, unreadable item file, a box larger than the container or
+the pick area, bad numbers) prints one line ``run_maniskill: error: ...`` and exits with status
+2; a placement the arm cannot reach exits with status 1 after writing what was done.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+PROG = "run_maniskill"
+
+
+class UsageError(Exception):
+    pass
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        raise UsageError(message)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = _Parser(prog=PROG, description="One BinPackSuction-v1 episode with a tibin policy.")
+    ap.add_argument(
+        "--policy", default="ep-priority", help="heuristic name, checkpoint:PATH or pretrained:NAME"
+    )
+    ap.add_argument("--boxes", type=int, default=10, help="boxes to place at most (10)")
+    ap.add_argument("--seed", type=int, default=0, help="item sequence index and pick-pose randomization (0)")
+    src = ap.add_mutually_exclusive_group()
+    src.add_argument("--preset", default=None, help="item preset (default paper-m1)")
+    src.add_argument("--items", default=None, help="item file (.jsonl / .csv / .pt); needs --container")
+    ap.add_argument("--container", type=int, nargs=3, metavar=("L", "W", "H"), default=None)
+    ap.add_argument("--cell-size", type=float, default=0.01, help="metres per cell (0.01)")
+    ap.add_argument("--perception", choices=("camera", "ground_truth"), default="camera")
+    ap.add_argument("--out", default="runs/maniskill", help="output folder (runs/maniskill)")
+    ap.add_argument("--no-video", action="store_true", help="no episode.mp4")
+    ap.add_argument("--no-storyboard", action="store_true", help="no storyboard.png")
+    ap.add_argument("--storyboard-boxes", type=int, default=6, help="boxes shown in the storyboard (6)")
+    ap.add_argument("--quiet", action="store_true", help="no per-box lines")
+    return ap
+
+
+def _one_line(msg) -> str:
+    return " ".join(str(msg).split())
+
+
+def _write_json(data: dict, path: Path) -> None:
+    from tibin._io import atomic_write
+
+    def write(tmp):
+        with open(tmp, "w") as f:
+            json.dump(data, f, indent=1)
+
+    atomic_write(path, write)
+
+
+def _write_storyboard(frames: list[tuple[str, np.ndarray]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from tibin._io import atomic_write
+
+    n = len(frames)
+    cols = min(4, n)
+    rows = math.ceil(n / cols)
+    h, w = frames[0][1].shape[:2]
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 3.2 * rows * h / w), squeeze=False)
+    for ax in axes.flat:
+        ax.axis("off")
+    for ax, (label, img) in zip(axes.flat, frames):
+        ax.imshow(img)
+        ax.set_title(label, fontsize=9)
+    fig.tight_layout()
+
+    def write(tmp):
+        fig.savefig(tmp, format="png", dpi=100)
+
+    atomic_write(path, write)
+    plt.close(fig)
+
+
+def _write_video(frames: list[np.ndarray], path: Path, fps: int) -> str | None:
+    """Write the mp4; the reason as a string when it cannot be written."""
+    try:
+        import imageio.v2 as imageio
+        import imageio_ffmpeg  # noqa: F401  (the ffmpeg binary)
+    except ImportError as err:
+        return f"no mp4: imageio / imageio-ffmpeg missing ({err})"
+    import os
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.mp4")  # ffmpeg picks the format by suffix
+    try:
+        with imageio.get_writer(tmp, format="FFMPEG", fps=fps, codec="libx264", macro_block_size=8) as wr:
+            for f in frames:
+                wr.append_data(f)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return None
+
+
+def _summary(env, wall_s: float) -> dict:
+    recs = env.records
+    n = len(recs)
+    info = env.evaluate()
+    meas = [np.abs(np.subtract(r["measured_size_m"], r["true_size_m"])) for r in recs]
+    cells_ok = [r["measured_cells"] == r["true_cells"] for r in recs]
+    picked = [r for r in recs if r["picked"]]
+
+    def mean(key, rs, scale=1.0):
+        return float(np.mean([r[key] * scale for r in rs])) if rs else float("nan")
+
+    return {
+        "boxes": n,
+        "as_planned": int(info["num_as_planned"][0]),
+        "success": bool(info["success"][0]),
+        "fail": bool(info["fail"][0]),
+        "end_reason": env.end_reason,
+        "planned_utilization": float(info["planned_utilization"][0]),
+        "executed_utilization": float(info["executed_utilization"][0]),
+        "mean_xy_error_mm": mean("error_xy_m", picked, 1e3),
+        "max_xy_error_mm": float(max((r["error_xy_m"] * 1e3 for r in picked), default=float("nan"))),
+        "mean_z_error_mm": mean("error_z_m", picked, 1e3),
+        "mean_yaw_error_deg": mean("error_yaw_deg", picked),
+        "max_tilt_deg": float(max((r["tilt_deg"] for r in picked), default=float("nan"))),
+        "mean_size_error_mm": float(np.mean(meas) * 1e3) if meas else float("nan"),
+        "max_size_error_mm": float(np.max(meas) * 1e3) if meas else float("nan"),
+        "cells_measured_right": float(np.mean(cells_ok)) if cells_ok else float("nan"),
+        "wall_s_per_box": mean("wall_s", recs),
+        "control_steps_per_box": mean("control_steps", recs),
+        "perception_s_per_box": env.perception_seconds / max(n, 1),
+        "picture_s": env.render_seconds,
+        "episode_wall_s": wall_s,
+    }
+
+
+def _table(s: dict) -> str:
+    rows = [
+        ("boxes placed / as planned", f"{s['boxes']} / {s['as_planned']}"),
+        ("success", f"{s['success']} ({s['end_reason']})"),
+        ("planned utilization", f"{100 * s['planned_utilization']:.2f} %"),
+        ("executed utilization", f"{100 * s['executed_utilization']:.2f} %"),
+        ("placement error xy mean / max", f"{s['mean_xy_error_mm']:.2f} / {s['max_xy_error_mm']:.2f} mm"),
+        ("placement error z mean", f"{s['mean_z_error_mm']:.2f} mm"),
+        ("yaw error mean / tilt max", f"{s['mean_yaw_error_deg']:.2f} / {s['max_tilt_deg']:.2f} deg"),
+        (
+            "size measurement error mean / max",
+            f"{s['mean_size_error_mm']:.2f} / {s['max_size_error_mm']:.2f} mm",
+        ),
+        ("cells measured right", f"{100 * s['cells_measured_right']:.0f} %"),
+        ("wall time per box (no pictures)", f"{s['wall_s_per_box']:.3f} s"),
+        ("  of which perception", f"{s['perception_s_per_box']:.3f} s"),
+        ("control steps per box", f"{s['control_steps_per_box']:.0f}"),
+        ("pictures (video + storyboard)", f"{s['picture_s']:.1f} s"),
+    ]
+    w = max(len(k) for k, _ in rows)
+    return "\n".join(f"{k:<{w}}  {v}" for k, v in rows)
+
+
+def main(argv=None) -> int:
+    def fail(msg, code=2) -> int:
+        print(f"{PROG}: error: {_one_line(msg)}", file=sys.stderr)
+        return code
+
+    try:
+        args = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
+    except UsageError as err:
+        return fail(err)
+    except SystemExit as exc:  # --help
+        return int(exc.code or 0)
+    if args.boxes < 1:
+        return fail(f"--boxes must be >= 1, got {args.boxes}")
+    if args.seed < 0:
+        return fail(f"--seed must be >= 0, got {args.seed}")
+    if args.items is not None and args.container is None:
+        return fail("--items needs --container L W H")
+    out = Path(args.out)
+    try:
+        import gymnasium as gym
+
+        import tibin.maniskill_task  # noqa: F401  (registers BinPackSuction-v1)
+        from tibin.heuristics import make_policy
+        from tibin.items import ItemError
+        from tibin.types import SpecError
+    except ImportError as err:
+        return fail(f"needs ManiSkill 3 and SAPIEN (pip install 'tibin[robot]'): {err}")
+    items = args.items if args.items is not None else (args.preset or "paper-m1")
+    t0 = time.perf_counter()
+    try:
+        env = gym.make(
+            "BinPackSuction-v1",
+            items=items,
+            container_dims=args.container,
+            cell_size_m=args.cell_size,
+            num_boxes=args.boxes,
+            perception=args.perception,
+            obs_mode="state_dict",
+            sim_backend="cpu",
+            render_backend="cpu",
+        )
+        u = env.unwrapped
+        policy = make_policy(args.policy, u.container_spec)
+    except (ItemError, SpecError, ValueError, OSError) as err:
+        return fail(err)
+    except Exception as err:  # checkpoint loading errors etc.: still one line
+        return fail(f"{type(err).__name__}: {err}")
+    from tqdm import tqdm
+
+    from tibin.maniskill_task.motion import UnreachableError
+
+    make_s = time.perf_counter() - t0
+    policy.reset(1, args.seed)
+    u.capture_frames = not args.no_video
+    u.capture_storyboard = not args.no_storyboard
+    env.reset(seed=args.seed, options={"sequence": args.seed})
+    code = 0
+    t1 = time.perf_counter()
+    bar = tqdm(total=args.boxes, desc="boxes", unit="box", disable=args.quiet, leave=False)
+    error = None
+    try:
+        while not u._done:
+            action = u.policy_action(policy)
+            _, _, terminated, _, info = env.step(action)
+            if u.records and (not u.records[-1].get("_logged")):
+                r = u.records[-1]
+                r["_logged"] = True
+                bar.update(1)
+                if not args.quiet:
+                    tqdm.write(
+                        f"box {r['index']:3d} true {r['true_cells']} measured {r['measured_cells']} "
+                        f"-> ({r['position'][0]:2d},{r['position'][1]:2d},{r['position'][2]:2d}) "
+                        f"o{r['orientation']} "
+                        f"xy {1e3 * r['error_xy_m']:5.2f} mm z {1e3 * r['error_z_m']:4.2f} mm "
+                        f"yaw {r['error_yaw_deg']:4.2f} deg tilt {r['tilt_deg']:4.2f} "
+                        f"{'ok' if r['as_planned'] else 'NOT AS PLANNED'} {r['wall_s']:.3f} s"
+                        + (f" ({r['error']})" if "error" in r else "")
+                    )
+            if bool(terminated[0]):
+                break
+    except UnreachableError as err:
+        error = _one_line(err)
+        code = 1
+    except ValueError as err:
+        error = _one_line(err)
+        code = 2
+    bar.close()
+    wall = time.perf_counter() - t1
+    s = _summary(u, wall)
+    s["make_s"] = make_s
+    if error:
+        s["error"] = error
+    records = [{k: v for k, v in r.items() if k not in ("actor", "_logged")} for r in u.records]
+    data = {
+        "env": "BinPackSuction-v1",
+        "policy": args.policy,
+        "items": items,
+        "container": list(u.container_spec.container_dims),
+        "support_rule": u.container_spec.support_rule,
+        "cell_size_m": u.cell_size_m,
+        "clearance_m": u.clearance_m,
+        "seed": args.seed,
+        "perception": args.perception,
+        "summary": s,
+        "boxes": records,
+    }
+    notes = []
+    try:
+        _write_json(data, out / "results.json")
+        if u.storyboard:
+            shown = u.storyboard[: 2 * max(1, args.storyboard_boxes)]
+            _write_storyboard(shown, out / "storyboard.png")
+        if u.frames:
+            why = _write_video(u.frames, out / "episode.mp4", fps=20)
+            if why:
+                notes.append(why)
+    except OSError as err:
+        return fail(f"cannot write to {out}: {err}")
+    print(_table(s))
+    for n in notes:
+        print(n)
+    print(
+        f"wrote {out / 'results.json'}"
+        + (", storyboard.png" if u.storyboard else "")
+        + (", episode.mp4" if u.frames and not notes else "")
+    )
+    env.close()
+    if error:
+        return fail(error, code)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
