@@ -202,6 +202,13 @@ def main(argv=None) -> int:
     if args.items is not None and args.container is None:
         return fail("--items needs --container L W H")
     out = Path(args.out)
+    from tibin.heuristics import HEURISTICS
+
+    if args.policy not in HEURISTICS and not args.policy.startswith(("checkpoint:", "pretrained:")):
+        return fail(
+            f"unknown policy {args.policy!r}; choose one of {', '.join(HEURISTICS)}, "
+            "checkpoint:PATH, pretrained:NAME"
+        )
     try:
         import gymnasium as gym
 

@@ -234,7 +234,7 @@ class BinPackSuctionEnv(BaseEnv):
         L, W, _ = self.container_spec.container_dims
         if self.high_level:
             self.single_action_space = spaces.MultiDiscrete([L, W, 2])
-            self.action_space = spaces.MultiDiscrete(np.array([[L, W, 2]]))
+            self.action_space = self.single_action_space  # like ManiSkill's with num_envs == 1
 
     # ------------------------------------------------------------------ configuration
     @property

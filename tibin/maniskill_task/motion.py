@@ -132,18 +132,35 @@ class CartesianMotion:
         self.cmd_p = self.tcp_p()
         self.cmd_yaw = self.tcp_yaw()
 
+    @property
+    def kinematics(self):
+        """The arm's IK (the same Pinocchio solver as ``pd_ee_pose``, whatever the control mode)."""
+        if getattr(self, "_kinematics", None) is None:
+            from mani_skill.agents.controllers.utils.kinematics import Kinematics
+
+            agent = self.env.agent
+            names = set(agent.arm_joint_names)
+            idx = [i for i, j in enumerate(agent.robot.active_joints) if j.name in names]
+            self._kinematics = Kinematics(
+                agent.urdf_path, agent.ee_link_name, agent.robot, torch.tensor(idx, dtype=torch.int)
+            )
+            self._arm_idx = torch.tensor(idx, dtype=torch.long)
+        return self._kinematics
+
     def ik(self, p: Sequence[float], yaw: float, q0: torch.Tensor) -> torch.Tensor | None:
+        """Arm joint positions ``(1, 7)`` putting the TCP at ``p`` with ``yaw``; None if unreachable."""
         pose = Pose.create_from_pq(
             torch.as_tensor(np.asarray(p, dtype=np.float32))[None],
             torch.as_tensor(tool_down_quat(yaw), dtype=torch.float32)[None],
         )
-        return self.controller.kinematics.compute_ik(pose, q0)
+        return self.kinematics.compute_ik(pose, q0)
 
     def check_reachable(self, waypoints: Sequence[tuple[str, Sequence[float], float]]) -> None:
         """Chain the IK through ``(label, p, yaw)`` waypoints; UnreachableError at the first miss."""
         robot = self.env.agent.robot
         q = robot.get_qpos().clone()
-        idx = self.controller.active_joint_indices
+        self.kinematics  # noqa: B018  (sets _arm_idx)
+        idx = self._arm_idx
         for label, p, yaw in waypoints:
             sol = self.ik(p, yaw, q)
             if sol is None:

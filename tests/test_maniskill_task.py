@@ -1,0 +1,247 @@
+"""BinPackSuction-v1 (tibin.maniskill_task): perception, pick and place, episodes, bad input.
+
+CPU simulation and CPU rendering; one module-scoped env (about 10 s to build, most of it the
+first render). Skipped without SAPIEN / ManiSkill (``pip install 'tibin[robot]'``).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_import_is_light():
+    """``import tibin.maniskill_task`` registers the id without importing SAPIEN or ManiSkill."""
+    code = (
+        "import sys, tibin, tibin.maniskill_task, tibin.maniskill_task.audit\n"
+        "from gymnasium.envs.registration import registry\n"
+        "assert 'BinPackSuction-v1' in registry\n"
+        "print(sorted(m for m in ('mani_skill', 'sapien') if m in sys.modules))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True)
+    assert out.stdout.strip() == "[]", out.stdout + out.stderr
+
+
+pytest.importorskip("sapien")
+pytest.importorskip("mani_skill")
+
+import gymnasium as gym  # noqa: E402
+
+import tibin.maniskill_task  # noqa: E402,F401
+from tibin.heuristics import make_policy  # noqa: E402
+from tibin.items import ItemError  # noqa: E402
+from tibin.maniskill_task.motion import UnreachableError  # noqa: E402
+
+ITEMS = [[4, 3, 3], [3, 2, 2], [2, 2, 4], [5, 4, 2]]
+KW = dict(sim_backend="cpu", render_backend="cpu")
+
+
+@pytest.fixture(scope="module")
+def env():
+    e = gym.make("BinPackSuction-v1", items=ITEMS, num_boxes=3, obs_mode="state_dict", **KW)
+    yield e
+    e.close()
+
+
+def _box_yaw_deg(actor) -> float:
+    from tibin.maniskill_task.motion import yaw_of
+
+    return math.degrees(yaw_of(actor.pose.q[0].numpy()))
+
+
+def test_registers_resets_and_observes(env):
+    u = env.unwrapped
+    obs, info = env.reset(seed=0)
+    L, W, H = u.container_spec.container_dims
+    assert (L, W, H) == (40, 30, 20)
+    extra = obs["extra"]
+    assert tuple(extra["heightmap"].shape) == (1, L, W) and float(extra["heightmap"].sum()) == 0
+    assert tuple(extra["voxels"].shape) == (1, L, W, H)
+    assert extra["box_size_cells"][0].tolist() == [4.0, 3.0, 3.0]
+    assert info["next_box_true_cells"][0].tolist() == [4, 3, 3]
+    assert not bool(info["done"][0]) and not bool(info["success"][0]) and not bool(info["fail"][0])
+    assert len(u.boxes) == 1 and u.records == []
+    assert env.action_space.shape == (3,) and env.action_space.nvec.tolist() == [40, 30, 2]
+
+
+def test_box_is_measured_within_a_cell(env):
+    u = env.unwrapped
+    env.reset(seed=3)
+    cur = u._current
+    true_m = np.asarray(cur["true_size_m"])
+    err = np.abs(np.asarray(cur["measured_size_m"]) - true_m)
+    assert np.all(err < 0.003), err  # millimetres, well inside a cell
+    assert np.all(np.abs(np.asarray(cur["cells"]) - np.asarray(cur["true_cells"])) <= 1)
+    assert cur["cells"].tolist() == cur["true_cells"].tolist()
+    actor = cur["actor"]
+    top_true = actor.pose.p[0].numpy() + [0, 0, true_m[2] / 2]
+    assert np.linalg.norm(np.asarray(cur["top_center_m"]) - top_true) < 0.002
+    d = (math.degrees(cur["yaw"]) - _box_yaw_deg(actor)) % 90.0  # a box looks the same every 90 deg
+    assert min(d, 90.0 - d) < 2.0
+
+
+def test_pick_place_release_at_the_planned_pose(env):
+    """Orientation 1 at a chosen cell: the arm turns the box 90 degrees and sets it down there."""
+    u = env.unwrapped
+    env.reset(seed=0)
+    actor = u._current["actor"]
+    _, reward, terminated, _, info = env.step([10, 12, 1])
+    rec = u.records[-1]
+    assert rec["picked"] and rec["as_planned"], rec
+    assert rec["position"] == [10, 12, 0] and rec["size"] == [3, 4, 3] and rec["orientation"] == 1
+    assert not u.suction.holding  # released
+    assert not bool(terminated[0])
+    cell, o = u.cell_size_m, u.container_origin_m
+    want = o + [(10 + 1.5) * cell, (12 + 2) * cell, 1.5 * cell]
+    p = actor.pose.p[0].numpy()
+    assert np.linalg.norm(p[:2] - want[:2]) < 0.005 and abs(p[2] - want[2]) < 0.002, (p, want)
+    d = (_box_yaw_deg(actor) - 90.0) % 180.0  # its long (4-cell) side now along y
+    assert min(d, 180.0 - d) < 5.0
+    assert float(info["placement_error_xy_m"][0]) < 0.005 and bool(info["placed_as_planned"][0])
+    assert float(reward[0]) == pytest.approx(36 / 24000)
+    assert u.engine.state.heights[0, 10:13, 12:16].tolist() == [[3] * 4] * 3
+    assert info["next_box_true_cells"][0].tolist() == [3, 2, 2]  # the next box is waiting
+
+
+def test_three_box_episode_with_a_heuristic_succeeds(env):
+    u = env.unwrapped
+    env.reset(seed=1)
+    policy = make_policy("ep-priority")
+    policy.reset(1, 1)
+    for _ in range(5):
+        _, _, terminated, _, info = env.step(u.policy_action(policy))
+        if bool(terminated[0]):
+            break
+    assert bool(info["success"][0]) and bool(info["done"][0]) and not bool(info["fail"][0])
+    assert int(info["num_placed"][0]) == 3 == int(info["num_as_planned"][0])
+    planned = float(info["planned_utilization"][0])
+    assert planned == pytest.approx((36 + 12 + 16) / 24000)
+    assert float(info["executed_utilization"][0]) == pytest.approx(planned)
+    assert all(r["error_xy_m"] < 0.005 and r["tilt_deg"] < 5.0 for r in u.records)
+    with pytest.raises(RuntimeError, match="episode is over"):
+        env.step([0, 0, 0])
+
+
+def test_bad_actions_are_refused_and_leave_the_env_usable(env):
+    u = env.unwrapped
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="cannot be placed"):
+        env.step([38, 0, 0])  # a 4-long box at x = 38 sticks out of the 40-cell bin
+    with pytest.raises(ValueError, match="0..5"):
+        env.step(7)
+    with pytest.raises(ValueError, match="HHPPO action"):
+        env.step([1, 2])
+    assert u.records == [] and float(u.engine.utilization[0]) == 0.0
+    env.step(0)  # still fine
+    assert u.records[-1]["as_planned"]
+
+
+def test_unreachable_motion_is_an_error_not_a_hang(env):
+    u = env.unwrapped
+    env.reset(seed=0)
+    with pytest.raises(UnreachableError, match="out of the arm's reach"):
+        u.motion.check_reachable([("far away", (1.5, 0.0, 0.3), 0.0)])
+    t0 = time.perf_counter()
+    with pytest.raises(UnreachableError, match="IK failed during the move"):
+        u.motion.move_to((1.5, 0.0, 0.3), 0.0, "far away")  # the controller would hold silently
+    assert time.perf_counter() - t0 < 30
+    env.reset(seed=0)
+
+
+def test_bad_settings_give_clear_errors():
+    with pytest.raises(ItemError, match="larger than the container"):
+        gym.make("BinPackSuction-v1", items=[[50, 10, 10]], **KW)  # larger than the 40 x 30 x 20 bin
+    with pytest.raises(ValueError, match="pick area"):
+        gym.make("BinPackSuction-v1", items=[[15, 5, 5]], container_dims=(60, 30, 20), **KW)
+    with pytest.raises(ValueError, match="perception"):
+        gym.make("BinPackSuction-v1", perception="lidar", **KW)
+    with pytest.raises(UnreachableError, match="container_origin_m"):
+        gym.make("BinPackSuction-v1", items=ITEMS, container_origin_m=(1.2, 0.0, 0.01), **KW)
+
+
+def test_low_level_control_and_suction():
+    """high_level=False: plain pd_ee_pose steps; attach() only with the cup on the box."""
+    from tibin.maniskill_task.motion import SuctionError
+
+    e = gym.make(
+        "BinPackSuction-v1",
+        items=ITEMS,
+        high_level=False,
+        control_mode="pd_ee_pose",
+        perception="ground_truth",
+        obs_mode="state",
+        **KW,
+    )
+    try:
+        u = e.unwrapped
+        e.reset(seed=0)
+        assert e.action_space.shape == (6,)
+        with pytest.raises(SuctionError, match="not on the box top"):
+            u.attach()
+        top = np.asarray(u._current["top_center_m"])
+        for z in (top[2] + 0.1, top[2]):
+            for _ in range(25):
+                _, _, _, _, info = e.step(u.motion.action((top[0], top[1], z), u._current["yaw"]))
+        u.attach()
+        box = u._current["actor"]
+        z0 = float(box.pose.p[0, 2])
+        for _ in range(25):
+            e.step(u.motion.action((top[0], top[1], top[2] + 0.1), u._current["yaw"]))
+        assert float(box.pose.p[0, 2]) - z0 > 0.09  # lifted with the cup
+        u.release()
+        for _ in range(20):
+            e.step(None)
+        assert float(box.pose.p[0, 2]) - z0 < 0.01  # fell back onto the pad
+    finally:
+        e.close()
+
+
+def _runner():
+    spec = importlib.util.spec_from_file_location("run_maniskill", ROOT / "scripts" / "run_maniskill.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.mark.parametrize(
+    "argv, match",
+    [
+        (["--boxes", "0"], "--boxes"),
+        (["--policy", "nope"], "unknown policy"),
+        (["--items", "x.jsonl"], "--container"),
+        (["--preset", "paper-m1", "--items", "x.jsonl"], "not allowed with"),
+        (["--frobnicate"], "unrecognized"),
+        (["--preset", "no-such-preset", "--boxes", "1"], "preset"),
+    ],
+)
+def test_runner_bad_input_is_one_line(argv, match, tmp_path, capsys):
+    rc = _runner().main([*argv, "--out", str(tmp_path)])
+    cap = capsys.readouterr()
+    assert rc == 2
+    lines = cap.err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("run_maniskill: error: ") and match in lines[0], cap.err
+
+
+def test_runner_writes_results_and_storyboard(tmp_path, capsys):
+    out = tmp_path / "run"
+    rc = _runner().main(["--boxes", "2", "--seed", "0", "--no-video", "--quiet", "--out", str(out)])
+    cap = capsys.readouterr()
+    assert rc == 0, cap.err
+    assert "executed utilization" in cap.out and "wall time per box" in cap.out
+    data = json.loads((out / "results.json").read_text())
+    s = data["summary"]
+    assert s["boxes"] == 2 and s["as_planned"] == 2 and s["success"]
+    assert s["executed_utilization"] == pytest.approx(s["planned_utilization"]) and s["max_xy_error_mm"] < 5
+    assert len(data["boxes"]) == 2 and "actor" not in data["boxes"][0]
+    assert (out / "storyboard.png").stat().st_size > 10_000
+    assert not list(out.glob("*.tmp"))
