@@ -130,8 +130,23 @@ def _summary(env, wall_s: float) -> dict:
     recs = env.records
     n = len(recs)
     info = env.evaluate()
-    meas = [np.abs(np.subtract(r["measured_size_m"], r["true_size_m"])) for r in recs]
-    cells_ok = [r["measured_cells"] == r["true_cells"] for r in recs]
+    # the camera names the box's sides along its own axes in [-45, 45) deg of yaw: a box near 45
+    # deg may be seen with x and y swapped, which is the same box turned by 90 deg
+
+    def swapped(v):
+        return [v[1], v[0], v[2]]
+
+    meas = [
+        min(
+            (
+                np.abs(np.subtract(r["measured_size_m"], t))
+                for t in (r["true_size_m"], swapped(r["true_size_m"]))
+            ),
+            key=lambda e: float(e.sum()),
+        )
+        for r in recs
+    ]
+    cells_ok = [r["measured_cells"] in (r["true_cells"], swapped(r["true_cells"])) for r in recs]
     picked = [r for r in recs if r["picked"]]
 
     def mean(key, rs, scale=1.0):

@@ -79,10 +79,12 @@ def test_box_is_measured_within_a_cell(env):
     env.reset(seed=3)
     cur = u._current
     true_m = np.asarray(cur["true_size_m"])
+    true_cells = cur["true_cells"].tolist()
+    if cur["cells"].tolist() == true_cells[1::-1] + true_cells[2:]:  # seen turned by 90 deg
+        true_m, true_cells = true_m[[1, 0, 2]], true_cells[1::-1] + true_cells[2:]
     err = np.abs(np.asarray(cur["measured_size_m"]) - true_m)
     assert np.all(err < 0.003), err  # millimetres, well inside a cell
-    assert np.all(np.abs(np.asarray(cur["cells"]) - np.asarray(cur["true_cells"])) <= 1)
-    assert cur["cells"].tolist() == cur["true_cells"].tolist()
+    assert cur["cells"].tolist() == true_cells
     actor = cur["actor"]
     top_true = actor.pose.p[0].numpy() + [0, 0, true_m[2] / 2]
     assert np.linalg.norm(np.asarray(cur["top_center_m"]) - top_true) < 0.002

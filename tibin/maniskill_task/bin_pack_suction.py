@@ -604,6 +604,9 @@ class BinPackSuctionEnv(BaseEnv):
                 self.spawn_next_box()
         self._elapsed_steps += 1
         info = self.get_info()
+        if bool(info["fail"][0]) and not self.end_reason:
+            bad = [r["index"] for r in self.records if not (r["picked"] and self._box_error(r)["ok"])]
+            self.end_reason = f"box(es) {bad} out of tolerance (moved, turned or toppled)"
         obs = self.get_obs(info)
         after = float(info["executed_utilization"][0])
         if self._reward_mode in ("dense", "normalized_dense"):
