@@ -40,6 +40,7 @@ from tibin.policy.agent import (  # noqa: E402
     PPOPolicy,
     check_setting,
     load_checkpoint,
+    load_model_state,
     save_checkpoint,
     setting_of,
 )
@@ -208,7 +209,7 @@ def train(args: Args) -> dict:
     next_done = torch.zeros(B, dtype=torch.float32, device=device)
     if resume is not None:
         check_setting(resume, spec, args.resume)
-        model.load_state_dict(resume["model"])
+        load_model_state(model, resume["model"], args.resume)
         optimizer.load_state_dict(resume["optimizer"])
         normalizer.load_state_dict(resume["normalizer"])
         torch.set_rng_state(resume["torch_rng"])

@@ -194,6 +194,11 @@ def test_checkpoints_load_in_eval_and_refuse_other_settings(tmp_path, capsys):
     assert not list(tmp_path.glob("*.tmp"))
     with pytest.raises(CheckpointError, match="no pretrained model"):
         make_policy("pretrained:nothing")
+    data = load_checkpoint(final)  # a checkpoint of another architecture: one clear error
+    data["model"]["action_in.weight"] = data["model"]["action_in.weight"][:, :-1]
+    save_checkpoint(tmp_path / "old.pt", data)
+    with pytest.raises(CheckpointError, match="does not fit this tibin's model"):
+        make_policy(f"checkpoint:{tmp_path / 'old.pt'}")
 
 
 def test_training_script_bad_input_is_one_line(tmp_path, capsys):

@@ -54,6 +54,18 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
     return data
 
 
+def load_model_state(model, state: dict, where: str) -> None:
+    """``model.load_state_dict(state)``, a :class:`CheckpointError` if the shapes differ (a
+    checkpoint from a tibin with other action features or another architecture)."""
+    try:
+        model.load_state_dict(state)
+    except RuntimeError:
+        raise CheckpointError(
+            f"{where} does not fit this tibin's model (made with other action features or layer "
+            "sizes; retrain it with scripts/train_taichi.py)"
+        ) from None
+
+
 def check_setting(data: dict, spec, where: str) -> None:
     """Raise :class:`CheckpointError` unless the checkpoint was trained for ``spec``."""
     s = data["setting"]
@@ -106,7 +118,7 @@ class PPOPolicy(Policy):
             encoder=args.get("encoder", "pool"),
             prior=args.get("prior", 0.0),
         )
-        model.load_state_dict(data["model"])
+        load_model_state(model, data["model"], str(path))
         return cls(model, masked=args["invalid_action"] == "mask", name=name)
 
     @torch.no_grad()
