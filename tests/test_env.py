@@ -14,6 +14,7 @@ from tibin.env import FEATURE_NAMES, BinPackEnv, BinPackVectorEnv
 from tibin.items import ItemError
 from tibin.reference import ReferenceBin
 from tibin.reward import RewardFn
+from tibin.types import ContainerSpec
 
 
 def test_gymnasium_env_checker_passes():
@@ -261,52 +262,51 @@ def test_bad_input_is_a_clear_error(tmp_path):
         envs.step(np.array([0, 9]))
 
 
-def _surface_full(h, H):
-    """Gap volume and bumpiness of a whole height map, walls at height H (the definition)."""
-    L, W = h.shape
-    pad = np.full((L + 2, W + 2), H, dtype=np.int64)
-    pad[1:-1, 1:-1] = h
-    gap = 0
-    for i in range(L):
-        for j in range(W):
-            c = pad[i + 1, j + 1]
-            gx = max(0, min(pad[i, j + 1], pad[i + 2, j + 1]) - c)
-            gy = max(0, min(pad[i + 1, j], pad[i + 1, j + 2]) - c)
-            gap += max(gx, gy)
-    bump = int(np.abs(np.diff(h, axis=0)).sum() + np.abs(np.diff(h, axis=1)).sum())
-    return gap, bump
+def test_surface_change_kernel_matches_the_reference():
+    """The engine's kernel against the whole-map definition, random maps and footprints
+    (walls, footprints along the walls, tops below the current heights)."""
+    from tibin.engine import PackingEngine
+    from tibin.reference import surface_change
 
-
-def test_surface_change_matches_the_whole_map_definition():
     rng = np.random.default_rng(3)
-    for _ in range(60):
+    for _ in range(25):
         L, W, H = (int(v) for v in rng.integers(1, 9, 3))
-        n, k = 2, 3
+        n, k = 3, 5
+        eng = PackingEngine(ContainerSpec((L, W, H)), n)
         h = rng.integers(0, H + 1, (n, L, W))
+        eng.state.heights.copy_(torch.as_tensor(h, dtype=torch.int32))
         a, b = rng.integers(1, L + 1, (n, k)), rng.integers(1, W + 1, (n, k))
         x, y = rng.integers(0, L - a + 1), rng.integers(0, W - b + 1)
         top = rng.integers(0, H + 1, (n, k))
-        gap, bump = tibin.env.surface_change(*(torch.as_tensor(t) for t in (h, x, y, a, b, top)), H)
+        mask = torch.tensor([True, False, True])
+        gap, bump = eng.surface_change(*(torch.as_tensor(t) for t in (x, y, a, b, top)), mask=mask)
         for i in range(n):
             for j in range(k):
-                after = h[i].copy()
-                after[x[i, j] : x[i, j] + a[i, j], y[i, j] : y[i, j] + b[i, j]] = top[i, j]
-                (g0, b0), (g1, b1) = _surface_full(h[i], H), _surface_full(after, H)
-                assert (gap[i, j], bump[i, j]) == (g1 - g0, b1 - b0)
+                want = (
+                    surface_change(h[i], x[i, j], y[i, j], a[i, j], b[i, j], top[i, j], H)
+                    if mask[i]
+                    else (0, 0)
+                )
+                assert (int(gap[i, j]), int(bump[i, j])) == want
 
 
 def test_surface_change_sees_a_one_cell_trench():
     # a 2 x 4 box resting on an empty 6 x 4 floor with its top at 3 (H = 5): against the wall
-    # (x = 0) it leaves no trench; at x = 1 the row x = 0 lies between the wall and the box
-    h = torch.zeros((1, 6, 4), dtype=torch.int32)
-    gap, _ = tibin.env.surface_change(
-        h,
-        torch.tensor([[0, 1]]),
-        torch.tensor([[0, 0]]),
-        torch.tensor([[2, 2]]),
-        torch.tensor([[4, 4]]),
-        torch.tensor([[3, 3]]),
-        5,
-    )
+    # (x = 0) it leaves no trench; at x = 1 the row x = 0 lies between the wall and the box,
     # 4 cells deep min(5, 3) - 0 = 3 each
-    assert gap.tolist() == [[0.0, 12.0]]
+    from tibin.engine import PackingEngine
+
+    eng = PackingEngine(ContainerSpec((6, 4, 5)), 1)
+    t = torch.tensor
+    gap, bump = eng.surface_change(t([[0, 1]]), t([[0, 0]]), t([[2, 2]]), t([[4, 4]]), t([[3, 3]]))
+    assert gap.tolist() == [[0, 12]]
+    assert bump.tolist() == [[12, 24]]  # one edge of 4 cells 3 high; two edges
+
+
+def test_action_features_of_some_bins_equal_those_of_all_bins():
+    env = BinPackVectorEnv(num_envs=6, preset="pct", torch_obs=True, seed=2)
+    env.reset(seed=2)
+    for _ in range(15):
+        env.step(torch.zeros(6, dtype=torch.long))
+    idx = torch.tensor([4, 1])
+    assert torch.equal(env.action_features(idx), env.action_features()[idx])

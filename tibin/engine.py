@@ -290,6 +290,17 @@ class PackingEngine:
         )
         return target
 
+    def surface_change(self, x, y, a, b, top, mask=None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(gap, bump)``, int32 ``(B, K)``: how setting each footprint ``x, y, a, b`` (int
+        ``(B, K)``) to height ``top`` would change the gap volume and the bumpiness of the bin's
+        height map (:func:`tibin.reference.surface_change`); 0 where ``mask`` is off."""
+        m = self._mask(mask)
+        args = [t.to(device=self.device, dtype=torch.int32).contiguous() for t in (x, y, a, b, top)]
+        gap = torch.zeros(args[0].shape, dtype=torch.int32, device=self.device)
+        bump = torch.zeros_like(gap)
+        self._k.surface_change(m, self.state.heights, *args, self.spec.z_len, gap, bump)
+        return gap, bump
+
     # ------------------------------------------------------------------ summaries
     @property
     def num_items(self) -> torch.Tensor:

@@ -93,9 +93,7 @@ def action_features(engine: PackingEngine, idx: torch.Tensor | None = None) -> t
         ],
         dim=-1,
     )
-    gap, bump = surface_change(
-        eng.state.heights[rows], pos[..., 0], pos[..., 1], a, b, cand[..., K.CAND_Z] + c, H
-    )
+    gap, bump = _surface_change(eng, rows, idx is None, pos, a, b, cand[..., K.CAND_Z] + c)
     f = torch.cat([f, (gap / vol)[..., None], (bump / ((a + b) * H))[..., None]], dim=-1)
     mask = feas[..., None]
     f = torch.where(mask, f, 0.0)
@@ -104,55 +102,21 @@ def action_features(engine: PackingEngine, idx: torch.Tensor | None = None) -> t
     return f
 
 
-def surface_change(heights, x, y, a, b, top, H: int):
-    """How placing boxes changes the surface around them, for ``n`` bins and ``k`` candidates.
-
-    ``heights`` ``(n, L, W)``; per candidate ``(n, k)``: footprint corner ``x, y``, sides ``a, b``
-    and the top ``top`` (resting height + height) it would leave. Returns ``(gap, bump)``, float
-    ``(n, k)``, the change in
-
-    - *gap volume*: over cells ``c``, ``max(0, min(h[left], h[right]) - h[c])`` along x or along
-      y, whichever is larger, walls counting as height ``H``: the volume of one-cell-wide
-      trenches, which no item with sides >= 2 can fill;
-    - *bumpiness*: the sum of ``|h[c] - h[c']|`` over neighbouring cells inside the container.
-
-    Only a window of 2 cells around each footprint is read (nothing farther changes), so the
-    cost does not grow with the container."""
-    n, L, W = heights.shape
-    k = x.shape[1]
-    dev = heights.device
-    x, y, a, b, top = (t.to(torch.int64) for t in (x, y, a, b, top))
-    sx, sy = int(a.max()) + 4, int(b.max()) + 4
-    hp = torch.nn.functional.pad(heights.to(torch.int64), (2, 2, 2, 2), value=H)  # walls are high
-    u = torch.arange(sx, device=dev)
-    v = torch.arange(sy, device=dev)
-    ix = (x[..., None] + u).clamp(max=L + 3)  # padded coordinates: window starts 2 before x
-    iy = (y[..., None] + v).clamp(max=W + 3)
-    bins = torch.arange(n, device=dev)[:, None, None, None]
-    old = hp[bins, ix[..., :, None], iy[..., None, :]]  # (n, k, sx, sy)
-    U, V = u[:, None], v[None, :]
-    A, B = a[..., None, None], b[..., None, None]
-    foot = (U >= 2) & (U < 2 + A) & (V >= 2) & (V < 2 + B)
-    new = torch.where(foot, top[..., None, None], old)
-    real_x = (ix >= 2) & (ix < L + 2)
-    real_y = (iy >= 2) & (iy < W + 2)
-    inside = real_x[..., :, None] & real_y[..., None, :] & (U < A + 4) & (V < B + 4)
-    ring = inside & (U >= 1) & (U < A + 3) & (V >= 1) & (V < B + 3)
-
-    def gap(m):
-        gx = (torch.minimum(m[..., :-2, 1:-1], m[..., 2:, 1:-1]) - m[..., 1:-1, 1:-1]).clamp(min=0)
-        gy = (torch.minimum(m[..., 1:-1, :-2], m[..., 1:-1, 2:]) - m[..., 1:-1, 1:-1]).clamp(min=0)
-        return torch.where(ring[..., 1:-1, 1:-1], torch.maximum(gx, gy), 0).sum((-1, -2))
-
-    def bump(m):
-        px = ring[..., 1:, :] & ring[..., :-1, :] & inside[..., 1:, :] & inside[..., :-1, :]
-        py = ring[..., :, 1:] & ring[..., :, :-1]
-        dx = torch.where(px, (m[..., 1:, :] - m[..., :-1, :]).abs(), 0).sum((-1, -2))
-        dy = torch.where(py, (m[..., :, 1:] - m[..., :, :-1]).abs(), 0).sum((-1, -2))
-        return dx + dy
-
-    del k
-    return (gap(new) - gap(old)).to(torch.float32), (bump(new) - bump(old)).to(torch.float32)
+def _surface_change(eng, rows, all_rows, pos, a, b, top):
+    """The engine's surface_change for the bins ``rows`` (float32 ``(n, 6)`` each)."""
+    if all_rows:
+        args = (pos[..., 0], pos[..., 1], a, b, top)
+        gap, bump = eng.surface_change(*args)
+    else:  # the kernel runs over every bin: scatter the rows' candidates, gather the results
+        B = eng.num_bins
+        full = [torch.zeros((B, NUM_ACTIONS), dtype=torch.int32, device=eng.device) for _ in range(5)]
+        for t, v in zip(full, (pos[..., 0], pos[..., 1], a, b, top), strict=True):
+            t[rows] = v.to(torch.int32)
+        mask = torch.zeros(B, dtype=torch.bool, device=eng.device)
+        mask[rows] = True
+        gap, bump = eng.surface_change(*full, mask=mask)
+        gap, bump = gap[rows], bump[rows]
+    return gap.to(torch.float32), bump.to(torch.float32)
 
 
 class BinPackVectorEnv(VectorEnv):

@@ -527,3 +527,33 @@ class ReferenceBin:
         slots = self.action_slots(cands)
         slot, o, penalty = self.resolve(action, cands, slots)
         return self.place(item, slot, o, penalty, kind=action // 2), False
+
+
+def surface_measures(heights: np.ndarray, H: int) -> tuple[int, int]:
+    """``(gap, bump)`` of a height map ``(L, W)`` whose walls count as height ``H``.
+
+    ``gap``: over cells ``c``, ``max(0, min(h[left], h[right]) - h[c])`` along x or along y,
+    whichever is larger: the volume of one-cell-wide trenches, which no item with both sides
+    >= 2 can fill. ``bump``: ``|h[c] - h[c']|`` summed over neighbouring cells of the
+    container (walls excluded)."""
+    h = np.asarray(heights, dtype=np.int64)
+    L, W = h.shape
+    pad = np.full((L + 2, W + 2), H, dtype=np.int64)
+    pad[1:-1, 1:-1] = h
+    c = pad[1:-1, 1:-1]
+    gx = np.minimum(pad[:-2, 1:-1], pad[2:, 1:-1]) - c
+    gy = np.minimum(pad[1:-1, :-2], pad[1:-1, 2:]) - c
+    gap = int(np.maximum(0, np.maximum(gx, gy)).sum())
+    bump = int(np.abs(np.diff(h, axis=0)).sum() + np.abs(np.diff(h, axis=1)).sum())
+    return gap, bump
+
+
+def surface_change(heights: np.ndarray, x: int, y: int, a: int, b: int, top: int, H: int) -> tuple[int, int]:
+    """Change of :func:`surface_measures` when the footprint ``[x, x+a) x [y, y+b)`` is set to
+    ``top`` (what an item placed there would leave): the action features ``gap_change`` and
+    ``bump_change`` before their scaling (:func:`tibin.env.action_features`)."""
+    after = np.array(heights, dtype=np.int64)
+    after[x : x + a, y : y + b] = top
+    g0, b0 = surface_measures(heights, H)
+    g1, b1 = surface_measures(after, H)
+    return g1 - g0, b1 - b0
