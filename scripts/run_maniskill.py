@@ -17,7 +17,15 @@ the plain benchmark.
 
 Bad input (unknown policy or preset, unreadable item file, a box larger than the container or
 the pick area, bad numbers) prints one line ``run_maniskill: error: ...`` and exits with status
-2; a placement the arm cannot reach exits with status 1 after writing what was done.
+2; a placement the arm cannot reach exits with status 1 after writing what was done; an episode
+that ran but failed (a box out of tolerance: moved, turned or toppled; a failed pick) exits with
+status 3, its table's first row says ``FAILED at box N`` (the placement during which the first
+box went out of tolerance) and ``results.json`` has ``summary.failed_at_box`` and
+``summary.failed_boxes``.
+
+``--support partial|full|drl2021|none`` picks the engine's support rule (default: the preset's,
+``partial`` for ``paper-m1``) and ``--clearance C`` how much narrower than its cells each box is
+in ``x`` and ``y`` (cells, default 0.3).
 """
 
 from __future__ import annotations
@@ -56,6 +64,18 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--container", type=int, nargs=3, metavar=("L", "W", "H"), default=None)
     ap.add_argument("--cell-size", type=float, default=0.01, help="metres per cell (0.01)")
     ap.add_argument("--perception", choices=("camera", "ground_truth"), default="camera")
+    ap.add_argument(
+        "--support",
+        choices=("partial", "full", "drl2021", "none"),
+        default=None,
+        help="the engine's support rule (default: the preset's; partial for item files)",
+    )
+    ap.add_argument(
+        "--clearance",
+        type=float,
+        default=None,
+        help="how much narrower than its cells a box is in x and y, in cells (default 0.3)",
+    )
     ap.add_argument("--out", default="runs/maniskill", help="output folder (runs/maniskill)")
     ap.add_argument("--no-video", action="store_true", help="no episode.mp4")
     ap.add_argument("--no-storyboard", action="store_true", help="no storyboard.png")
@@ -158,6 +178,8 @@ def _summary(env, wall_s: float) -> dict:
         "success": bool(info["success"][0]),
         "fail": bool(info["fail"][0]),
         "end_reason": env.end_reason,
+        "failed_at_box": env.failed_at,
+        "failed_boxes": list(env.failed_boxes),
         "planned_utilization": float(info["planned_utilization"][0]),
         "executed_utilization": float(info["executed_utilization"][0]),
         "mean_xy_error_mm": mean("error_xy_m", picked, 1e3),
@@ -177,9 +199,15 @@ def _summary(env, wall_s: float) -> dict:
 
 
 def _table(s: dict) -> str:
+    if s["success"]:
+        verdict = f"SUCCESS ({s['end_reason']})"
+    else:
+        where = "" if s.get("failed_at_box") is None else f" at box {s['failed_at_box']}"
+        verdict = f"FAILED{where}: {s.get('error') or s['end_reason'] or 'episode not finished'}"
     rows = [
+        ("episode", verdict),
+        ("support rule / clearance", f"{s['support_rule']} / {s['clearance_mm']:.1f} mm"),
         ("boxes placed / as planned", f"{s['boxes']} / {s['as_planned']}"),
-        ("success", f"{s['success']} ({s['end_reason']})"),
         ("planned utilization", f"{100 * s['planned_utilization']:.2f} %"),
         ("executed utilization", f"{100 * s['executed_utilization']:.2f} %"),
         ("placement error xy mean / max", f"{s['mean_xy_error_mm']:.2f} / {s['max_xy_error_mm']:.2f} mm"),
@@ -216,6 +244,8 @@ def main(argv=None) -> int:
         return fail(f"--seed must be >= 0, got {args.seed}")
     if args.items is not None and args.container is None:
         return fail("--items needs --container L W H")
+    if args.clearance is not None and not (math.isfinite(args.clearance) and 0 <= args.clearance < 1):
+        return fail(f"--clearance must be in [0, 1) cells, got {args.clearance}")
     out = Path(args.out)
     from tibin.heuristics import HEURISTICS
 
@@ -240,6 +270,8 @@ def main(argv=None) -> int:
             "BinPackSuction-v1",
             items=items,
             container_dims=args.container,
+            support_rule=args.support,
+            clearance_m=None if args.clearance is None else args.clearance * args.cell_size,
             cell_size_m=args.cell_size,
             num_boxes=args.boxes,
             perception=args.perception,
@@ -296,6 +328,8 @@ def main(argv=None) -> int:
     wall = time.perf_counter() - t1
     s = _summary(u, wall)
     s["make_s"] = make_s
+    s["support_rule"] = u.container_spec.support_rule
+    s["clearance_mm"] = 1e3 * u.clearance_m
     if error:
         s["error"] = error
     records = [{k: v for k, v in r.items() if k not in ("actor", "_logged")} for r in u.records]
@@ -335,6 +369,10 @@ def main(argv=None) -> int:
     env.close()
     if error:
         return fail(error, code)
+    if s["fail"]:
+        where = "" if s["failed_at_box"] is None else f" at box {s['failed_at_box']}"
+        print(f"{PROG}: episode FAILED{where}: {_one_line(s['end_reason'])}", file=sys.stderr)
+        return 3
     return 0
 
 

@@ -92,12 +92,31 @@ def test_box_is_measured_within_a_cell(env):
     assert min(d, 90.0 - d) < 2.0
 
 
-def test_pick_place_release_at_the_planned_pose(env):
-    """Orientation 1 at a chosen cell: the arm turns the box 90 degrees and sets it down there."""
+def test_pick_place_release_at_the_planned_pose(env, monkeypatch):
+    """Orientation 1 at a chosen cell: the arm turns the box 90 degrees and sets it down there,
+    the last part of the descent slowly (from 1 cm above the neighbouring stacks)."""
     u = env.unwrapped
     env.reset(seed=0)
     actor = u._current["actor"]
+    moves = []
+    move_to = u.motion.move_to
+
+    def spy(p, yaw=None, label="move", settle=True, speed_m_s=None):
+        moves.append((label, float(p[2]), speed_m_s))
+        return move_to(p, yaw, label, settle, speed_m_s)
+
+    monkeypatch.setattr(u.motion, "move_to", spy)
     _, reward, terminated, _, info = env.step([10, 12, 1])
+    monkeypatch.undo()
+    labels = [m[0] for m in moves]
+    assert labels[-3:] == ["into the bin", "release", "retreat"], labels
+    (_, z_in, v_in), (_, z_rel, v_rel) = moves[-3], moves[-2]
+    cfg = u.motion_config
+    o_z, h = u.container_origin_m[2], u.records[-1]["measured_size_m"][2]  # the camera's height
+    assert v_in is None and v_rel == cfg.final_speed_m_s < cfg.speed_m_s
+    # empty bin: the box's own top (3 cells) is the highest stack near it
+    assert z_in == pytest.approx(o_z + 3 * u.cell_size_m + h + cfg.final_margin_m, abs=1e-6)
+    assert z_rel == pytest.approx(o_z + h + 0.002, abs=1e-6)
     rec = u.records[-1]
     assert rec["picked"] and rec["as_planned"], rec
     assert rec["position"] == [10, 12, 0] and rec["size"] == [3, 4, 3] and rec["orientation"] == 1
@@ -132,6 +151,22 @@ def test_three_box_episode_with_a_heuristic_succeeds(env):
     assert all(r["error_xy_m"] < 0.005 and r["tilt_deg"] < 5.0 for r in u.records)
     with pytest.raises(RuntimeError, match="episode is over"):
         env.step([0, 0, 0])
+
+
+def test_a_box_knocked_out_of_place_fails_the_episode_and_names_the_box(env):
+    u = env.unwrapped
+    env.reset(seed=0)
+    env.step([0, 0, 0])
+    first = u.records[-1]["actor"]
+    pose = first.pose.sp
+    pose.set_p(pose.p + [0.02, 0.0, 0.0])  # 2 cm off its planned place
+    first.set_pose(pose)
+    _, _, terminated, _, info = env.step([20, 15, 0])
+    assert bool(info["fail"][0]) and bool(terminated[0]) and not bool(info["success"][0])
+    assert u.failed_at == 1 and u.failed_boxes == [0]
+    assert "box(es) [0] out of tolerance" in u.end_reason and "while box 1 was placed" in u.end_reason
+    env.reset(seed=0)
+    assert u.failed_at is None and u.failed_boxes == []
 
 
 def test_bad_actions_are_refused_and_leave_the_env_usable(env):
@@ -224,6 +259,9 @@ def _runner():
         (["--preset", "paper-m1", "--items", "x.jsonl"], "not allowed with"),
         (["--frobnicate"], "unrecognized"),
         (["--preset", "no-such-preset", "--boxes", "1"], "preset"),
+        (["--support", "glue"], "invalid choice"),
+        (["--clearance", "1.5"], "--clearance"),
+        (["--clearance", "nan"], "--clearance"),
     ],
 )
 def test_runner_bad_input_is_one_line(argv, match, tmp_path, capsys):
@@ -234,14 +272,43 @@ def test_runner_bad_input_is_one_line(argv, match, tmp_path, capsys):
     assert len(lines) == 1 and lines[0].startswith("run_maniskill: error: ") and match in lines[0], cap.err
 
 
+def test_runner_table_says_failed_and_where():
+    s = {
+        "success": False,
+        "fail": True,
+        "end_reason": "box(es) [3] out of tolerance (moved, turned or toppled) while box 5 was placed",
+        "failed_at_box": 5,
+        "support_rule": "partial",
+        "clearance_mm": 3.0,
+        "boxes": 6,
+        "as_planned": 5,
+    }
+    s.update(dict.fromkeys(["planned_utilization", "executed_utilization", "mean_xy_error_mm"], 0.1))
+    for k in ("max_xy_error_mm", "mean_z_error_mm", "mean_yaw_error_deg", "max_tilt_deg"):
+        s[k] = 0.1
+    for k in ("mean_size_error_mm", "max_size_error_mm", "cells_measured_right", "wall_s_per_box"):
+        s[k] = 0.1
+    s.update(perception_s_per_box=0.01, control_steps_per_box=70, picture_s=0.0)
+    first = _runner()._table(s).splitlines()[0]
+    assert first.split()[0] == "episode" and "FAILED at box 5" in first and "[3]" in first
+
+
 def test_runner_writes_results_and_storyboard(tmp_path, capsys):
+    """Also: --support and --clearance reach the engine and the boxes."""
     out = tmp_path / "run"
-    rc = _runner().main(["--boxes", "2", "--seed", "0", "--no-video", "--quiet", "--out", str(out)])
+    argv = ["--boxes", "2", "--seed", "0", "--no-video", "--quiet", "--out", str(out)]
+    rc = _runner().main([*argv, "--support", "drl2021", "--clearance", "0.2"])
     cap = capsys.readouterr()
     assert rc == 0, cap.err
     assert "executed utilization" in cap.out and "wall time per box" in cap.out
+    assert cap.out.splitlines()[0].split()[:2] == ["episode", "SUCCESS"]
     data = json.loads((out / "results.json").read_text())
+    assert data["support_rule"] == "drl2021" and data["clearance_m"] == pytest.approx(0.002)
+    assert data["boxes"][0]["true_size_m"][0] == pytest.approx(
+        data["boxes"][0]["true_cells"][0] * 0.01 - 0.002
+    )
     s = data["summary"]
+    assert s["support_rule"] == "drl2021" and s["failed_at_box"] is None
     assert s["boxes"] == 2 and s["as_planned"] == 2 and s["success"]
     assert s["executed_utilization"] == pytest.approx(s["planned_utilization"]) and s["max_xy_error_mm"] < 5
     assert len(data["boxes"]) == 2 and "actor" not in data["boxes"][0]

@@ -9,7 +9,11 @@ engine (:class:`tibin.engine.PackingEngine`), a policy chooses the placement (on
 HHPPO actions, or any ``(x, y, orientation)`` target, e.g. from a heuristic), and the arm
 executes it: above the box, descend, attach (suction: a PhysX drive, only with the cup within
 1 cm of the top face), lift to a safe height, move above the target (turning the box 90 degrees
-about ``z`` for orientation 1), descend, release 2 mm above its support, retreat. Motions are
+about ``z`` for orientation 1), descend (fast until the box's bottom is 1 cm above the highest
+stack within a cell of its footprint, then at ``MotionConfig.final_speed_m_s``, 0.15 m/s: a box
+lowered fast past a tall tower knocks it over), release 2 mm above its support, retreat.
+``support_rule`` (default: the preset's) is the engine's support rule; ``clearance_m`` how much
+narrower than its cells each box is. Motions are
 straight Cartesian lines on ``pd_ee_pose`` with an IK reachability check
 (:mod:`tibin.maniskill_task.motion`).
 
@@ -230,6 +234,8 @@ class BinPackSuctionEnv(BaseEnv):
         self._failed = False
         self._broken = None
         self.end_reason = ""
+        self.failed_at: int | None = None  # index of the box whose placement saw the first failure
+        self.failed_boxes: list[int] = []
         super().__init__(*args, robot_uids=robot_uids, **kwargs)
         L, W, _ = self.container_spec.container_dims
         if self.high_level:
@@ -408,6 +414,7 @@ class BinPackSuctionEnv(BaseEnv):
         self._done = self._failed = False
         self._broken = None
         self.end_reason = ""
+        self.failed_at, self.failed_boxes = None, []
         self._rng = np.random.default_rng(int(self._episode_seed[0]))
         seq = int(options.get("sequence", 0)) if options else 0
         self._sequence = self._source if isinstance(self._source, np.ndarray) else self._source.sequence(seq)
@@ -604,9 +611,17 @@ class BinPackSuctionEnv(BaseEnv):
                 self.spawn_next_box()
         self._elapsed_steps += 1
         info = self.get_info()
-        if bool(info["fail"][0]) and not self.end_reason:
+        if bool(info["fail"][0]) and self.failed_at is None and self.records:
+            # the first step that left a box out of tolerance: name the boxes and the placement
+            # during which it happened (it overrides "N boxes done" / "sequence exhausted")
+            self.failed_at = int(self.records[-1]["index"])
             bad = [r["index"] for r in self.records if not (r["picked"] and self._box_error(r)["ok"])]
-            self.end_reason = f"box(es) {bad} out of tolerance (moved, turned or toppled)"
+            self.failed_boxes = bad
+            if not (self._failed and self.end_reason):  # keep a pick failure's own reason
+                self.end_reason = (
+                    f"box(es) {bad} out of tolerance (moved, turned or toppled) while box "
+                    f"{self.failed_at} was placed"
+                )
         obs = self.get_obs(info)
         after = float(info["executed_utilization"][0])
         if self._reward_mode in ("dense", "normalized_dense"):
@@ -630,26 +645,46 @@ class BinPackSuctionEnv(BaseEnv):
         h = float(cur["measured_size_m"][2])
         top = np.asarray(cur["top_center_m"], dtype=np.float64)
         pick_yaw = float(cur["yaw"])
-        if ori == 0:
-            place_yaw = 0.0
-        else:
-            place_yaw = math.pi / 2 if pick_yaw >= 0 else -math.pi / 2
         target_xy = o[:2] + np.array([(x + a / 2) * cell, (y + b / 2) * cell])
         place_z = o[2] + z * cell + h + RELEASE_GAP_M
         travel = self._travel_z(h)
-        waypoints = [
-            ("above the box", (top[0], top[1], max(travel, top[2] + APPROACH_M)), pick_yaw),
-            ("on the box", (top[0], top[1], top[2]), pick_yaw),
-            ("lift", (top[0], top[1], travel), pick_yaw),
-            ("above the target", (target_xy[0], target_xy[1], travel), place_yaw),
-            ("release", (target_xy[0], target_xy[1], place_z), place_yaw),
-            ("retreat", (target_xy[0], target_xy[1], travel), place_yaw),
+        # the slow final descent starts with the box's bottom final_margin_m above the highest
+        # stack within a cell of its footprint (the engine's heights, this box included)
+        L, W, _ = self.container_spec.container_dims
+        hs = self.engine.state.heights[
+            0, max(0, x - 1) : min(L, x + a + 1), max(0, y - 1) : min(W, y + b + 1)
         ]
+        near_top = o[2] + float(hs.max()) * cell
+        slow_z = min(travel, max(place_z, near_top + h + self.motion_config.final_margin_m))
+
+        def waypoints_for(place_yaw):
+            return [
+                ("above the box", (top[0], top[1], max(travel, top[2] + APPROACH_M)), pick_yaw),
+                ("on the box", (top[0], top[1], top[2]), pick_yaw),
+                ("lift", (top[0], top[1], travel), pick_yaw),
+                ("above the target", (target_xy[0], target_xy[1], travel), place_yaw),
+                ("into the bin", (target_xy[0], target_xy[1], slow_z), place_yaw),
+                ("release", (target_xy[0], target_xy[1], place_z), place_yaw),
+                ("retreat", (target_xy[0], target_xy[1], travel), place_yaw),
+            ]
+
         label = f"box {cur['index']} at cells ({x}, {y}, {z}) orientation {ori}"
-        try:
-            self.motion.check_reachable(waypoints)
-        except UnreachableError as err:
-            raise UnreachableError(f"{label}: {err}") from None
+        # a box looks the same turned by 180 degrees: when the arm cannot reach the target with
+        # the nearer yaw (0 or +-90 deg) it turns the box the other way
+        if ori == 0:
+            yaws = [0.0, math.pi if pick_yaw >= 0 else -math.pi]
+        else:
+            yaws = [math.pi / 2, -math.pi / 2] if pick_yaw >= 0 else [-math.pi / 2, math.pi / 2]
+        first_err = None
+        for place_yaw in yaws:
+            waypoints = waypoints_for(place_yaw)
+            try:
+                self.motion.check_reachable(waypoints)
+                break
+            except UnreachableError as err:
+                first_err = first_err or err
+        else:
+            raise UnreachableError(f"{label}: {first_err} (either way round)") from None
         rec = {
             "index": cur["index"],
             "true_cells": cur["true_cells"].tolist(),
@@ -676,12 +711,14 @@ class BinPackSuctionEnv(BaseEnv):
                 self.storyboard.append((f"pick {cur['index']}", self._picture()))
             self.motion.hold(HOLD_STEPS, "attach")
             for name, p, yw in waypoints[2:5]:
-                self.motion.move_to(p, yw, name, settle=name != "lift")
+                self.motion.move_to(p, yw, name, settle=name not in ("lift", "into the bin"))
+            name, p, yw = waypoints[5]
+            self.motion.move_to(p, yw, name, speed_m_s=self.motion_config.final_speed_m_s)
             self.motion.hold(HOLD_STEPS, "before release")
             self.release()
             if self.capture_storyboard:
                 self.storyboard.append((f"place {cur['index']}", self._picture()))
-            name, p, yw = waypoints[5]
+            name, p, yw = waypoints[6]
             self.motion.move_to(p, yw, name, settle=False)
         except SuctionError as err:
             self.release()

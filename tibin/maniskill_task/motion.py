@@ -51,6 +51,14 @@ class MotionConfig:
     """Speeds and tolerances of :class:`CartesianMotion` (defaults: fast but within millimetres)."""
 
     speed_m_s: float = 0.6
+    #: speed of the last part of the descent into the bin, from ``final_margin_m`` above the
+    #: highest stack next to the target down to the release pose. At ``speed_m_s`` a box lowered
+    #: past a 14 cm tower (paper-m1 seed 0, box 31) knocks it over through a 3 mm gap; 0.15 m/s
+    #: does not (measured: ``docs_draft_issue5.md``).
+    final_speed_m_s: float = 0.15
+    #: height of the held box's bottom above the highest neighbouring stack where the slow final
+    #: descent starts (m)
+    final_margin_m: float = 0.01
     yaw_speed_rad_s: float = 3.0
     settle_tol_m: float = 3e-4
     max_settle_steps: int = 12
@@ -183,8 +191,16 @@ class CartesianMotion:
         if self.on_step is not None:
             self.on_step()
 
-    def move_to(self, p: Sequence[float], yaw: float | None = None, label: str = "move", settle: bool = True):
-        """Straight line from the last commanded pose to ``p`` (yaw interpolated linearly)."""
+    def move_to(
+        self,
+        p: Sequence[float],
+        yaw: float | None = None,
+        label: str = "move",
+        settle: bool = True,
+        speed_m_s: float | None = None,
+    ):
+        """Straight line from the last commanded pose to ``p`` (yaw interpolated linearly), at
+        ``speed_m_s`` (default ``config.speed_m_s``)."""
         if self.cmd_p is None:
             self.sync()
         p = np.asarray(p, dtype=np.float64)
@@ -194,7 +210,7 @@ class CartesianMotion:
         dyaw = yaw - self.cmd_yaw
         n = max(
             1,
-            math.ceil(dist / (self.config.speed_m_s * dt)),
+            math.ceil(dist / ((speed_m_s or self.config.speed_m_s) * dt)),
             math.ceil(abs(dyaw) / (self.config.yaw_speed_rad_s * dt)),
         )
         start, yaw0 = self.cmd_p.copy(), self.cmd_yaw
