@@ -167,3 +167,7 @@ def test_console_script_installed_matches():
         pytest.skip("tibin is not installed in this interpreter (run scripts/bootstrap.sh)")
     eps = [ep for ep in dist.entry_points if ep.group == "console_scripts" and ep.name == "tibin"]
     assert [ep.value for ep in eps] == ["tibin.cli:main"]
+
+
+def test_pretrained_checkpoints_ship_as_package_data(pyproject):
+    assert "pretrained/*.pt" in pyproject["tool"]["setuptools"]["package-data"]["tibin.policy"]

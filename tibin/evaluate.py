@@ -173,19 +173,20 @@ def summary(values) -> dict[str, float]:
 def format_table(title: str, unit: str, main: dict, main_name: str, other=None, other_name="") -> str:
     """The paper's Table 3 / 4 layout; with ``other``, its column and "Increase x" / "Decrease x"
     (``main - other``)."""
-    head = f"{title:12s}{main_name:>16s}"
+    w = max(16, len(main_name) + 2, len(other_name) + 2)  # names never run together
+    head = f"{title:12s}{main_name:>{w}s}"
     if other is not None:
-        head = f"{title:12s}{other_name:>16s}{main_name:>16s}{'Comparison':>18s}"
+        head = f"{title:12s}{other_name:>{w}s}{main_name:>{w}s}{'Comparison':>18s}"
     lines = [head]
     for row in (*SUMMARY_ROWS, "std"):
         if other is None:
-            lines.append(f"{row:12s}{main[row]:16.1f}")
+            lines.append(f"{row:12s}{main[row]:{w}.1f}")
         elif row == "std":
-            lines.append(f"{row:12s}{other[row]:16.1f}{main[row]:16.1f}")
+            lines.append(f"{row:12s}{other[row]:{w}.1f}{main[row]:{w}.1f}")
         else:
             d = main[row] - other[row]
             word = "Increase" if d >= 0 else "Decrease"
-            lines.append(f"{row:12s}{other[row]:16.1f}{main[row]:16.1f}{word + f' {abs(d):.1f}':>18s}")
+            lines.append(f"{row:12s}{other[row]:{w}.1f}{main[row]:{w}.1f}{word + f' {abs(d):.1f}':>18s}")
     return "\n".join(lines) + f"\n({unit})"
 
 
