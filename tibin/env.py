@@ -131,7 +131,7 @@ class BinPackVectorEnv(VectorEnv):
         ``heights``         ``(B, L, W)`` int32: height map.
         ``item``            ``(B, 3)`` int32: the current item ``(l, w, h)`` (0s when a file
                             sequence has ended).
-        ``action_features`` ``(B, 6, 12)`` float32: per action, :data:`FEATURE_NAMES`.
+        ``action_features`` ``(B, 6, 14)`` float32: per action, :data:`FEATURE_NAMES`.
         ``action_mask``     ``(B, 6)`` int8: 1 where the action is feasible.
 
     Action: ``MultiDiscrete([6] * B)``; ``action = kind * 2 + orientation`` with kind 0 = front

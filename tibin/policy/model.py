@@ -11,6 +11,12 @@ to it for top-down placement: every cell below the height map is out of reach) a
 gives a bin context; a shared MLP scores each action from its features, a learned embedding of
 its slot (front / right / other x orientation) and the context; the critic reads the context
 and the mean action embedding.
+
+Heuristic prior (``prior > 0``, not in the paper): each logit is lowered by a learned scale
+(initialised to ``prior``) times :func:`heuristic_order`, the number of feasible actions that
+the priority sorting ranks better. Rank 0 is ep-priority's choice, and the MLP's logits start
+near 0 (gain 0.01), so the untrained greedy agent packs exactly like ep-priority and PPO
+learns corrections to it instead of starting from a random policy.
 """
 
 from __future__ import annotations
