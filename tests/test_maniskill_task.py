@@ -153,6 +153,31 @@ def test_three_box_episode_with_a_heuristic_succeeds(env):
         env.step([0, 0, 0])
 
 
+def test_a_yaw_out_of_reach_turns_the_box_the_other_way(env, monkeypatch):
+    """When the waypoints at yaw 0 are out of reach the arm places the box turned by 180 deg."""
+    u = env.unwrapped
+    env.reset(seed=0)
+    check = u.motion.check_reachable
+    yaws = []
+
+    def picky(waypoints):
+        yaw = waypoints[3][2]  # "above the target"
+        yaws.append(yaw)
+        if yaw == 0.0:
+            raise UnreachableError("above the target: out of the arm's reach (test)")
+        return check(waypoints)
+
+    monkeypatch.setattr(u.motion, "check_reachable", picky)
+    env.step([5, 5, 0])
+    assert len(yaws) == 2 and abs(yaws[1]) == pytest.approx(math.pi)
+    rec = u.records[-1]
+    assert rec["as_planned"] and rec["error_xy_m"] < 0.005, rec
+    monkeypatch.setattr(u.motion, "check_reachable", lambda w: picky([*w[:3], (w[3][0], w[3][1], 0.0)]))
+    with pytest.raises(UnreachableError, match="either way round"):
+        env.step([20, 5, 0])
+    env.reset(seed=0)
+
+
 def test_a_box_knocked_out_of_place_fails_the_episode_and_names_the_box(env):
     u = env.unwrapped
     env.reset(seed=0)
