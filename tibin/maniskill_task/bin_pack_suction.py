@@ -518,6 +518,7 @@ class BinPackSuctionEnv(BaseEnv):
                 PAD_TOP_M,
                 self.cell_size_m,
                 2 * math.tan(PICK_CAMERA_FOV / 2) / self.pick_camera_px,
+                clearance_m=self.clearance_m,
             )
             out = {
                 "measured_size_m": est.size_m,

@@ -16,7 +16,10 @@ Method (:func:`estimate_box`)
        principal axes this also works for square boxes. Point extents are those of pixel
        *centres*, so one pixel pitch at the top face's depth is added to each side length.
     4. Yaw is reported in ``[-45, 45)`` degrees with sides ``(x_side, y_side)`` along the box's
-       rotated ``x`` and ``y`` axes; cells are ``max(1, round(side / cell_size_m))``.
+       rotated ``x`` and ``y`` axes; cells are ``max(1, round((side + clearance_m) / cell_size_m))``
+       for ``x`` and ``y`` (``clearance_m``: how much narrower than its cells a box is, the task's
+       clearance, so that a measurement error of either sign up to half a cell rounds right)
+       and ``max(1, round(height / cell_size_m))``.
 
 Accuracy at the default pick camera (192 x 192 px, 0.5 m above the pad, about 1 mm per pixel,
 1 mm depth steps): side lengths within about 1.5 mm, heights within 1 mm, centre within 1 mm,
@@ -97,6 +100,7 @@ def estimate_box(
     pixel_pitch_per_m: float,
     top_band_m: float = 0.003,
     min_points: int = 20,
+    clearance_m: float = 0.0,
 ) -> BoxEstimate:
     """Measure the box ``box_id`` (module docstring). ``pixel_pitch_per_m``: pixel size per metre
     of depth (``2 tan(fov / 2) / pixels``)."""
@@ -118,7 +122,7 @@ def estimate_box(
     pitch = pixel_pitch_per_m * depth
     yaw, ext, centre = _min_area_yaw(top[:, :2])
     size = np.array([ext[0] + pitch, ext[1] + pitch, top_mean_z - surface_z_m])
-    cells = np.maximum(1, np.rint(size / cell_size_m)).astype(np.int64)
+    cells = np.maximum(1, np.rint((size + [clearance_m, clearance_m, 0.0]) / cell_size_m)).astype(np.int64)
     return BoxEstimate(
         size_m=size,
         cells=cells,
