@@ -168,6 +168,9 @@ def _summary(env, wall_s: float) -> dict:
     ]
     cells_ok = [r["measured_cells"] in (r["true_cells"], swapped(r["true_cells"])) for r in recs]
     picked = [r for r in recs if r["picked"]]
+    # the records' errors are taken when each box was released; these at the end of the episode
+    final = [1e3 * env._box_error(r)["error_xy_m"] for r in picked]
+    final_yaw = [env._box_error(r)["error_yaw_deg"] for r in picked]
 
     def mean(key, rs, scale=1.0):
         return float(np.mean([r[key] * scale for r in rs])) if rs else float("nan")
@@ -184,6 +187,9 @@ def _summary(env, wall_s: float) -> dict:
         "executed_utilization": float(info["executed_utilization"][0]),
         "mean_xy_error_mm": mean("error_xy_m", picked, 1e3),
         "max_xy_error_mm": float(max((r["error_xy_m"] * 1e3 for r in picked), default=float("nan"))),
+        "final_mean_xy_error_mm": float(np.mean(final)) if final else float("nan"),
+        "final_max_xy_error_mm": float(max(final, default=float("nan"))),
+        "final_max_yaw_error_deg": float(max(final_yaw, default=float("nan"))),
         "mean_z_error_mm": mean("error_z_m", picked, 1e3),
         "mean_yaw_error_deg": mean("error_yaw_deg", picked),
         "max_tilt_deg": float(max((r["tilt_deg"] for r in picked), default=float("nan"))),
@@ -210,7 +216,15 @@ def _table(s: dict) -> str:
         ("boxes placed / as planned", f"{s['boxes']} / {s['as_planned']}"),
         ("planned utilization", f"{100 * s['planned_utilization']:.2f} %"),
         ("executed utilization", f"{100 * s['executed_utilization']:.2f} %"),
-        ("placement error xy mean / max", f"{s['mean_xy_error_mm']:.2f} / {s['max_xy_error_mm']:.2f} mm"),
+        (
+            "placement error xy (at release) mean / max",
+            f"{s['mean_xy_error_mm']:.2f} / {s['max_xy_error_mm']:.2f} mm",
+        ),
+        (
+            "xy error at the end mean / max",
+            f"{s['final_mean_xy_error_mm']:.2f} / {s['final_max_xy_error_mm']:.2f} mm",
+        ),
+        ("yaw error at the end max", f"{s['final_max_yaw_error_deg']:.2f} deg"),
         ("placement error z mean", f"{s['mean_z_error_mm']:.2f} mm"),
         ("yaw error mean / tilt max", f"{s['mean_yaw_error_deg']:.2f} / {s['max_tilt_deg']:.2f} deg"),
         (
@@ -333,6 +347,10 @@ def main(argv=None) -> int:
     if error:
         s["error"] = error
     records = [{k: v for k, v in r.items() if k not in ("actor", "_logged")} for r in u.records]
+    for rec, r in zip(records, u.records):
+        if r["picked"]:
+            end = u._box_error(r)
+            rec["final_error_xy_m"], rec["final_error_yaw_deg"] = end["error_xy_m"], end["error_yaw_deg"]
     data = {
         "env": "BinPackSuction-v1",
         "policy": args.policy,

@@ -309,7 +309,14 @@ def test_runner_table_says_failed_and_where():
         "as_planned": 5,
     }
     s.update(dict.fromkeys(["planned_utilization", "executed_utilization", "mean_xy_error_mm"], 0.1))
-    for k in ("max_xy_error_mm", "mean_z_error_mm", "mean_yaw_error_deg", "max_tilt_deg"):
+    for k in (
+        "max_xy_error_mm",
+        "final_mean_xy_error_mm",
+        "final_max_xy_error_mm",
+        "final_max_yaw_error_deg",
+    ):
+        s[k] = 0.1
+    for k in ("mean_z_error_mm", "mean_yaw_error_deg", "max_tilt_deg"):
         s[k] = 0.1
     for k in ("mean_size_error_mm", "max_size_error_mm", "cells_measured_right", "wall_s_per_box"):
         s[k] = 0.1
@@ -336,6 +343,9 @@ def test_runner_writes_results_and_storyboard(tmp_path, capsys):
     assert s["support_rule"] == "drl2021" and s["failed_at_box"] is None
     assert s["boxes"] == 2 and s["as_planned"] == 2 and s["success"]
     assert s["executed_utilization"] == pytest.approx(s["planned_utilization"]) and s["max_xy_error_mm"] < 5
+    assert s["final_max_xy_error_mm"] < 5 and s["final_mean_xy_error_mm"] <= s["final_max_xy_error_mm"]
+    assert all(b["final_error_xy_m"] < 0.005 for b in data["boxes"])
+    assert "xy error at the end" in cap.out
     assert len(data["boxes"]) == 2 and "actor" not in data["boxes"][0]
     assert (out / "storyboard.png").stat().st_size > 10_000
     assert not list(out.glob("*.tmp"))
