@@ -153,6 +153,22 @@ def test_three_box_episode_with_a_heuristic_succeeds(env):
         env.step([0, 0, 0])
 
 
+def test_boxes_are_solved_with_enough_position_iterations(env):
+    """At ManiSkill's default 15 TGS position iterations a box at rest on another creeps in yaw
+    (paper-m1 seed 2, full support: box 68 turned 0.6 -> 5.15 deg over 68 placements, nothing
+    touching it but the box below); every box is solved with SOLVER_POSITION_ITERATIONS (40)."""
+    from tibin.maniskill_task.bin_pack_suction import SOLVER_POSITION_ITERATIONS
+
+    u = env.unwrapped
+    env.reset(seed=0)
+    assert SOLVER_POSITION_ITERATIONS >= 40
+    assert u.sim_config.scene_config.solver_position_iterations == SOLVER_POSITION_ITERATIONS
+    env.step([0, 0, 0])
+    bodies = [r["actor"]._bodies[0] for r in u.records] + [u._current["actor"]._bodies[0]]
+    assert all(b.solver_position_iterations == SOLVER_POSITION_ITERATIONS for b in bodies)
+    env.reset(seed=0)
+
+
 def test_a_yaw_out_of_reach_turns_the_box_the_other_way(env, monkeypatch):
     """When the waypoints at yaw 0 are out of reach the arm places the box turned by 180 deg."""
     u = env.unwrapped

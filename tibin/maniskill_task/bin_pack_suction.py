@@ -115,6 +115,14 @@ HOLD_STEPS = 2
 #: speculative contact on the edge that shoves it sideways, so here it is 0.05 cells per shape
 #: (1 mm for a pair at 1 cm cells, below the 3 mm clearance).
 CONTACT_OFFSET_CELLS = 0.05
+#: PhysX TGS position iterations per step (ManiSkill's default: 15). At 15 a box resting on
+#: another is not converged: awake, it creeps in yaw (``paper-m1`` seed 2 with ``full`` support,
+#: box 68: 0.6 deg at placement, 1.9 by box 100, 5.15 after box 136, out of tolerance; nothing
+#: touched it but the box below). At 40 the same box stays under 1 deg over the whole episode
+#: (0.51 -> 0.96 deg, 388 boxes) and the summed yaw the boxes gain after release over the first
+#: 100 placements drops from 8.2 to 1.3 deg; 25 is not enough (6.8 deg). Velocity iterations
+#: stay at 1 (4 made the creep worse).
+SOLVER_POSITION_ITERATIONS = 40
 #: Sim seconds after a spawn before the camera measures the box.
 SPAWN_SETTLE_S = 0.05
 
@@ -249,7 +257,8 @@ class BinPackSuctionEnv(BaseEnv):
             sim_freq=100,
             control_freq=20,
             scene_config=SceneConfig(
-                contact_offset=CONTACT_OFFSET_CELLS * self.cell_size_m, solver_position_iterations=15
+                contact_offset=CONTACT_OFFSET_CELLS * self.cell_size_m,
+                solver_position_iterations=SOLVER_POSITION_ITERATIONS,
             ),
             default_materials_config=DefaultMaterialsConfig(
                 static_friction=FRICTION, dynamic_friction=FRICTION, restitution=0.0
