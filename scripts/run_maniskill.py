@@ -23,9 +23,9 @@ status 3, its table's first row says ``FAILED at box N`` (the placement during w
 box went out of tolerance) and ``results.json`` has ``summary.failed_at_box`` and
 ``summary.failed_boxes``.
 
-``--support partial|full|drl2021|none`` picks the engine's support rule (default: the preset's,
-``partial`` for ``paper-m1``) and ``--clearance C`` how much narrower than its cells each box is
-in ``x`` and ``y`` (cells, default 0.3).
+``--support partial|full|drl2021|none`` picks the engine's support rule (default ``full``: the
+preset's ``partial`` topples with the robot's clearances) and ``--clearance C`` how much
+narrower than its cells each box is in ``x`` and ``y`` (cells, default 0.3).
 """
 
 from __future__ import annotations
@@ -68,7 +68,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--support",
         choices=("partial", "full", "drl2021", "none"),
         default=None,
-        help="the engine's support rule (default: the preset's; partial for item files)",
+        help="the engine's support rule (default full; partial topples with robot clearances)",
     )
     ap.add_argument(
         "--clearance",

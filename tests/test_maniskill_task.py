@@ -64,6 +64,7 @@ def test_registers_resets_and_observes(env):
     obs, info = env.reset(seed=0)
     L, W, H = u.container_spec.container_dims
     assert (L, W, H) == (40, 30, 20)
+    assert u.container_spec.support_rule == "full"  # the robot's default: partial topples (README)
     extra = obs["extra"]
     assert tuple(extra["heightmap"].shape) == (1, L, W) and float(extra["heightmap"].sum()) == 0
     assert tuple(extra["voxels"].shape) == (1, L, W, H)

@@ -12,7 +12,8 @@ executes it: above the box, descend, attach (suction: a PhysX drive, only with t
 about ``z`` for orientation 1), descend (fast until the box's bottom is 1 cm above the highest
 stack within a cell of its footprint, then at ``MotionConfig.final_speed_m_s``, 0.15 m/s: a box
 lowered fast past a tall tower knocks it over), release 2 mm above its support, retreat.
-``support_rule`` (default: the preset's) is the engine's support rule; ``clearance_m`` how much
+``support_rule`` (default ``full``, :data:`ROBOT_SUPPORT_RULE`; the paper's ``partial`` topples
+with robot clearances) is the engine's support rule; ``clearance_m`` how much
 narrower than its cells each box is. Motions are
 straight Cartesian lines on ``pd_ee_pose`` with an IK reachability check
 (:mod:`tibin.maniskill_task.motion`).
@@ -136,6 +137,13 @@ def _rot_angle_deg(q) -> float:
     return math.degrees(2 * math.acos(w))
 
 
+#: The support rule the engine plans with unless ``support_rule`` is given: ``full`` (every box
+#: fully supported from below). Measured (README, "The robot"): with the clearance a robot needs
+#: between neighbours, the paper's ``partial`` stacks lean and topple (``paper-m1`` seed 0 fails
+#: at box 108), while ``full`` episodes of seeds 0-2 execute every box within tolerance.
+ROBOT_SUPPORT_RULE = "full"
+
+
 def _parse_items(items, container_dims, support_rule, allow_rotation):
     """(spec, source or array, name) from a preset name, an item file or an (n, 3) list."""
     from tibin.items import PRESETS, load_source, validate_items
@@ -145,13 +153,13 @@ def _parse_items(items, container_dims, support_rule, allow_rotation):
         p = PRESETS[items]
         spec = ContainerSpec(
             tuple(container_dims) if container_dims is not None else p.container_dims,
-            support_rule if support_rule is not None else p.support_rule,
+            support_rule if support_rule is not None else ROBOT_SUPPORT_RULE,
             p.allow_rotation if allow_rotation is None else bool(allow_rotation),
         )
         return spec, load_source(items, spec), items
     spec = ContainerSpec(
         tuple(container_dims) if container_dims is not None else (40, 30, 20),
-        support_rule if support_rule is not None else "partial",
+        support_rule if support_rule is not None else ROBOT_SUPPORT_RULE,
         True if allow_rotation is None else bool(allow_rotation),
     )
     if isinstance(items, str):
