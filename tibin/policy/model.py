@@ -93,7 +93,8 @@ class ActorCritic(nn.Module):
         self.action_mlp = nn.Sequential(nn.ReLU(), _init(nn.Linear(hidden, hidden)), nn.ReLU())
         self.logit = _init(nn.Linear(hidden, 1), gain=0.01)
         # the heuristic prior: logit -= prior_scale * (how many feasible actions rank better)
-        self.prior_scale = nn.Parameter(torch.tensor(float(prior)), requires_grad=prior != 0.0)
+        self.use_prior = prior != 0.0
+        self.prior_scale = nn.Parameter(torch.tensor(float(prior)), requires_grad=self.use_prior)
         self.critic = nn.Sequential(
             _init(nn.Linear(2 * hidden, hidden)), nn.ReLU(), _init(nn.Linear(hidden, 1), gain=1.0)
         )
@@ -107,7 +108,7 @@ class ActorCritic(nn.Module):
         x = self.action_in(action_features.to(torch.float32)) + self.slot_embedding
         e = self.action_mlp(x + self.context_in(ctx)[:, None, :])  # (B, 6, hidden)
         logits = self.logit(e).squeeze(-1)
-        if self.prior_scale.requires_grad:
+        if self.use_prior:
             logits = logits - self.prior_scale * heuristic_order(action_features)
         if masked and action_mask is not None:
             logits = torch.where(action_mask.bool(), logits, torch.finfo(logits.dtype).min / 2)
