@@ -39,11 +39,9 @@ It prints a Markdown table and writes JSON to ``--out`` (atomically).
 from __future__ import annotations
 
 import argparse
-import datetime as _dt
 import gc
 import json
 import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -57,6 +55,8 @@ import torch  # noqa: E402
 REPO_ROOT = Path(__file__).resolve().parents[1]
 if str(REPO_ROOT) not in sys.path:  # run as a script from a checkout without installing
     sys.path.insert(0, str(REPO_ROOT))
+
+from _machine import load_average, machine_info  # noqa: E402  (benchmarks/, beside this script)
 
 from tibin.engine import TAICHI_ARCHS, init_taichi  # noqa: E402
 from tibin.items import PRESETS, get_preset  # noqa: E402
@@ -163,54 +163,6 @@ class CallProfiler:
             except AttributeError:
                 pass
         self._undo.clear()
-
-
-# ---------------------------------------------------------------------------------- machine
-def machine_info(args: argparse.Namespace) -> dict[str, Any]:
-    import gymnasium
-    import taichi as ti
-
-    cpu_model = None
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu_model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    try:
-        affinity = len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        affinity = None
-    try:
-        ti_threads = int(ti.lang.impl.current_cfg().cpu_max_num_threads)
-    except Exception:  # not initialised or the attribute moved
-        ti_threads = None
-    return {
-        "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-        "platform": platform.platform(),
-        "machine": platform.machine(),
-        "processor": cpu_model or platform.processor(),
-        "cpu_count": os.cpu_count(),
-        "cpu_affinity": affinity,
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-        "torch": torch.__version__,
-        "torch_threads": torch.get_num_threads(),
-        "taichi": ".".join(str(v) for v in ti.__version__),
-        "taichi_arch": args.taichi_arch,
-        "taichi_cpu_threads": ti_threads,
-        "gymnasium": gymnasium.__version__,
-        "device": args.device,
-        "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,
-    }
-
-
-def load_average() -> list[float] | None:
-    try:
-        return [round(v, 2) for v in os.getloadavg()]
-    except (AttributeError, OSError):
-        return None
 
 
 # ---------------------------------------------------------------------------------- benches
@@ -618,7 +570,7 @@ def main(argv: list[str] | None = None) -> int:
     load_start = load_average()
     print(f"warming up (taichi arch {args.taichi_arch}) ...", flush=True)
     warm = warm_up(args.presets, args)
-    machine = machine_info(args)
+    machine = machine_info(args.taichi_arch, args.device)
     rows: list[dict[str, Any]] = []
     t_start = now()
     for preset in args.presets:

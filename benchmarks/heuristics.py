@@ -32,9 +32,7 @@ beside the repository (``--shared DIR`` overrides it); its data is read in place
 from __future__ import annotations
 
 import argparse
-import datetime as _dt
 import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -43,11 +41,12 @@ from typing import Any
 os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
 
 import numpy as np  # noqa: E402
-import torch  # noqa: E402
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 if str(REPO_ROOT) not in sys.path:  # run as a script from a checkout without installing
     sys.path.insert(0, str(REPO_ROOT))
+
+from _machine import load_average, machine_info  # noqa: E402  (benchmarks/, beside this script)
 
 from tibin.evaluate import evaluate, summary, write_json_atomic  # noqa: E402
 from tibin.heuristics import HEURISTICS, make_policy  # noqa: E402
@@ -120,50 +119,6 @@ PUBLISHED_NOTES = (
     "2021 evaluation (the `episodes` count says how many of them were run here).",
     "`random` depends on `num_bins` (its draws are per bin); every other heuristic is deterministic.",
 )
-
-
-# ---------------------------------------------------------------------------------- machine
-def machine_info() -> dict[str, Any]:
-    import taichi as ti
-
-    cpu_model = None
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu_model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    try:
-        affinity = len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        affinity = None
-    try:
-        ti_threads = int(ti.lang.impl.current_cfg().cpu_max_num_threads)
-    except Exception:  # not initialised or the attribute moved
-        ti_threads = None
-    return {
-        "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-        "platform": platform.platform(),
-        "machine": platform.machine(),
-        "processor": cpu_model or platform.processor(),
-        "cpu_count": os.cpu_count(),
-        "cpu_affinity": affinity,
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-        "torch": torch.__version__,
-        "torch_threads": torch.get_num_threads(),
-        "taichi": ".".join(str(v) for v in ti.__version__),
-        "taichi_arch": "cpu",
-        "taichi_cpu_threads": ti_threads,
-    }
-
-
-def load_average() -> list[float] | None:
-    try:
-        return [round(v, 2) for v in os.getloadavg()]
-    except (AttributeError, OSError):
-        return None
 
 
 # ---------------------------------------------------------------------------------- settings

@@ -1,0 +1,62 @@
+"""Facts about the machine a benchmark ran on, shared by the benchmark scripts (they write them
+into their JSON results next to the numbers)."""
+
+from __future__ import annotations
+
+import datetime as _dt
+import os
+import platform
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+
+def machine_info(taichi_arch: str = "cpu", device: str = "cpu") -> dict[str, Any]:
+    """CPU model and cores, library versions, thread counts, the Taichi arch and torch device."""
+    import gymnasium
+    import taichi as ti
+
+    cpu_model = None
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu_model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    try:
+        affinity = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        affinity = None
+    try:
+        ti_threads = int(ti.lang.impl.current_cfg().cpu_max_num_threads)
+    except Exception:  # not initialised or the attribute moved
+        ti_threads = None
+    return {
+        "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "platform": platform.platform(),
+        "machine": platform.machine(),
+        "processor": cpu_model or platform.processor(),
+        "cpu_count": os.cpu_count(),
+        "cpu_affinity": affinity,
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "torch": torch.__version__,
+        "torch_threads": torch.get_num_threads(),
+        "taichi": ".".join(str(v) for v in ti.__version__),
+        "taichi_arch": taichi_arch,
+        "taichi_cpu_threads": ti_threads,
+        "gymnasium": gymnasium.__version__,
+        "device": device,
+        "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,
+    }
+
+
+def load_average() -> list[float] | None:
+    """The 1, 5 and 15 minute load averages (None where the OS has none)."""
+    try:
+        return [round(v, 2) for v in os.getloadavg()]
+    except (AttributeError, OSError):
+        return None
