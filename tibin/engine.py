@@ -115,6 +115,23 @@ class PackingEngine:
             raise ValueError(f"mask must have shape ({self.num_bins},), got {tuple(mask.shape)}")
         return mask.to(torch.uint8).contiguous()
 
+    def _commit_arrays(self) -> tuple[torch.Tensor, ...]:
+        """The state arrays a placement writes, in the order of the placing kernels' arguments
+        (``place_items`` and ``place_at`` share ``_commit``)."""
+        s = self.state
+        return (
+            s.grid,
+            s.heights,
+            s.score,
+            s.colsum,
+            s.ep_pos,
+            s.ep_valid,
+            s.ep_birth,
+            s.last_slots,
+            s.last_pos,
+            s.stats,
+        )
+
     # ------------------------------------------------------------------ API
     def reset(self, mask=None) -> None:
         """Empty the bins where ``mask`` is true (all when ``None``); others are untouched."""
@@ -208,7 +225,6 @@ class PackingEngine:
             raise ValueError(f"actions must be in 0..{NUM_ACTIONS - 1}")
         if bool((m.bool() & (self.any_feasible == 0)).any()):
             raise ValueError("place() on a bin whose current item fits nowhere (the bin is closed)")
-        s = self.state
         self._k.place_items(
             m,
             self.items,
@@ -216,16 +232,7 @@ class PackingEngine:
             self.action_slot,
             self.action_feasible,
             self.cand,
-            s.grid,
-            s.heights,
-            s.score,
-            s.colsum,
-            s.ep_pos,
-            s.ep_valid,
-            s.ep_birth,
-            s.last_slots,
-            s.last_pos,
-            s.stats,
+            *self._commit_arrays(),
             self.placed,
         )
         return self.placed
@@ -244,22 +251,12 @@ class PackingEngine:
             raise ValueError(f"target must have shape ({self.num_bins}, 3), got {tuple(target.shape)}")
         if bool((m.bool() & (self.shown == 0)).any()):
             raise ValueError("place_at() on a bin that was reset and shown no item since")
-        s = self.state
         spec = self.spec
         self._k.place_at(
             m,
             self.items,
             target,
-            s.grid,
-            s.heights,
-            s.score,
-            s.colsum,
-            s.ep_pos,
-            s.ep_valid,
-            s.ep_birth,
-            s.last_slots,
-            s.last_pos,
-            s.stats,
+            *self._commit_arrays(),
             self.placed,
             self._num_bad,
             spec.support_rule_id,

@@ -276,21 +276,16 @@ class ReferenceBin:
         return 1 if any_residual else 0
 
     def candidate(self, item, slot: int, orientation: int) -> Candidate:
-        L, W, H = self.spec.container_dims
-        if not self.ep_valid[slot] or orientation >= self.spec.num_orientations:
+        """The placement at extreme point ``slot``: :meth:`target_candidate` there, with its
+        priority key."""
+        if not self.ep_valid[slot]:
             return Candidate(False)
-        a, b, c = oriented_size(item, orientation)
         x, y, _ = (int(v) for v in self.ep_pos[slot])
-        if x + a > L or y + b > W:
-            return Candidate(False)
-        foot = self.heights[x : x + a, y : y + b]
-        z = int(foot.max())
-        if z + c > H or not self.supported(x, y, a, b, z):
-            return Candidate(False)
-        waste = int((z - foot).sum())
-        score = int(self.score[x : x + a, y : y + b, z : z + c].sum())
-        key = self.priority_key(x, y, a, b, c, z)
-        return Candidate(True, z, waste, key, score)
+        cd = self.target_candidate(item, x, y, orientation)
+        if not cd.feasible:
+            return cd
+        a, b, c = oriented_size(item, orientation)
+        return Candidate(True, cd.z, cd.waste, self.priority_key(x, y, a, b, c, cd.z), cd.score)
 
     def candidates(self, item) -> list[list[Candidate]]:
         """``[slot][orientation]`` candidates for ``item`` (calls :meth:`see_item` first)."""
