@@ -31,7 +31,7 @@ import torch  # noqa: E402
 import tyro  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
-from tibin.env import FEATURE_NAMES, BinPackVectorEnv  # noqa: E402
+from tibin.env import BinPackVectorEnv  # noqa: E402
 from tibin.evaluate import evaluate, format_table, summary, write_json_atomic  # noqa: E402
 from tibin.heuristics import make_policy  # noqa: E402
 from tibin.items import ItemError, UniformItemGenerator  # noqa: E402
@@ -44,7 +44,7 @@ from tibin.policy.agent import (  # noqa: E402
     save_checkpoint,
     setting_of,
 )
-from tibin.policy.model import ActorCritic  # noqa: E402
+from tibin.policy.model import ActorCritic, heuristic_order  # noqa: E402
 from tibin.policy.ppo import RewardNormalizer, compute_gae, ppo_loss  # noqa: E402
 from tibin.reward import REWARDS  # noqa: E402
 from tibin.types import SpecError  # noqa: E402
@@ -309,9 +309,8 @@ def train(args: Args) -> dict:
         b_ret = returns.reshape(-1)
         b_val = buf_value.reshape(-1)
         bc_weight = args.bc_coef * max(0.0, 1.0 - update / max(args.bc_fraction * num_updates, 1e-9))
-        if bc_weight > 0:
-            feas = b_feat[..., FEATURE_NAMES.index("feasible")]
-            b_teacher = torch.argmin(b_feat[..., FEATURE_NAMES.index("rank")] + 2.0 * (1.0 - feas), dim=1)
+        if bc_weight > 0:  # the teacher: ep-priority's choice, the action no feasible one ranks above
+            b_teacher = heuristic_order(b_feat).argmin(dim=1)
         info_loss = None
         for _epoch in range(args.update_epochs):
             order = torch.randperm(batch_size, device=device)
