@@ -38,13 +38,14 @@ from tibin.items import ItemError, UniformItemGenerator  # noqa: E402
 from tibin.policy.agent import (  # noqa: E402
     CheckpointError,
     PPOPolicy,
+    build_model,
     check_setting,
     load_checkpoint,
     load_model_state,
     save_checkpoint,
     setting_of,
 )
-from tibin.policy.model import ActorCritic, heuristic_order  # noqa: E402
+from tibin.policy.model import heuristic_order  # noqa: E402
 from tibin.policy.ppo import RewardNormalizer, compute_gae, ppo_loss  # noqa: E402
 from tibin.reward import REWARDS  # noqa: E402
 from tibin.types import SpecError  # noqa: E402
@@ -72,6 +73,13 @@ class Args:
     """hhppo (paper Eq. 4, 6, 7) or utilization (item volume share per step)"""
     invalid_action: str = "penalty"
     """penalty (paper Eq. 7, fallback placement) or mask (infeasible actions masked out)"""
+    action_mode: str = "hhppo"
+    """hhppo (the paper's 6 heuristic candidates) or grid (a footprint anywhere on the grid:
+    the grid candidates of ``--grid-selection``, at most ``--grid-actions``)"""
+    grid_actions: int = 128
+    """grid mode: candidate slots per bin (the action count)"""
+    grid_selection: str = "corners"
+    """grid mode: which footprints are candidates: bottom-left, corners or all"""
     num_bins: int = 256
     """bins packed in parallel (the vector env's num_envs)"""
     num_steps: int = 64
@@ -162,6 +170,9 @@ def make_env(args: Args, seed: int, num_bins: int) -> BinPackVectorEnv:
         device=args.device,
         taichi_arch=args.taichi_arch,
         seed=seed,
+        action_mode=args.action_mode,
+        grid_actions=args.grid_actions,
+        grid_selection=args.grid_selection,
     )
 
 
@@ -199,7 +210,7 @@ def train(args: Args) -> dict:
     batch_size = B * T
     minibatch_size = batch_size // args.num_minibatches
     num_updates = max(1, args.total_timesteps // batch_size)
-    model = ActorCritic(spec.container_dims, args.hidden, args.channels, args.encoder, args.prior).to(device)
+    model = build_model(asdict(args), spec.container_dims).to(device)
     optimizer = torch.optim.Adam(model.parameters(), lr=args.learning_rate, eps=1e-5)
     normalizer = RewardNormalizer(B, args.gamma, device=device)
     masked = args.invalid_action == "mask"
@@ -224,7 +235,8 @@ def train(args: Args) -> dict:
     buf_heights = torch.zeros((T, B, L, W), dtype=torch.uint8, device=device)
     buf_item = torch.zeros((T, B, 3), dtype=torch.int32, device=device)
     buf_feat = torch.zeros((T, B, *next_obs["action_features"].shape[1:]), device=device)
-    buf_mask = torch.zeros((T, B, 6), dtype=torch.bool, device=device)
+    A = envs.num_actions
+    buf_mask = torch.zeros((T, B, A), dtype=torch.bool, device=device)
     buf_action = torch.zeros((T, B), dtype=torch.long, device=device)
     buf_logprob = torch.zeros((T, B), device=device)
     buf_reward = torch.zeros((T, B), device=device)
@@ -302,7 +314,7 @@ def train(args: Args) -> dict:
         b_heights = buf_heights.reshape(batch_size, L, W)
         b_item = buf_item.reshape(batch_size, 3)
         b_feat = buf_feat.reshape(batch_size, *buf_feat.shape[2:])
-        b_mask = buf_mask.reshape(batch_size, 6)
+        b_mask = buf_mask.reshape(batch_size, A)
         b_action = buf_action.reshape(-1)
         b_logprob = buf_logprob.reshape(-1)
         b_adv = advantages.reshape(-1)
@@ -348,7 +360,7 @@ def train(args: Args) -> dict:
             res = evaluate(
                 spec,
                 eval_source,
-                PPOPolicy(model, masked),
+                PPOPolicy.for_args(model, asdict(args)),
                 eval_indices(eval_source, args.eval_episodes),
                 num_bins=args.eval_episodes,
                 device=args.device,
@@ -416,7 +428,7 @@ def train(args: Args) -> dict:
     if args.final_eval_episodes > 0:
         idx = eval_indices(eval_source, args.final_eval_episodes)
         kw = dict(num_bins=min(len(idx), 100), device=args.device, taichi_arch=args.taichi_arch)
-        mine = evaluate(spec, eval_source, PPOPolicy(model, masked), idx, **kw)
+        mine = evaluate(spec, eval_source, PPOPolicy.for_args(model, asdict(args)), idx, **kw)
         other = evaluate(spec, eval_source, make_policy(args.compare, spec), idx, **kw)
         u, ou = (summary([100 * e.utilization for e in r.episodes]) for r in (mine, other))
         n, on = (summary([e.num_items for e in r.episodes]) for r in (mine, other))

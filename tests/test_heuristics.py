@@ -22,10 +22,39 @@ def _heightmap_sum_after(ref: ReferenceBin, item, slot, o) -> int:
     return int(h.sum())
 
 
+def _grid_priority(ref: ReferenceBin, item):
+    """Over every feasible footprint that cannot slide both ways along x nor both ways along y
+    at its resting height: the lowest (priority key, -DBLF score, x, y, orientation)."""
+    L, W, _ = ref.spec.container_dims
+    ref.see_item(item)
+
+    def at(x, y, o):
+        return ref.target_candidate(item, x, y, o)
+
+    best = None
+    for x in range(L):
+        for y in range(W):
+            for o in range(2):
+                cd = at(x, y, o)
+                if not cd.feasible:
+                    continue
+                s = [at(x + dx, y + dy, o) for dx, dy in ((-1, 0), (1, 0), (0, -1), (0, 1))]
+                s = [n.feasible and n.z == cd.z for n in s]
+                if (s[0] and s[1]) or (s[2] and s[3]):
+                    continue
+                a, b, c = oriented_size(item, o)
+                key = (ref.priority_key(x, y, a, b, c, cd.z), -cd.score, x, y, o)
+                if best is None or key < best[0]:
+                    best = (key, (x, y, o))
+    return None if best is None else best[1]
+
+
 def _expected(name: str, ref: ReferenceBin, item):
     """The (x, y, orientation) the heuristic must choose, by brute force over the reference."""
     if name == "dbl-grid":
         return ref.best_grid_position(item)
+    if name == "grid-priority":
+        return _grid_priority(ref, item)
     cands = ref.candidates(item)
     best = None
     for e in range(ref.spec.max_eps):

@@ -17,7 +17,7 @@ import os
 
 import torch
 
-from .types import NUM_ACTIONS, BinState, ContainerSpec
+from .types import GRID_SELECTIONS, NUM_ACTIONS, BinState, ContainerSpec
 
 TAICHI_ARCHS = ("cpu", "cuda", "vulkan")
 
@@ -58,6 +58,13 @@ class PackingEngine:
         num_feasible    # (B,) int32: feasible (EP, orientation) candidates of the current item
         shown           # (B,) int32: 1 once the bin has been shown an item since its reset
         placed          # (B, 12) int32: the last placement record, fields ``kernels.PL_*``
+
+    Grid actions (``grid_actions=K > 0``; filled by :meth:`show_grid`):
+        grid_pos        # (B, K, 3) int32: (x, y, orientation) of each grid candidate, -1 past count
+        grid_cand       # (B, K, 5) int32: (feasible, z, waste, key, score), as ``cand``
+        grid_rank       # (B, K) int32: candidates ranked strictly better by (key, -score, k)
+        grid_count      # (B,) int32: grid candidates kept (0: the item fits nowhere on the grid)
+        grid_total      # (B,) int32: grid candidates selected before the cut at K
     """
 
     def __init__(
@@ -66,9 +73,17 @@ class PackingEngine:
         num_bins: int,
         device: str | torch.device = "cpu",
         taichi_arch: str = "cpu",
+        grid_actions: int = 0,
+        grid_selection: str = "corners",
     ):
         if int(num_bins) < 1:
             raise ValueError(f"num_bins must be >= 1, got {num_bins}")
+        if int(grid_actions) < 0:
+            raise ValueError(f"grid_actions must be >= 0, got {grid_actions}")
+        if grid_selection not in GRID_SELECTIONS:
+            raise ValueError(
+                f"grid_selection must be one of {', '.join(GRID_SELECTIONS)}, got {grid_selection!r}"
+            )
         init_taichi(taichi_arch)
         from . import kernels
 
@@ -104,6 +119,10 @@ class PackingEngine:
         self._all = torch.ones((B,), dtype=torch.uint8, device=self.device)
         self._arange = torch.arange(B, dtype=torch.int32, device=self.device)
         self._num_bad = torch.zeros((1,), **i32)
+        self.grid_actions = 0
+        self.grid_selection = grid_selection
+        if int(grid_actions):
+            self.enable_grid(int(grid_actions), grid_selection)
         self.reset()
 
     # ------------------------------------------------------------------ helpers
@@ -161,6 +180,8 @@ class PackingEngine:
         self.num_feasible[idx.long()] = 0
         self.shown[idx.long()] = 0
         self.action_feasible[idx.long()] = 0
+        if self.grid_actions:
+            self.grid_count[idx.long()] = 0
 
     def show(self, items, mask=None) -> torch.Tensor:
         """Show each bin its current item; evaluates every candidate and the 6 actions.
@@ -209,6 +230,60 @@ class PackingEngine:
             self.num_feasible,
         )
         return self.any_feasible
+
+    def enable_grid(self, grid_actions: int, grid_selection: str = "corners") -> None:
+        """Allocate the grid-action tensors for ``grid_actions`` candidates per bin selected by
+        ``grid_selection`` (:data:`~tibin.types.GRID_SELECTIONS`); a no-op if already so."""
+        K = int(grid_actions)
+        if K < 1:
+            raise ValueError(f"grid_actions must be >= 1, got {grid_actions}")
+        if grid_selection not in GRID_SELECTIONS:
+            raise ValueError(
+                f"grid_selection must be one of {', '.join(GRID_SELECTIONS)}, got {grid_selection!r}"
+            )
+        self.grid_selection = grid_selection
+        if K == self.grid_actions:
+            return
+        B = self.num_bins
+        L, W, _ = self.spec.container_dims
+        i32 = dict(dtype=torch.int32, device=self.device)
+        self.grid_actions = K
+        self._zmap = torch.zeros((B, 2, L, W), **i32)
+        self.grid_pos = torch.full((B, K, 3), -1, **i32)
+        self.grid_cand = torch.zeros((B, K, self._k.NUM_CAND_FIELDS), **i32)
+        self.grid_rank = torch.zeros((B, K), **i32)
+        self.grid_count = torch.zeros((B,), **i32)
+        self.grid_total = torch.zeros((B,), **i32)
+
+    def show_grid(self, mask=None) -> torch.Tensor:
+        """Evaluate the grid actions of the current items (after :meth:`show`, which records
+        them): fills :attr:`grid_pos`, :attr:`grid_cand`, :attr:`grid_rank`, :attr:`grid_count`
+        and :attr:`grid_total` (semantics: :meth:`tibin.reference.ReferenceBin.grid_candidates`).
+        Returns :attr:`grid_count`."""
+        if not self.grid_actions:
+            raise ValueError(
+                "this engine has no grid actions (PackingEngine(..., grid_actions=K) or enable_grid)"
+            )
+        m = self._mask(mask)
+        spec = self.spec
+        self._k.grid_candidates(
+            m,
+            self.items,
+            self.state.heights,
+            self.state.colsum,
+            self.state.min_h,
+            self._zmap,
+            self.grid_pos,
+            self.grid_cand,
+            self.grid_rank,
+            self.grid_count,
+            self.grid_total,
+            spec.support_rule_id,
+            int(spec.allow_rotation),
+            spec.z_len,
+            GRID_SELECTIONS.index(self.grid_selection),
+        )
+        return self.grid_count
 
     def place(self, actions, mask=None) -> torch.Tensor:
         """Place each masked bin's current item by its HHPPO action (0..5), with the fallback.

@@ -29,10 +29,15 @@ from gymnasium.vector.utils import batch_space
 from . import kernels as K
 from .engine import PackingEngine
 from .items import FileItemSource, ItemSource, UniformItemGenerator, get_preset, load_source
+from .reference import PENALTY_OTHER_POINT
 from .reward import RewardFn
-from .types import NUM_ACTIONS, OCCUPIED, ContainerSpec
+from .types import GRID_SELECTIONS, NUM_ACTIONS, OCCUPIED, ContainerSpec
 
 INVALID_ACTION_MODES = ("penalty", "mask")
+ACTION_MODES = ("hhppo", "grid")
+DEFAULT_GRID_ACTIONS = 128
+"""Grid actions per bin by default: ``corners`` selects at most ~180 on paper-m1 (mean ~100),
+~22 on zhao2021 (measured with grid-priority packings)."""
 PREFETCH = 64
 """Items of a new episode loaded at reset; the rest of the sequence is loaded when reached."""
 
@@ -60,22 +65,55 @@ def action_features(engine: PackingEngine, idx: torch.Tensor | None = None) -> t
     (see :data:`FEATURE_NAMES`), for the bins ``idx`` only when given. The env's observation
     and the trained policy (:mod:`tibin.policy`) both use it."""
     eng = engine
-    spec = engine.spec
-    L, W, H = spec.container_dims
     rows = torch.arange(engine.num_bins, device=engine.device) if idx is None else idx
     slot = eng.action_slot[rows].long().clamp(min=0)  # (n, 6)
-    ori = torch.arange(NUM_ACTIONS, device=engine.device) % 2  # (6,)
-    cand = eng.cand[rows[:, None], slot, ori[None, :]]  # (n, 6, 5)
+    ori = (torch.arange(NUM_ACTIONS, device=engine.device) % 2).expand(len(rows), NUM_ACTIONS)
+    cand = eng.cand[rows[:, None], slot, ori]  # (n, 6, 5)
     feas = eng.action_feasible[rows].bool()
-    pos = eng.state.ep_pos[rows[:, None], slot].to(torch.float32)  # (n, 6, 3)
+    pos = eng.state.ep_pos[rows[:, None], slot][..., :2]  # (n, 6, 2)
+    return _candidate_features(
+        eng, rows, idx is None, feas, pos, ori, cand, eng.action_rank[rows], eng.num_feasible[rows]
+    )
+
+
+def grid_action_features(engine: PackingEngine, idx: torch.Tensor | None = None) -> torch.Tensor:
+    """``(B, K, NUM_FEATURES)`` float32 features of the ``K`` grid actions after
+    ``engine.show`` and ``engine.show_grid`` (the same :data:`FEATURE_NAMES`; ``rank`` is the
+    priority sorting over the grid candidates), for the bins ``idx`` only when given."""
+    eng = engine
+    rows = torch.arange(engine.num_bins, device=engine.device) if idx is None else idx
+    pos = eng.grid_pos[rows]
+    cand = eng.grid_cand[rows]
+    feas = cand[..., K.CAND_FEASIBLE].bool()
+    ori = pos[..., 2].long().clamp(min=0)
+    return _candidate_features(
+        eng,
+        rows,
+        idx is None,
+        feas,
+        pos[..., :2].clamp(min=0),
+        ori,
+        cand,
+        eng.grid_rank[rows],
+        eng.grid_count[rows],
+    )
+
+
+def _candidate_features(eng, rows, all_rows, feas, pos, ori, cand, rank, num_feasible) -> torch.Tensor:
+    """:data:`FEATURE_NAMES` of ``A`` candidates per bin of ``rows``: ``feas`` ``(n, A)``,
+    ``pos`` ``(n, A, 2)`` footprint corners, ``ori`` ``(n, A)``, ``cand`` ``(n, A, 5)`` records
+    (``kernels.CAND_*``), ``rank`` ``(n, A)``, ``num_feasible`` ``(n,)``."""
+    spec = eng.spec
+    L, W, H = spec.container_dims
+    pos = pos.to(torch.float32)
     items = eng.items[rows].to(torch.float32)
     l, w, h = items[:, 0:1], items[:, 1:2], items[:, 2:3]
-    a = torch.where(ori[None, :] == 0, l, w)
-    b = torch.where(ori[None, :] == 0, w, l)
+    a = torch.where(ori == 0, l, w)
+    b = torch.where(ori == 0, w, l)
     c = h.expand_as(a)
     vol = (a * b * c).clamp(min=1.0)
     key = cand[..., K.CAND_KEY].to(torch.float32)
-    num_feasible = eng.num_feasible[rows].clamp(min=1).to(torch.float32)
+    num_feasible = num_feasible.clamp(min=1).to(torch.float32)
     f = torch.stack(
         [
             feas.to(torch.float32),
@@ -89,27 +127,28 @@ def action_features(engine: PackingEngine, idx: torch.Tensor | None = None) -> t
             torch.where(key > 1, 1.0, key * 0.5),
             (key - 1).clamp(min=0) / spec.volume,
             cand[..., K.CAND_SCORE].to(torch.float32) / (vol * (L + W + H + 3)),
-            eng.action_rank[rows].to(torch.float32) / num_feasible[:, None],
+            rank.to(torch.float32) / num_feasible[:, None],
         ],
         dim=-1,
     )
-    gap, bump = _surface_change(eng, rows, idx is None, pos, a, b, cand[..., K.CAND_Z] + c)
+    gap, bump = _surface_change(eng, rows, all_rows, pos, a, b, cand[..., K.CAND_Z] + c)
     f = torch.cat([f, (gap / vol)[..., None], (bump / ((a + b) * H))[..., None]], dim=-1)
     mask = feas[..., None]
     f = torch.where(mask, f, 0.0)
-    rank = FEATURE_NAMES.index("rank")
-    f[..., rank] = torch.where(feas, f[..., rank], 1.0)
+    r = FEATURE_NAMES.index("rank")
+    f[..., r] = torch.where(feas, f[..., r], 1.0)
     return f
 
 
 def _surface_change(eng, rows, all_rows, pos, a, b, top):
-    """The engine's surface_change for the bins ``rows`` (float32 ``(n, 6)`` each)."""
+    """The engine's surface_change for the bins ``rows`` (float32 ``(n, A)`` each)."""
     if all_rows:
         args = (pos[..., 0], pos[..., 1], a, b, top)
         gap, bump = eng.surface_change(*args)
     else:  # the kernel runs over every bin: scatter the rows' candidates, gather the results
         B = eng.num_bins
-        full = [torch.zeros((B, NUM_ACTIONS), dtype=torch.int32, device=eng.device) for _ in range(5)]
+        A = pos.shape[1]
+        full = [torch.zeros((B, A), dtype=torch.int32, device=eng.device) for _ in range(5)]
         for t, v in zip(full, (pos[..., 0], pos[..., 1], a, b, top), strict=True):
             t[rows] = v.to(torch.int32)
         mask = torch.zeros(B, dtype=torch.bool, device=eng.device)
@@ -131,22 +170,30 @@ class BinPackVectorEnv(VectorEnv):
         ``heights``         ``(B, L, W)`` int32: height map.
         ``item``            ``(B, 3)`` int32: the current item ``(l, w, h)`` (0s when a file
                             sequence has ended).
-        ``action_features`` ``(B, 6, 14)`` float32: per action, :data:`FEATURE_NAMES`.
-        ``action_mask``     ``(B, 6)`` int8: 1 where the action is feasible.
+        ``action_features`` ``(B, A, 14)`` float32: per action, :data:`FEATURE_NAMES`.
+        ``action_mask``     ``(B, A)`` int8: 1 where the action is feasible.
 
-    Action: ``MultiDiscrete([6] * B)``; ``action = kind * 2 + orientation`` with kind 0 = front
-    point of the last placed item, 1 = its right point, 2 = best other point by priority
-    sorting; orientation 0 = ``(l, w, h)``, 1 = ``(w, l, h)``.
+    Action (``A`` = :attr:`num_actions` per bin): ``MultiDiscrete([A] * B)``.
+
+    * ``action_mode="hhppo"`` (the paper, ``A = 6``): ``action = kind * 2 + orientation`` with
+      kind 0 = front point of the last placed item, 1 = its right point, 2 = best other point by
+      priority sorting; orientation 0 = ``(l, w, h)``, 1 = ``(w, l, h)``.
+    * ``action_mode="grid"`` (not in the paper, ``A = grid_actions``): action ``k`` places the
+      item at the ``k``-th grid candidate, a footprint anywhere on the grid chosen by
+      ``grid_selection`` (:data:`~tibin.types.GRID_SELECTIONS`), in ``x, y, orientation`` order
+      (:meth:`tibin.reference.ReferenceBin.grid_candidates`). ``info["placement"]`` tells where.
 
     Invalid actions: with ``invalid_action="penalty"`` (the paper) an infeasible action places
     the item at the nearest feasible alternative and subtracts 5 or 10 (Eq. 7); with ``"mask"``
     the same fallback happens without the penalty and ``action_mask`` is meant to be used.
+    In grid mode the fallback is the best grid candidate by priority sorting (penalty 10).
     ``info["penalty"]`` and ``info["invalid_action"]`` report it either way.
 
     Reward ``(B,)`` float64: ``S_i`` of Eq. 6 (minus Eq. 7); at the step that closes a bin the
     episode reward ``R_total`` of Eq. 4 is added (see :mod:`tibin.reward`).
 
-    Termination: a bin terminates when its next item fits nowhere (or its file sequence ends);
+    Termination: a bin terminates when its next item fits nowhere (no extreme point in hhppo mode,
+    no footprint of the grid in grid mode; or its file sequence ends);
     it is reset in the same step (``AutoresetMode.SAME_STEP``): the returned observation is the
     new episode's first, ``info["final_obs"]`` holds the closing observation of the terminated
     bins and ``info["episode"]`` (with mask ``info["_episode"]``) their return ``r``, length
@@ -175,9 +222,18 @@ class BinPackVectorEnv(VectorEnv):
         taichi_arch: str = "cpu",
         seed: int | None = None,
         autoreset: bool = True,
+        action_mode: str = "hhppo",
+        grid_actions: int = DEFAULT_GRID_ACTIONS,
+        grid_selection: str = "corners",
     ):
         if invalid_action not in INVALID_ACTION_MODES:
             raise ValueError(f"invalid_action must be one of {INVALID_ACTION_MODES}, got {invalid_action!r}")
+        if action_mode not in ACTION_MODES:
+            raise ValueError(f"action_mode must be one of {ACTION_MODES}, got {action_mode!r}")
+        if grid_selection not in GRID_SELECTIONS:
+            raise ValueError(f"grid_selection must be one of {GRID_SELECTIONS}, got {grid_selection!r}")
+        if action_mode == "grid" and int(grid_actions) < 1:
+            raise ValueError(f"grid_actions must be >= 1, got {grid_actions}")
         self.container, self.source = _resolve_setting(
             preset, items, container_dims, support_rule, allow_rotation, max_eps, seed
         )
@@ -187,13 +243,23 @@ class BinPackVectorEnv(VectorEnv):
         self.include_grid = include_grid
         self.torch_obs = torch_obs
         self.autoreset = autoreset
-        self.engine = PackingEngine(self.container, B, device=device, taichi_arch=taichi_arch)
+        self.action_mode = action_mode
+        self.grid = action_mode == "grid"
+        self.num_actions = int(grid_actions) if self.grid else NUM_ACTIONS
+        self.engine = PackingEngine(
+            self.container,
+            B,
+            device=device,
+            taichi_arch=taichi_arch,
+            grid_actions=self.num_actions if self.grid else 0,
+            grid_selection=grid_selection,
+        )
         self.device = self.engine.device
         L, W, H = self.container.container_dims
-        self.single_observation_space = _observation_space(self.container, include_grid)
+        self.single_observation_space = _observation_space(self.container, include_grid, self.num_actions)
         self.observation_space = batch_space(self.single_observation_space, B)
-        self.single_action_space = spaces.Discrete(NUM_ACTIONS)
-        self.action_space = spaces.MultiDiscrete(np.full(B, NUM_ACTIONS))
+        self.single_action_space = spaces.Discrete(self.num_actions)
+        self.action_space = spaces.MultiDiscrete(np.full(B, self.num_actions))
         dev = self.device
         self._buf_len = max(self.source.max_len, PREFETCH) + 1
         self._sentinel = max(L, W, H) + 1  # an item that fits nowhere ends a finite sequence
@@ -249,7 +315,14 @@ class BinPackVectorEnv(VectorEnv):
         self._sum_s[mask] = 0.0
         self._return[mask] = 0.0
         self._done[mask] = False
-        self.engine.show(self._current_items(), mask)
+        self._show(self._current_items(), mask)
+
+    def _show(self, items: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+        """Show the items; ``(B,)`` 1 where the item fits (by this env's action mode)."""
+        any_feasible = self.engine.show(items, mask)
+        if self.grid:
+            return self.engine.show_grid(mask) > 0
+        return any_feasible
 
     def _current_items(self) -> torch.Tensor:
         need = self._more & (self._ptr >= PREFETCH)
@@ -281,16 +354,27 @@ class BinPackVectorEnv(VectorEnv):
             raise RuntimeError("call reset() before step()")
         actions = torch.as_tensor(np.asarray(actions) if not torch.is_tensor(actions) else actions)
         actions = actions.to(self.device).reshape(self.num_envs).to(torch.int32)
-        if bool(((actions < 0) | (actions >= NUM_ACTIONS)).any()):
-            raise ValueError(f"actions must be integers in 0..{NUM_ACTIONS - 1}, got {actions.tolist()}")
+        A = self.num_actions
+        if bool(((actions < 0) | (actions >= A)).any()):
+            raise ValueError(f"actions must be integers in 0..{A - 1}, got {actions.tolist()}")
         live = ~self._done
         if not bool(live.any()):
             raise RuntimeError("every bin has terminated; call reset()")
         eng = self.engine
-        invalid = eng.action_feasible.gather(1, actions.long().unsqueeze(1)).squeeze(1) == 0
         all_live = bool(live.all())
-        placed = eng.place(actions, None if all_live else live).clone()
-        penalty = placed[:, K.PL_PENALTY].to(torch.float64)
+        if self.grid:
+            invalid = actions >= eng.grid_count
+            best = eng.grid_rank.argmin(dim=1).to(torch.int32)  # rank 0: priority sorting's choice
+            chosen = torch.where(invalid, best, actions).long()
+            targets = eng.grid_pos[self._ar, chosen]
+            placed = eng.place_at(targets, None if all_live else live).clone()
+            penalty = torch.where(invalid & live, float(PENALTY_OTHER_POINT), 0.0).to(torch.float64)
+            placed[:, K.PL_PENALTY] = penalty.to(torch.int32)
+            placed[:, K.PL_SLOT] = chosen.to(torch.int32)
+        else:
+            invalid = eng.action_feasible.gather(1, actions.long().unsqueeze(1)).squeeze(1) == 0
+            placed = eng.place(actions, None if all_live else live).clone()
+            penalty = placed[:, K.PL_PENALTY].to(torch.float64)
         if self.invalid_action == "mask":
             penalty = torch.zeros_like(penalty)
         s_i = self.reward_fn.step(
@@ -308,7 +392,7 @@ class BinPackVectorEnv(VectorEnv):
         self._sum_s += s_i
         self._history[self._ar, self._ptr] = placed[:, [K.PL_X, K.PL_Y, K.PL_ORI]].to(torch.int16)
         self._ptr += live.long()
-        any_feasible = eng.show(self._current_items(), None if all_live else live)
+        any_feasible = self._show(self._current_items(), None if all_live else live)
         terminated = live & (any_feasible == 0)
         reward = s_i.clone()
         info = self._base_info()
@@ -406,7 +490,7 @@ class BinPackVectorEnv(VectorEnv):
         self._sum_s = sd["sum_s"].to(dev).clone()
         self._return = sd["return"].to(dev).clone()
         self._done = sd["done"].to(dev).clone()
-        eng.show(self._current_items())
+        self._show(self._current_items(), None)
         self._started = True
 
     def observation(self):
@@ -420,9 +504,17 @@ class BinPackVectorEnv(VectorEnv):
         return t.detach().cpu().numpy().copy()
 
     def action_features(self, idx: torch.Tensor | None = None) -> torch.Tensor:
-        """``(B, 6, NUM_FEATURES)`` float32 features of the 6 actions (see :data:`FEATURE_NAMES`),
+        """``(B, A, NUM_FEATURES)`` float32 features of the actions (see :data:`FEATURE_NAMES`),
         for the bins ``idx`` only when given."""
+        if self.grid:
+            return grid_action_features(self.engine, idx)
         return action_features(self.engine, idx)
+
+    def action_mask(self) -> torch.Tensor:
+        """``(B, A)`` int8: 1 where the action is feasible."""
+        if self.grid:
+            return self.engine.grid_cand[..., K.CAND_FEASIBLE].to(torch.int8)
+        return self.engine.action_feasible.to(torch.int8)
 
     def _observation(self, idx: torch.Tensor | None = None, copy: bool = False):
         """The batched observation, of the bins ``idx`` only when given (then always copied)."""
@@ -437,7 +529,7 @@ class BinPackVectorEnv(VectorEnv):
             "heights": rows(eng.state.heights),
             "item": items,
             "action_features": self.action_features(idx),
-            "action_mask": rows(eng.action_feasible).to(torch.int8),
+            "action_mask": rows(self.action_mask()),
         }
         if self.include_grid:
             obs["grid"] = rows(eng.state.grid)
@@ -498,8 +590,9 @@ class BinPackEnv(gym.Env):
     def step(self, action):
         if self._terminated:
             raise RuntimeError("the episode has terminated; call reset()")
-        if not (np.ndim(action) == 0 and float(action) == int(action) and 0 <= int(action) < NUM_ACTIONS):
-            raise ValueError(f"action must be an integer in 0..{NUM_ACTIONS - 1}, got {action!r}")
+        A = self._vec.num_actions
+        if not (np.ndim(action) == 0 and float(action) == int(action) and 0 <= int(action) < A):
+            raise ValueError(f"action must be an integer in 0..{A - 1}, got {action!r}")
         obs, reward, terminated, truncated, info = self._vec.step(np.asarray([action]))
         self._terminated = bool(terminated[0])
         if self._terminated:
@@ -521,14 +614,16 @@ def _unbatch(tree):
     return tree
 
 
-def _observation_space(spec: ContainerSpec, include_grid: bool) -> spaces.Dict:
+def _observation_space(
+    spec: ContainerSpec, include_grid: bool, num_actions: int = NUM_ACTIONS
+) -> spaces.Dict:
     L, W, H = spec.container_dims
     big = max(L, W, H)
     # every feature is in [0, 1] but "waste" (<= H: wasted cells per item cell), "residual_waste"
     # (<= 2: two residuals, each at most the container) and the surface changes: the gap volume
     # of the (a+2) x (b+2) window is at most (a+2)(b+2)H <= 9 abH cells, the bumpiness of its
     # pairs at most 2(a+2)(b+2)H <= 2(max(L, W) + 4)(a+b)H
-    feat_high = np.full((NUM_ACTIONS, NUM_FEATURES), float(max(H, 2)), np.float32)
+    feat_high = np.full((num_actions, NUM_FEATURES), float(max(H, 2)), np.float32)
     feat_low = np.zeros_like(feat_high)
     for name, bound in (("gap_change", 9.0 * H), ("bump_change", 2.0 * (max(L, W) + 4))):
         feat_low[:, FEATURE_NAMES.index(name)] = -bound
@@ -537,7 +632,7 @@ def _observation_space(spec: ContainerSpec, include_grid: bool) -> spaces.Dict:
         "heights": spaces.Box(0, H, (L, W), np.int32),
         "item": spaces.Box(0, big, (3,), np.int32),
         "action_features": spaces.Box(feat_low, feat_high, dtype=np.float32),
-        "action_mask": spaces.Box(0, 1, (NUM_ACTIONS,), np.int8),
+        "action_mask": spaces.Box(0, 1, (num_actions,), np.int8),
     }
     if include_grid:
         d["grid"] = spaces.Box(0, OCCUPIED, (L, W, H), np.int8)

@@ -20,6 +20,10 @@ The trained PPO agent implements the same interface.
 ``dbl-grid``       deepest-bottom-left over *every* footprint position of the grid, not only
                    extreme points: lowest ``z``, then ``x``, then ``y``. Closes a bin only when
                    no grid position takes the item.
+``grid-priority``  the priority sorting of ``ep-priority`` over the *grid actions* (every
+                   corner footprint of the grid, :data:`~tibin.types.GRID_SELECTIONS`) instead
+                   of the extreme points: lowest key, then highest DBLF score, then lowest
+                   ``x, y``, orientation. Not in the paper; the fixed rule of grid mode.
 ``random``         uniform among the feasible EP candidates (seeded; unlike the others its
                    choices depend on the number of bins, which share one generator).
 =================  ==========================================================================
@@ -138,6 +142,21 @@ class DBLGrid(Policy):
         return Decision(closed=targets[:, 0] < 0, targets=targets)
 
 
+class GridPriority(Policy):
+    name = "grid-priority"
+
+    def __init__(self, grid_actions: int = 256, grid_selection: str = "corners"):
+        self.grid_actions = grid_actions
+        self.grid_selection = grid_selection
+
+    def act(self, engine, mask):
+        engine.enable_grid(self.grid_actions, self.grid_selection)
+        count = engine.show_grid(mask)
+        best = engine.grid_rank.argmin(dim=1)
+        targets = engine.grid_pos[torch.arange(engine.num_bins, device=engine.device), best]
+        return Decision(closed=count == 0, targets=targets.contiguous())
+
+
 class HHPPOActions(Policy):
     """Wraps a function ``obs-like engine -> (B,) actions`` as a policy of HHPPO actions."""
 
@@ -149,7 +168,9 @@ class HHPPOActions(Policy):
         return Decision(closed=engine.any_feasible == 0, actions=self._choose(engine))
 
 
-HEURISTICS = {p.name: p for p in (EPPriority, DBLF, FirstFit, HeightmapMin, DBLGrid, RandomPolicy)}
+HEURISTICS = {
+    p.name: p for p in (EPPriority, DBLF, FirstFit, HeightmapMin, DBLGrid, GridPriority, RandomPolicy)
+}
 """Name -> policy class of every heuristic baseline."""
 
 

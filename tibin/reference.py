@@ -114,7 +114,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .types import EMPTY_SUPPORTED, EMPTY_UNSUPPORTED, NUM_ACTIONS, OCCUPIED, ContainerSpec
+from .types import EMPTY_SUPPORTED, EMPTY_UNSUPPORTED, GRID_SELECTIONS, NUM_ACTIONS, OCCUPIED, ContainerSpec
 
 BIG = 1 << 20
 """``min_h`` entry meaning "no seen item fits this footprint"."""
@@ -159,6 +159,16 @@ class Placement:
     score: int
     penalty: int
     kind: int
+
+
+@dataclass
+class GridCandidate:
+    """A grid action: footprint ``(x, y)``, orientation, and its candidate record."""
+
+    x: int
+    y: int
+    orientation: int
+    cand: Candidate
 
 
 class ReferenceBin:
@@ -405,6 +415,65 @@ class ReferenceBin:
                     if cd.feasible and (best is None or (cd.z, x, y, o) < best):
                         best = (cd.z, x, y, o)
         return None if best is None else best[1:]
+
+    def grid_candidates(
+        self, item, max_candidates: int, selection: str = "corners"
+    ) -> tuple[list[GridCandidate], int]:
+        """The *grid actions* for ``item`` (``action_mode="grid"``): the feasible footprints
+        ``(x, y, orientation)`` that ``selection`` keeps (:data:`tibin.types.GRID_SELECTIONS`),
+        in order of ``x``, then ``y``, then orientation; the first ``max_candidates`` are kept.
+
+        A footprint *slides* to a neighbour ``(x +- 1, y)`` or ``(x, y +- 1)`` when that
+        neighbour is feasible at the same resting height. ``bottom-left`` keeps those that slide
+        neither to ``-x`` nor to ``-y``; ``corners`` those that do not slide both ways along x and
+        do not slide both ways along y; ``all`` every feasible one. The deepest-bottom-left
+        position (:meth:`best_grid_position`) is kept by all three, so the list is empty exactly
+        when the item fits nowhere on the grid.
+
+        Returns ``(kept, total)``, ``total`` counting before the cut; each kept one carries its
+        priority key (calls :meth:`see_item` first).
+        """
+        if selection not in GRID_SELECTIONS:
+            raise ValueError(f"selection must be one of {GRID_SELECTIONS}, got {selection!r}")
+        self.see_item(item)
+        L, W, _ = self.spec.container_dims
+
+        def slides(x, y, o, z):
+            cd = self.target_candidate(item, x, y, o)
+            return cd.feasible and cd.z == z
+
+        kept: list[GridCandidate] = []
+        total = 0
+        for x in range(L):
+            for y in range(W):
+                for o in range(self.spec.num_orientations):
+                    cd = self.target_candidate(item, x, y, o)
+                    if not cd.feasible:
+                        continue
+                    z = cd.z
+                    if selection == "bottom-left":
+                        take = not (slides(x - 1, y, o, z) or slides(x, y - 1, o, z))
+                    elif selection == "corners":
+                        take = not (slides(x - 1, y, o, z) and slides(x + 1, y, o, z)) and not (
+                            slides(x, y - 1, o, z) and slides(x, y + 1, o, z)
+                        )
+                    else:
+                        take = True
+                    if not take:
+                        continue
+                    total += 1
+                    if len(kept) < max_candidates:
+                        a, b, c = oriented_size(item, o)
+                        key = self.priority_key(x, y, a, b, c, z)
+                        kept.append(GridCandidate(x, y, o, Candidate(True, z, cd.waste, key, cd.score)))
+        return kept, total
+
+    @staticmethod
+    def grid_ranks(kept: list[GridCandidate]) -> list[int]:
+        """Per grid candidate ``k``: the candidates ranked before it by ``(key, -score, k)``
+        (the priority sorting of ep-priority over the grid candidates; rank 0 is its choice)."""
+        keys = [(g.cand.key, -g.cand.score, k) for k, g in enumerate(kept)]
+        return [sum(1 for other in keys if other < mine) for mine in keys]
 
     def place_at(self, item, x: int, y: int, orientation: int) -> Placement:
         """Place ``item`` at footprint ``(x, y)`` (any position; must be feasible)."""

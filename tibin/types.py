@@ -35,6 +35,12 @@ NUM_ACTIONS = 6
 0 = front point of the last placed item, 1 = its right point, 2 = best other point by priority."""
 POINT_KIND_NAMES = ("front", "right", "other")
 
+GRID_SELECTIONS = ("bottom-left", "corners", "all")
+"""Which feasible footprints are *grid actions* (``action_mode="grid"``, not in the paper; see
+:meth:`tibin.reference.ReferenceBin.grid_candidates`): ``bottom-left`` = cannot slide to
+``-x`` nor to ``-y`` at the same resting height; ``corners`` = blocked on one side along x and
+on one side along y (corners of all four kinds); ``all`` = every feasible footprint."""
+
 MAX_CONTAINER_SIDE = 1024
 """Largest container side accepted (cells); bigger grids do not fit memory with many bins."""
 

@@ -15,6 +15,7 @@ import torch
 
 from .._io import atomic_write
 from ..heuristics import Decision, Policy
+from ..types import NUM_ACTIONS
 from .model import ActorCritic
 
 CHECKPOINT_FORMAT = "tibin-hhppo/1"
@@ -78,6 +79,21 @@ def check_setting(data: dict, spec, where: str) -> None:
             )
 
 
+def build_model(args: dict, container_dims) -> ActorCritic:
+    """The :class:`ActorCritic` described by training arguments ``args`` (a dict of
+    ``scripts/train_taichi.py``'s ``Args``; keys added later have their old defaults)."""
+    grid = args.get("action_mode", "hhppo") == "grid"
+    return ActorCritic(
+        container_dims,
+        hidden=args["hidden"],
+        channels=args["channels"],
+        encoder=args.get("encoder", "pool"),
+        prior=args.get("prior", 0.0),
+        num_actions=args["grid_actions"] if grid else NUM_ACTIONS,
+        slot_embedding=not grid,
+    )
+
+
 def resolve_checkpoint(name: str) -> Path:
     """``checkpoint:PATH`` -> PATH; ``pretrained:NAME`` -> the file shipped in the package."""
     if name.startswith("checkpoint:"):
@@ -92,14 +108,31 @@ def resolve_checkpoint(name: str) -> Path:
 
 
 class PPOPolicy(Policy):
-    """Chooses HHPPO actions with a trained :class:`ActorCritic` (greedy by default)."""
+    """Chooses placements with a trained :class:`ActorCritic` (greedy by default): HHPPO
+    actions, or grid candidates when ``grid = (grid_actions, grid_selection)`` is given."""
 
-    def __init__(self, model: ActorCritic, masked: bool, greedy: bool = True, name: str = "hhppo"):
+    def __init__(
+        self,
+        model: ActorCritic,
+        masked: bool,
+        greedy: bool = True,
+        name: str = "hhppo",
+        grid: tuple[int, str] | None = None,
+    ):
         self.model = model.eval()
         self.masked = masked
         self.greedy = greedy
         self.name = name
+        self.grid = grid
         self._gen = torch.Generator()
+
+    @classmethod
+    def for_args(cls, model: ActorCritic, args: dict, name: str = "hhppo") -> PPOPolicy:
+        """The policy of a model trained with ``args`` (train_taichi's ``Args`` as a dict)."""
+        grid = None
+        if args.get("action_mode", "hhppo") == "grid":
+            grid = (int(args["grid_actions"]), args["grid_selection"])
+        return cls(model, masked=args["invalid_action"] == "mask", name=name, grid=grid)
 
     def reset(self, num_bins: int, seed: int = 0) -> None:
         self._gen.manual_seed(int(seed))
@@ -111,26 +144,29 @@ class PPOPolicy(Policy):
         if spec is not None:
             check_setting(data, spec, str(path))
         args = data["args"]
-        model = ActorCritic(
-            data["setting"]["container_dims"],
-            hidden=args["hidden"],
-            channels=args["channels"],
-            encoder=args.get("encoder", "pool"),
-            prior=args.get("prior", 0.0),
-        )
+        model = build_model(args, data["setting"]["container_dims"])
         load_model_state(model, data["model"], str(path))
-        return cls(model, masked=args["invalid_action"] == "mask", name=name)
+        return cls.for_args(model, args, name=name)
 
     @torch.no_grad()
     def act(self, engine, mask) -> Decision:
-        from ..env import action_features
+        from .. import kernels as K
+        from ..env import action_features, grid_action_features
 
+        if self.grid is not None:
+            engine.enable_grid(*self.grid)
+            count = engine.show_grid(mask)
+            features = grid_action_features(engine)
+            feasible = engine.grid_cand[..., K.CAND_FEASIBLE]
+        else:
+            features = action_features(engine)
+            feasible = engine.action_feasible
         model_device = next(self.model.parameters()).device
         logits, _ = self.model(
             engine.state.heights.to(model_device),
             engine.items.to(model_device),
-            action_features(engine).to(model_device),
-            engine.action_feasible.to(model_device),
+            features.to(model_device),
+            feasible.to(model_device),
             masked=self.masked,
         )
         if self.greedy:
@@ -138,4 +174,10 @@ class PPOPolicy(Policy):
         else:
             probs = torch.softmax(logits.cpu(), dim=1)
             actions = torch.multinomial(probs, 1, generator=self._gen).squeeze(1)
-        return Decision(closed=engine.any_feasible == 0, actions=actions.to(engine.device).to(torch.int32))
+        actions = actions.to(engine.device)
+        if self.grid is None:
+            return Decision(closed=engine.any_feasible == 0, actions=actions.to(torch.int32))
+        # an infeasible grid action falls back to the best by priority sorting (as the env does)
+        actions = torch.where(actions < count, actions, engine.grid_rank.argmin(dim=1))
+        targets = engine.grid_pos[torch.arange(engine.num_bins, device=engine.device), actions]
+        return Decision(closed=count == 0, targets=targets.contiguous())

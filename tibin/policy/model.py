@@ -1,16 +1,18 @@
-"""The HHPPO actor-critic: scores the 6 heuristic candidates and values the bin.
+"""The HHPPO actor-critic: scores the candidate placements and values the bin.
 
 Inputs (batched, ``B`` bins):
     heights          ``(B, L, W)``: the height map (divided by ``H`` inside)
     item             ``(B, 3)``: the current item (divided by the container sides inside)
-    action_features  ``(B, 6, F)``: :data:`tibin.env.FEATURE_NAMES` of each action
-    action_mask      ``(B, 6)``: 1 where feasible (used only when ``masked`` is true)
+    action_features  ``(B, A, F)``: :data:`tibin.env.FEATURE_NAMES` of each action (``A = 6``
+                     heuristic candidates, or ``A`` grid candidates in grid mode)
+    action_mask      ``(B, A)``: 1 where feasible (used only when ``masked`` is true)
 
 Architecture (sized for 2 CPU cores): an encoder of the height map (the 3-state grid collapses
 to it for top-down placement: every cell below the height map is out of reach) and the item
 gives a bin context; a shared MLP scores each action from its features, a learned embedding of
-its slot (front / right / other x orientation) and the context; the critic reads the context
-and the mean action embedding.
+its slot (front / right / other x orientation; none for grid actions, whose slots are just list
+positions) and the context; the critic reads the context and the mean action embedding over
+the feasible actions.
 
 Heuristic prior (``prior > 0``, not in the paper): each logit is lowered by a learned scale
 (initialised to ``prior``) times :func:`heuristic_order`, the number of feasible actions that
@@ -64,6 +66,8 @@ class ActorCritic(nn.Module):
         channels: int = 16,
         encoder: str = "pool",
         prior: float = 0.0,
+        num_actions: int = NUM_ACTIONS,
+        slot_embedding: bool = True,
     ):
         super().__init__()
         if encoder not in ENCODERS:
@@ -87,7 +91,10 @@ class ActorCritic(nn.Module):
         self.context = nn.Sequential(_init(nn.Linear(enc_out + 3, hidden)), nn.ReLU())
         # first layer of the per-action MLP, split: features + slot embedding per action, the
         # bin context once per bin (the same as concatenating them, without repeating it 6x)
-        self.slot_embedding = nn.Parameter(torch.zeros(NUM_ACTIONS, hidden))
+        self.num_actions = int(num_actions)
+        self.slot_embedding = nn.Parameter(
+            torch.zeros(self.num_actions, hidden), requires_grad=slot_embedding
+        )
         self.action_in = _init(nn.Linear(NUM_FEATURES, hidden))
         self.context_in = _init(nn.Linear(hidden, hidden))
         self.action_mlp = nn.Sequential(nn.ReLU(), _init(nn.Linear(hidden, hidden)), nn.ReLU())
@@ -100,17 +107,19 @@ class ActorCritic(nn.Module):
         )
 
     def forward(self, heights, item, action_features, action_mask=None, masked: bool = False):
-        """``(logits (B, 6), value (B,))``."""
+        """``(logits (B, A), value (B,))``."""
         L, W, H = self.container_dims
         h = heights.to(torch.float32).unsqueeze(1) / H
         scale = torch.tensor([L, W, H], dtype=torch.float32, device=h.device)
         ctx = self.context(torch.cat([self.encoder(h), item.to(torch.float32) / scale], dim=1))
         x = self.action_in(action_features.to(torch.float32)) + self.slot_embedding
-        e = self.action_mlp(x + self.context_in(ctx)[:, None, :])  # (B, 6, hidden)
+        e = self.action_mlp(x + self.context_in(ctx)[:, None, :])  # (B, A, hidden)
         logits = self.logit(e).squeeze(-1)
         if self.use_prior:
             logits = logits - self.prior_scale * heuristic_order(action_features)
         if masked and action_mask is not None:
             logits = torch.where(action_mask.bool(), logits, torch.finfo(logits.dtype).min / 2)
-        value = self.critic(torch.cat([ctx, e.mean(dim=1)], dim=-1)).squeeze(-1)
+        feasible = action_features[..., _FEASIBLE : _FEASIBLE + 1]  # (B, A, 1): 0 / 1
+        pooled = (e * feasible).sum(dim=1) / feasible.sum(dim=1).clamp(min=1.0)
+        value = self.critic(torch.cat([ctx, pooled], dim=-1)).squeeze(-1)
         return logits, value

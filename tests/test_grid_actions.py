@@ -1,0 +1,247 @@
+"""Grid actions (``action_mode="grid"``): the kernel against the NumPy oracle, their invariants,
+the env's grid mode, the ``grid-priority`` heuristic and a grid-mode agent end to end."""
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from tibin import kernels as K
+from tibin.engine import PackingEngine
+from tibin.env import BinPackVectorEnv, grid_action_features
+from tibin.evaluate import evaluate, summary
+from tibin.heuristics import make_policy
+from tibin.items import UniformItemGenerator, get_preset
+from tibin.policy.agent import PPOPolicy, build_model, load_checkpoint
+from tibin.reference import PENALTY_OTHER_POINT, ReferenceBin, surface_change
+from tibin.types import GRID_SELECTIONS, ContainerSpec
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _run_both(spec, seqs, selection, max_candidates, steps, seed=0):
+    """Pack ``seqs`` (one per bin) with random grid actions in the engine and in reference
+    bins, checking every grid candidate record on the way. Returns the placements made."""
+    B = len(seqs)
+    eng = PackingEngine(spec, B, grid_actions=max_candidates, grid_selection=selection)
+    refs = [ReferenceBin(spec) for _ in range(B)]
+    rng = np.random.default_rng(seed)
+    live = np.ones(B, dtype=bool)
+    made = 0
+    for t in range(steps):
+        items = torch.tensor(np.stack([s[t] for s in seqs]), dtype=torch.int32)
+        m = torch.tensor(live)
+        eng.show(items, m)
+        eng.show_grid(m)
+        target = torch.full((B, 3), -1, dtype=torch.int32)
+        for b in range(B):
+            if not live[b]:
+                continue
+            kept, total = refs[b].grid_candidates(seqs[b][t], max_candidates, selection)
+            ranks = ReferenceBin.grid_ranks(kept)
+            n = int(eng.grid_count[b])
+            assert n == len(kept) and int(eng.grid_total[b]) == total
+            for k, g in enumerate(kept):
+                c = g.cand
+                assert eng.grid_pos[b, k].tolist() == [g.x, g.y, g.orientation]
+                assert eng.grid_cand[b, k].tolist() == [1, c.z, c.waste, c.key, c.score]
+                assert int(eng.grid_rank[b, k]) == ranks[k]
+            assert (eng.grid_pos[b, n:] == -1).all() and (eng.grid_cand[b, n:] == 0).all()
+            assert (eng.grid_rank[b, n:] == n).all()
+            # the deepest-bottom-left position is a candidate whenever the item fits (not cut)
+            best = refs[b].best_grid_position(seqs[b][t])
+            assert (n == 0) == (best is None)
+            if best is not None and total <= max_candidates:
+                assert list(best) in eng.grid_pos[b, :n].tolist()
+            if n == 0:
+                live[b] = False
+                continue
+            g = kept[int(rng.integers(n))]
+            refs[b].place_at(seqs[b][t], g.x, g.y, g.orientation)
+            target[b] = torch.tensor([g.x, g.y, g.orientation])
+            made += 1
+        if not live.any():
+            break
+        eng.place_at(target, torch.tensor(live))
+        for b in np.flatnonzero(live):
+            assert np.array_equal(eng.state.heights[b].numpy(), refs[b].heights)
+    return made
+
+
+@pytest.mark.parametrize(
+    "rule, rotation, selection, max_candidates",
+    [
+        ("partial", True, "corners", 24),
+        ("drl2021", False, "all", 40),
+        ("full", True, "bottom-left", 16),
+        ("none", True, "corners", 6),  # small K: the cut at K is exercised
+    ],
+)
+def test_grid_candidates_match_the_reference(rule, rotation, selection, max_candidates):
+    spec = ContainerSpec((7, 6, 6), support_rule=rule, allow_rotation=rotation, max_eps=32)
+    src = UniformItemGenerator((1, 2, 3, 4), (1, 2, 3), (1, 2, 3), seed=11, length=80)
+    seqs = [src.sequence(i) for i in range(3)]
+    assert _run_both(spec, seqs, selection, max_candidates, steps=40) > 20
+
+
+def test_selections_nest_and_all_keeps_every_feasible_footprint():
+    """bottom-left is a subset of corners, corners of all, and all is every feasible footprint."""
+    spec = ContainerSpec((8, 6, 8), support_rule="partial", max_eps=32)
+    src = UniformItemGenerator((1, 2, 3), (1, 2, 3), (1, 2), seed=3, length=60)
+    ref = ReferenceBin(spec)
+    rng = np.random.default_rng(1)
+    for item in src.sequence(0)[:30]:
+        sets = {}
+        for sel in GRID_SELECTIONS:
+            kept, total = ref.grid_candidates(item, 10**6, sel)
+            assert total == len(kept)
+            sets[sel] = {(g.x, g.y, g.orientation) for g in kept}
+        feasible = {
+            (x, y, o)
+            for x in range(8)
+            for y in range(6)
+            for o in range(2)
+            if ref.target_candidate(item, x, y, o).feasible
+        }
+        assert sets["bottom-left"] <= sets["corners"] <= sets["all"] == feasible
+        if not feasible:
+            break
+        x, y, o = sorted(sets["all"])[int(rng.integers(len(sets["all"])))]
+        ref.place_at(item, x, y, o)
+
+
+def test_engine_grid_errors():
+    spec = ContainerSpec((6, 6, 6))
+    eng = PackingEngine(spec, 2)
+    eng.show(torch.tensor([[2, 2, 2]] * 2))
+    with pytest.raises(ValueError, match="no grid actions"):
+        eng.show_grid()
+    with pytest.raises(ValueError, match="grid_selection"):
+        eng.enable_grid(8, "everywhere")
+    with pytest.raises(ValueError, match="grid_actions"):
+        eng.enable_grid(0)
+    with pytest.raises(ValueError, match="action_mode"):
+        BinPackVectorEnv(num_envs=1, preset="pct", action_mode="anywhere")
+
+
+def _grid_env(**kw):
+    base = dict(num_envs=4, preset="pct", action_mode="grid", grid_actions=32, torch_obs=True, seed=2)
+    base.update(kw)
+    return BinPackVectorEnv(**base)
+
+
+def test_grid_env_observation_action_and_fallback():
+    env = _grid_env(invalid_action="penalty")
+    obs, _ = env.reset(seed=2)
+    eng = env.engine
+    assert env.single_action_space.n == 32 and env.num_actions == 32
+    assert obs["action_features"].shape == (4, 32, 14) and obs["action_mask"].shape == (4, 32)
+    assert torch.equal(obs["action_mask"], eng.grid_cand[..., K.CAND_FEASIBLE].to(torch.int8))
+    assert env.observation_space.contains({k: v.numpy() for k, v in obs.items()})
+    # features: position, resting height and the surface change of each candidate
+    f = obs["action_features"]
+    assert torch.allclose(f[..., 3] * 10, eng.grid_cand[..., K.CAND_Z].float() * f[..., 0])
+    # a feasible action goes where its candidate says; an infeasible one falls back to rank 0
+    count = eng.grid_count.clone()
+    actions = torch.where(torch.arange(4) % 2 == 0, count - 1, torch.full_like(count, 31)).long()
+    pos = eng.grid_pos.clone()
+    best = eng.grid_rank.argmin(dim=1)
+    heights_before = eng.state.heights.clone()
+    items = eng.items.clone()
+    _, reward, _, _, info = env.step(actions)
+    for b in range(4):
+        invalid = int(actions[b]) >= int(count[b])
+        k = int(best[b]) if invalid else int(actions[b])
+        x, y, o = pos[b, k].tolist()
+        assert info["placement"][b, K.PL_X] == x and info["placement"][b, K.PL_Y] == y
+        assert info["placement"][b, K.PL_ORI] == o
+        assert bool(info["invalid_action"][b]) == invalid
+        assert int(info["penalty"][b]) == (PENALTY_OTHER_POINT if invalid else 0)
+        a, bb = (items[b, 0], items[b, 1]) if o == 0 else (items[b, 1], items[b, 0])
+        assert int(info["placement"][b, K.PL_Z]) == int(heights_before[b, x : x + a, y : y + bb].max())
+
+
+def test_grid_env_surface_features_match_the_reference():
+    env = _grid_env(num_envs=2)
+    obs, _ = env.reset(seed=0)
+    for _ in range(6):
+        obs, *_ = env.step(torch.zeros(2, dtype=torch.int64))
+    eng = env.engine
+    f = grid_action_features(eng)
+    H = 10
+    for b in range(2):
+        heights = eng.state.heights[b].numpy()
+        for k in range(int(eng.grid_count[b])):
+            x, y, o = eng.grid_pos[b, k].tolist()
+            item = eng.items[b].tolist()
+            a, bb = (item[0], item[1]) if o == 0 else (item[1], item[0])
+            top = int(eng.grid_cand[b, k, K.CAND_Z]) + item[2]
+            gap, bump = surface_change(heights, x, y, a, bb, top, H)
+            assert f[b, k, 12].item() == pytest.approx(gap / (a * bb * item[2]))
+            assert f[b, k, 13].item() == pytest.approx(bump / ((a + bb) * H))
+
+
+def test_grid_env_state_dict_round_trip():
+    env = _grid_env()
+    env.reset(seed=4)
+    for t in range(15):  # the (t mod count)-th candidate: varied, always feasible
+        env.step(torch.remainder(torch.full((4,), t), env.engine.grid_count.clamp(min=1)))
+    sd = env.state_dict()
+    other = _grid_env()
+    other.load_state_dict(sd)
+    a, b = env.observation(), other.observation()
+    for key in a:
+        assert torch.equal(a[key], b[key]), key
+
+
+def _load_train():
+    spec = importlib.util.spec_from_file_location("train_taichi", ROOT / "scripts" / "train_taichi.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["train_taichi"] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_grid_mode_training_checkpoint_and_eval(tmp_path):
+    """A tiny grid-mode run trains, resumes exactly, and its checkpoint evaluates as a policy
+    that places only grid candidates."""
+    train_mod = _load_train()
+    kw = dict(
+        preset="zhao2021",
+        action_mode="grid",
+        grid_actions=24,
+        grid_selection="all",
+        invalid_action="mask",
+        reward="utilization",
+        num_bins=16,
+        num_steps=8,
+        total_timesteps=16 * 8 * 4,
+        eval_interval=0,
+        final_eval_episodes=0,
+        save_interval=2,
+        hidden=16,
+        quiet=True,
+    )
+    train_mod.train(train_mod.Args(out_dir=str(tmp_path / "a"), **kw))
+    train_mod.train(train_mod.Args(out_dir=str(tmp_path / "b"), stop_after_updates=3, **kw))
+    latest = tmp_path / "b" / "hhppo-1" / "latest.pt"
+    train_mod.train(train_mod.Args(out_dir=str(tmp_path / "b"), resume=str(latest), **kw))
+    fa = load_checkpoint(tmp_path / "a" / "hhppo-1" / "final.pt")
+    fb = load_checkpoint(tmp_path / "b" / "hhppo-1" / "final.pt")
+    for k in fa["model"]:
+        assert torch.equal(fa["model"][k], fb["model"][k]), k
+    assert build_model(fa["args"], (10, 10, 10)).num_actions == 24
+    spec = get_preset("zhao2021").spec()
+    policy = make_policy(f"checkpoint:{tmp_path / 'a' / 'hhppo-1' / 'final.pt'}", spec)
+    assert isinstance(policy, PPOPolicy) and policy.grid == (24, "all")
+    src = get_preset("zhao2021").make_source(seed=3, spec=spec)
+    res = evaluate(spec, src, policy, list(range(4)), num_bins=4)
+    assert 0 < summary([e.utilization for e in res.episodes])["average"] <= 1
+    for ep in res.episodes:  # every placement is feasible in the reference
+        ref = ReferenceBin(spec)
+        for pl, item in zip(ep.placements, src.sequence(ep.index), strict=False):
+            x, y, _ = pl["position"]
+            ref.place_at(item, x, y, pl["orientation"])
