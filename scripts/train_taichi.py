@@ -78,7 +78,7 @@ class Args:
     the grid candidates of ``--grid-selection``, at most ``--grid-actions``)"""
     grid_actions: int = 128
     """grid mode: candidate slots per bin (the action count)"""
-    grid_selection: str = "corners"
+    grid_selection: str = "bottom-left"
     """grid mode: which footprints are candidates: bottom-left, corners or all"""
     num_bins: int = 256
     """bins packed in parallel (the vector env's num_envs)"""

@@ -23,8 +23,8 @@ def _heightmap_sum_after(ref: ReferenceBin, item, slot, o) -> int:
 
 
 def _grid_priority(ref: ReferenceBin, item):
-    """Over every feasible footprint that cannot slide both ways along x nor both ways along y
-    at its resting height: the lowest (priority key, -DBLF score, x, y, orientation)."""
+    """Over every feasible footprint that cannot slide to -x nor to -y at its resting height:
+    the lowest (priority key, -DBLF score, x, y, orientation)."""
     L, W, _ = ref.spec.container_dims
     ref.see_item(item)
 
@@ -38,9 +38,8 @@ def _grid_priority(ref: ReferenceBin, item):
                 cd = at(x, y, o)
                 if not cd.feasible:
                     continue
-                s = [at(x + dx, y + dy, o) for dx, dy in ((-1, 0), (1, 0), (0, -1), (0, 1))]
-                s = [n.feasible and n.z == cd.z for n in s]
-                if (s[0] and s[1]) or (s[2] and s[3]):
+                left, down = at(x - 1, y, o), at(x, y - 1, o)
+                if (left.feasible and left.z == cd.z) or (down.feasible and down.z == cd.z):
                     continue
                 a, b, c = oriented_size(item, o)
                 key = (ref.priority_key(x, y, a, b, c, cd.z), -cd.score, x, y, o)

@@ -74,7 +74,7 @@ class PackingEngine:
         device: str | torch.device = "cpu",
         taichi_arch: str = "cpu",
         grid_actions: int = 0,
-        grid_selection: str = "corners",
+        grid_selection: str = "bottom-left",
     ):
         if int(num_bins) < 1:
             raise ValueError(f"num_bins must be >= 1, got {num_bins}")
@@ -231,7 +231,7 @@ class PackingEngine:
         )
         return self.any_feasible
 
-    def enable_grid(self, grid_actions: int, grid_selection: str = "corners") -> None:
+    def enable_grid(self, grid_actions: int, grid_selection: str = "bottom-left") -> None:
         """Allocate the grid-action tensors for ``grid_actions`` candidates per bin selected by
         ``grid_selection`` (:data:`~tibin.types.GRID_SELECTIONS`); a no-op if already so."""
         K = int(grid_actions)

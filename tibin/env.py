@@ -36,8 +36,9 @@ from .types import GRID_SELECTIONS, NUM_ACTIONS, OCCUPIED, ContainerSpec
 INVALID_ACTION_MODES = ("penalty", "mask")
 ACTION_MODES = ("hhppo", "grid")
 DEFAULT_GRID_ACTIONS = 128
-"""Grid actions per bin by default: ``corners`` selects at most ~180 on paper-m1 (mean ~100),
-~22 on zhao2021 (measured with grid-priority packings)."""
+"""Grid actions per bin by default. Measured along grid-priority packings: ``bottom-left``
+selects at most 75 footprints on paper-m1 (mean 43), 33 on paper-m2, 10 on zhao2021;
+``corners`` up to 181 on paper-m1 (mean 99) and 22 on zhao2021."""
 PREFETCH = 64
 """Items of a new episode loaded at reset; the rest of the sequence is loaded when reached."""
 
@@ -224,7 +225,7 @@ class BinPackVectorEnv(VectorEnv):
         autoreset: bool = True,
         action_mode: str = "hhppo",
         grid_actions: int = DEFAULT_GRID_ACTIONS,
-        grid_selection: str = "corners",
+        grid_selection: str = "bottom-left",
     ):
         if invalid_action not in INVALID_ACTION_MODES:
             raise ValueError(f"invalid_action must be one of {INVALID_ACTION_MODES}, got {invalid_action!r}")

@@ -21,9 +21,9 @@ The trained PPO agent implements the same interface.
                    extreme points: lowest ``z``, then ``x``, then ``y``. Closes a bin only when
                    no grid position takes the item.
 ``grid-priority``  the priority sorting of ``ep-priority`` over the *grid actions* (every
-                   corner footprint of the grid, :data:`~tibin.types.GRID_SELECTIONS`) instead
-                   of the extreme points: lowest key, then highest DBLF score, then lowest
-                   ``x, y``, orientation. Not in the paper; the fixed rule of grid mode.
+                   bottom-left footprint of the grid, :data:`~tibin.types.GRID_SELECTIONS`)
+                   instead of the extreme points: lowest key, then highest DBLF score, then
+                   lowest ``x, y``, orientation. Not in the paper; the fixed rule of grid mode.
 ``random``         uniform among the feasible EP candidates (seeded; unlike the others its
                    choices depend on the number of bins, which share one generator).
 =================  ==========================================================================
@@ -145,7 +145,7 @@ class DBLGrid(Policy):
 class GridPriority(Policy):
     name = "grid-priority"
 
-    def __init__(self, grid_actions: int = 256, grid_selection: str = "corners"):
+    def __init__(self, grid_actions: int = 128, grid_selection: str = "bottom-left"):
         self.grid_actions = grid_actions
         self.grid_selection = grid_selection
 

@@ -106,6 +106,18 @@ Fallback (paper Eq. 7)
 
 Episode
     The bin is closed when the current item is feasible nowhere (no EP, no orientation).
+
+Grid actions (``action_mode="grid"``, not in the paper)
+    Instead of the 6 EP actions, the candidates are footprints anywhere on the grid. A feasible
+    footprint *slides* to a neighbour ``(x +- 1, y)`` or ``(x, y +- 1)`` when that neighbour is
+    feasible at the same resting height. The selection ``bottom-left`` keeps the feasible
+    footprints that slide neither to ``-x`` nor to ``-y``, ``corners`` those that do not slide
+    both ways along x and do not slide both ways along y, ``all`` every feasible one; they are
+    listed in order of ``x``, then ``y``, then orientation, and cut at ``K``. Each carries the
+    priority key and the DBLF score of its placement, and its rank is the number of candidates
+    before it by ``(key, -score, index)``; the ``grid-priority`` heuristic takes rank 0. An
+    invalid grid action (an index past the list) falls back to rank 0 (penalty 10). In grid
+    mode the bin is closed when no footprint of the grid takes the item.
 """
 
 from __future__ import annotations
@@ -417,7 +429,7 @@ class ReferenceBin:
         return None if best is None else best[1:]
 
     def grid_candidates(
-        self, item, max_candidates: int, selection: str = "corners"
+        self, item, max_candidates: int, selection: str = "bottom-left"
     ) -> tuple[list[GridCandidate], int]:
         """The *grid actions* for ``item`` (``action_mode="grid"``): the feasible footprints
         ``(x, y, orientation)`` that ``selection`` keeps (:data:`tibin.types.GRID_SELECTIONS`),
