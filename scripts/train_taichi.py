@@ -3,9 +3,11 @@
     python scripts/train_taichi.py                          # the default run (a few minutes, CPU)
     python scripts/train_taichi.py --total-timesteps 3000000 --num-bins 1024
     python scripts/train_taichi.py --resume runs/hhppo-1/latest.pt   # continue a killed run
+    python scripts/train_taichi.py --action-mode grid --grid-actions 80 --prior 1.0   # grid actions
 
 The agent picks one of the 6 heuristic candidates (front / right / best other point x 2
-orientations) of :class:`tibin.env.BinPackVectorEnv`; its reward is Eq. 6 / 7 / 4 of the paper
+orientations) of :class:`tibin.env.BinPackVectorEnv`, or with ``--action-mode grid`` one of up
+to ``--grid-actions`` footprints anywhere on the grid (tibin's addition); its reward is Eq. 6 / 7 / 4 of the paper
 (``--reward hhppo``) or the utilization gained per step (``--reward utilization``). Rollout
 buffers are ``(num_steps, num_bins, ...)`` torch tensors on ``--device``; the env hands torch
 tensors over without copies. Logs go to ``runs/<exp-name>-<seed>/`` (``progress.csv`` and

@@ -245,3 +245,23 @@ def test_grid_mode_training_checkpoint_and_eval(tmp_path):
         for pl, item in zip(ep.placements, src.sequence(ep.index), strict=False):
             x, y, _ = pl["position"]
             ref.place_at(item, x, y, pl["orientation"])
+
+
+def test_untrained_grid_agent_with_the_prior_packs_like_grid_priority():
+    """Grid rank 0 is grid-priority's choice, so a fresh grid actor with the prior places every
+    item where grid-priority does."""
+    spec = get_preset("pct").spec()
+    src = get_preset("pct").make_source(seed=5, spec=spec)
+
+    def placements(policy):
+        res = evaluate(spec, src, policy, list(range(6)), num_bins=6)
+        return [[p["position"] + p["size"] for p in e.placements] for e in res.episodes]
+
+    torch.manual_seed(0)
+    args = dict(hidden=16, channels=4, prior=2.0, action_mode="grid", grid_actions=40)
+    args.update(grid_selection="bottom-left", invalid_action="mask")
+    with_prior = PPOPolicy.for_args(build_model(args, (10, 10, 10)), args)
+    without = PPOPolicy.for_args(build_model({**args, "prior": 0.0}, (10, 10, 10)), args)
+    expected = placements(make_policy("grid-priority"))
+    assert placements(with_prior) == expected
+    assert placements(without) != expected

@@ -16,9 +16,10 @@ the feasible actions.
 
 Heuristic prior (``prior > 0``, not in the paper): each logit is lowered by a learned scale
 (initialised to ``prior``) times :func:`heuristic_order`, the number of feasible actions that
-the priority sorting ranks better. Rank 0 is ep-priority's choice, and the MLP's logits start
-near 0 (gain 0.01), so the untrained greedy agent packs exactly like ep-priority and PPO
-learns corrections to it instead of starting from a random policy.
+the priority sorting ranks better. Rank 0 is ep-priority's choice (``grid-priority``'s with
+grid actions), and the MLP's logits start near 0 (gain 0.01), so the untrained greedy agent
+packs exactly like that heuristic and PPO learns corrections to it instead of starting from a
+random policy.
 """
 
 from __future__ import annotations
