@@ -7,8 +7,9 @@
 
 The agent picks one of the 6 heuristic candidates (front / right / best other point x 2
 orientations) of :class:`tibin.env.BinPackVectorEnv`, or with ``--action-mode grid`` one of up
-to ``--grid-actions`` footprints anywhere on the grid (tibin's addition); its reward is Eq. 6 / 7 / 4 of the paper
-(``--reward hhppo``) or the utilization gained per step (``--reward utilization``). Rollout
+to ``--grid-actions`` footprints anywhere on the grid (tibin's addition); its reward is
+Eq. 6 / 7 / 4 of the paper (``--reward hhppo``) or the utilization gained per step
+(``--reward utilization``). Rollout
 buffers are ``(num_steps, num_bins, ...)`` torch tensors on ``--device``; the env hands torch
 tensors over without copies. Logs go to ``runs/<exp-name>-<seed>/`` (``progress.csv`` and
 TensorBoard), checkpoints to ``latest.pt`` (every ``--save-interval`` updates, written
