@@ -279,22 +279,23 @@ def test_space_reward_is_volume_minus_waste():
 
 
 # pretrained name -> (preset it was trained on, held-out episodes the test packs: the short
-# zhao2021 episodes, ~10 items, need many for a stable mean)
-SHIPPED = {"paper-m1": ("paper-m1", 8), "zhao2021": ("zhao2021", 400)}
+# zhao2021 episodes, ~10 items, need many for a stable mean; the margin over ep-priority these
+# episodes must show, well under the README's 100-episode gains of 3.7 and ~10 points)
+SHIPPED = {"paper-m1": ("paper-m1", 8, 0.02), "zhao2021": ("zhao2021", 400, 0.05)}
 
 
 @pytest.mark.parametrize("name", sorted(SHIPPED))
 def test_shipped_pretrained_agents_load_and_match_their_table(name):
     """Each file in tibin/policy/pretrained/ loads for its setting and, on a few held-out
-    episodes (the README's eval seed), packs at least as well as ep-priority."""
-    preset_name, n = SHIPPED[name]
+    episodes (the README's eval seed), packs better than ep-priority by the margin."""
+    preset_name, n, margin = SHIPPED[name]
     preset = get_preset(preset_name)
     spec = preset.spec()
     src = preset.make_source(seed=10_000)
     mine = evaluate(spec, src, make_policy(f"pretrained:{name}", spec), list(range(n)), num_bins=min(n, 100))
     base = evaluate(spec, src, make_policy("ep-priority"), list(range(n)), num_bins=min(n, 100))
     u, ub = (np.mean([e.utilization for e in r.episodes]) for r in (mine, base))
-    assert u >= ub - 1e-9, (u, ub)
+    assert u >= ub + margin, (u, ub)
 
 
 def test_every_pretrained_file_is_listed():
