@@ -135,12 +135,13 @@ def _grid_env(**kw):
 
 def test_grid_env_observation_action_and_fallback():
     env = _grid_env(invalid_action="penalty")
-    obs, _ = env.reset(seed=2)
+    obs, info0 = env.reset(seed=2)
     eng = env.engine
     assert env.single_action_space.n == 32 and env.num_actions == 32
     assert obs["action_features"].shape == (4, 32, 14) and obs["action_mask"].shape == (4, 32)
     assert torch.equal(obs["action_mask"], eng.grid_cand[..., K.CAND_FEASIBLE].to(torch.int8))
     assert env.observation_space.contains({k: v.numpy() for k, v in obs.items()})
+    assert torch.equal(info0["grid_candidates"], eng.grid_total) and (eng.grid_count <= 32).all()
     # features: position, resting height and the surface change of each candidate
     f = obs["action_features"]
     assert torch.allclose(f[..., 3] * 10, eng.grid_cand[..., K.CAND_Z].float() * f[..., 0])

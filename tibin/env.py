@@ -182,7 +182,9 @@ class BinPackVectorEnv(VectorEnv):
     * ``action_mode="grid"`` (not in the paper, ``A = grid_actions``): action ``k`` places the
       item at the ``k``-th grid candidate, a footprint anywhere on the grid chosen by
       ``grid_selection`` (:data:`~tibin.types.GRID_SELECTIONS`), in ``x, y, orientation`` order
-      (:meth:`tibin.reference.ReferenceBin.grid_candidates`). ``info["placement"]`` tells where.
+      (:meth:`tibin.reference.ReferenceBin.grid_candidates`). ``info["placement"]`` tells where
+      (its slot field is the grid action used); ``info["grid_candidates"]`` counts the
+      footprints selected before the cut at ``grid_actions``.
 
     Invalid actions: with ``invalid_action="penalty"`` (the paper) an infeasible action places
     the item at the nearest feasible alternative and subtracts 5 or 10 (Eq. 7); with ``"mask"``
@@ -540,12 +542,15 @@ class BinPackVectorEnv(VectorEnv):
 
     def _base_info(self) -> dict[str, Any]:
         eng = self.engine
-        return {
+        info = {
             "utilization": self._to_out(eng.utilization),
             "num_items": self._to_out(eng.num_items.clone()),
             "ep_overflow": self._to_out(eng.ep_overflow.clone()),
             "episode_index": self._to_out(self._episode_index.clone()),
         }
+        if self.grid:  # footprints selected for the current item before the cut at grid_actions
+            info["grid_candidates"] = self._to_out(eng.grid_total.clone())
+        return info
 
     def close_extras(self, **kwargs):
         pass
