@@ -45,6 +45,13 @@ def init_taichi(arch: str = "cpu", **kwargs) -> None:
         raise RuntimeError(f"taichi could not start on {arch} (got {got}); use --taichi-arch cpu")
 
 
+def _check_grid_selection(grid_selection: str) -> None:
+    if grid_selection not in GRID_SELECTIONS:
+        raise ValueError(
+            f"grid_selection must be one of {', '.join(GRID_SELECTIONS)}, got {grid_selection!r}"
+        )
+
+
 class PackingEngine:
     """``num_bins`` bins packed in parallel by the Taichi kernels.
 
@@ -80,10 +87,7 @@ class PackingEngine:
             raise ValueError(f"num_bins must be >= 1, got {num_bins}")
         if int(grid_actions) < 0:
             raise ValueError(f"grid_actions must be >= 0, got {grid_actions}")
-        if grid_selection not in GRID_SELECTIONS:
-            raise ValueError(
-                f"grid_selection must be one of {', '.join(GRID_SELECTIONS)}, got {grid_selection!r}"
-            )
+        _check_grid_selection(grid_selection)
         init_taichi(taichi_arch)
         from . import kernels
 
@@ -237,10 +241,7 @@ class PackingEngine:
         K = int(grid_actions)
         if K < 1:
             raise ValueError(f"grid_actions must be >= 1, got {grid_actions}")
-        if grid_selection not in GRID_SELECTIONS:
-            raise ValueError(
-                f"grid_selection must be one of {', '.join(GRID_SELECTIONS)}, got {grid_selection!r}"
-            )
+        _check_grid_selection(grid_selection)
         self.grid_selection = grid_selection
         if K == self.grid_actions:
             return
