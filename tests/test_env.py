@@ -278,16 +278,16 @@ def test_surface_change_kernel_matches_the_reference():
         a, b = rng.integers(1, L + 1, (n, k)), rng.integers(1, W + 1, (n, k))
         x, y = rng.integers(0, L - a + 1), rng.integers(0, W - b + 1)
         top = rng.integers(0, H + 1, (n, k))
-        mask = torch.tensor([True, False, True])
-        gap, bump = eng.surface_change(*(torch.as_tensor(t) for t in (x, y, a, b, top)), mask=mask)
+        gap, bump = eng.surface_change(*(torch.as_tensor(t) for t in (x, y, a, b, top)))
         for i in range(n):
             for j in range(k):
-                want = (
-                    surface_change(h[i], x[i, j], y[i, j], a[i, j], b[i, j], top[i, j], H)
-                    if mask[i]
-                    else (0, 0)
-                )
+                want = surface_change(h[i], x[i, j], y[i, j], a[i, j], b[i, j], top[i, j], H)
                 assert (int(gap[i, j]), int(bump[i, j])) == want
+        # rows of other bins: row r describes bin bins[r]
+        bins = torch.tensor([2, 0])
+        sub = [torch.as_tensor(t[[2, 0]]) for t in (x, y, a, b, top)]
+        g2, b2 = eng.surface_change(*sub, bins=bins)
+        assert torch.equal(g2, gap[[2, 0]]) and torch.equal(b2, bump[[2, 0]])
 
 
 def test_surface_change_sees_a_one_cell_trench():

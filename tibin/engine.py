@@ -363,15 +363,19 @@ class PackingEngine:
         )
         return target
 
-    def surface_change(self, x, y, a, b, top, mask=None) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(gap, bump)``, int32 ``(B, K)``: how setting each footprint ``x, y, a, b`` (int
-        ``(B, K)``) to height ``top`` would change the gap volume and the bumpiness of the bin's
-        height map (:func:`tibin.reference.surface_change`); 0 where ``mask`` is off."""
-        m = self._mask(mask)
+    def surface_change(self, x, y, a, b, top, bins=None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(gap, bump)``, int32 ``(n, K)``: how setting each footprint ``x, y, a, b`` (int
+        ``(n, K)``) to height ``top`` would change the gap volume and the bumpiness of the
+        height map (:func:`tibin.reference.surface_change`) of bin ``bins[r]`` for row ``r``
+        (``bins``: ``(n,)`` indices; all bins in order when ``None``)."""
         args = [t.to(device=self.device, dtype=torch.int32).contiguous() for t in (x, y, a, b, top)]
+        rows = self._arange if bins is None else torch.as_tensor(bins, device=self.device)
+        rows = rows.to(torch.int32).contiguous()
+        if args[0].ndim != 2 or args[0].shape[0] != rows.shape[0]:
+            raise ValueError(f"footprints must have shape ({rows.shape[0]}, K), got {tuple(args[0].shape)}")
         gap = torch.zeros(args[0].shape, dtype=torch.int32, device=self.device)
         bump = torch.zeros_like(gap)
-        self._k.surface_change(m, self.state.heights, *args, self.spec.z_len, gap, bump)
+        self._k.surface_change(rows, self.state.heights, *args, self.spec.z_len, gap, bump)
         return gap, bump
 
     # ------------------------------------------------------------------ summaries

@@ -72,9 +72,7 @@ def action_features(engine: PackingEngine, idx: torch.Tensor | None = None) -> t
     cand = eng.cand[rows[:, None], slot, ori]  # (n, 6, 5)
     feas = eng.action_feasible[rows].bool()
     pos = eng.state.ep_pos[rows[:, None], slot][..., :2]  # (n, 6, 2)
-    return _candidate_features(
-        eng, rows, idx is None, feas, pos, ori, cand, eng.action_rank[rows], eng.num_feasible[rows]
-    )
+    return _candidate_features(eng, rows, feas, pos, ori, cand, eng.action_rank[rows], eng.num_feasible[rows])
 
 
 def grid_action_features(engine: PackingEngine, idx: torch.Tensor | None = None) -> torch.Tensor:
@@ -90,7 +88,6 @@ def grid_action_features(engine: PackingEngine, idx: torch.Tensor | None = None)
     return _candidate_features(
         eng,
         rows,
-        idx is None,
         feas,
         pos[..., :2].clamp(min=0),
         ori,
@@ -100,7 +97,7 @@ def grid_action_features(engine: PackingEngine, idx: torch.Tensor | None = None)
     )
 
 
-def _candidate_features(eng, rows, all_rows, feas, pos, ori, cand, rank, num_feasible) -> torch.Tensor:
+def _candidate_features(eng, rows, feas, pos, ori, cand, rank, num_feasible) -> torch.Tensor:
     """:data:`FEATURE_NAMES` of ``A`` candidates per bin of ``rows``: ``feas`` ``(n, A)``,
     ``pos`` ``(n, A, 2)`` footprint corners, ``ori`` ``(n, A)``, ``cand`` ``(n, A, 5)`` records
     (``kernels.CAND_*``), ``rank`` ``(n, A)``, ``num_feasible`` ``(n,)``."""
@@ -132,31 +129,14 @@ def _candidate_features(eng, rows, all_rows, feas, pos, ori, cand, rank, num_fea
         ],
         dim=-1,
     )
-    gap, bump = _surface_change(eng, rows, all_rows, pos, a, b, cand[..., K.CAND_Z] + c)
+    gap, bump = eng.surface_change(pos[..., 0], pos[..., 1], a, b, cand[..., K.CAND_Z] + c, rows)
+    gap, bump = gap.to(torch.float32), bump.to(torch.float32)
     f = torch.cat([f, (gap / vol)[..., None], (bump / ((a + b) * H))[..., None]], dim=-1)
     mask = feas[..., None]
     f = torch.where(mask, f, 0.0)
     r = FEATURE_NAMES.index("rank")
     f[..., r] = torch.where(feas, f[..., r], 1.0)
     return f
-
-
-def _surface_change(eng, rows, all_rows, pos, a, b, top):
-    """The engine's surface_change for the bins ``rows`` (float32 ``(n, A)`` each)."""
-    if all_rows:
-        args = (pos[..., 0], pos[..., 1], a, b, top)
-        gap, bump = eng.surface_change(*args)
-    else:  # the kernel runs over every bin: scatter the rows' candidates, gather the results
-        B = eng.num_bins
-        A = pos.shape[1]
-        full = [torch.zeros((B, A), dtype=torch.int32, device=eng.device) for _ in range(5)]
-        for t, v in zip(full, (pos[..., 0], pos[..., 1], a, b, top), strict=True):
-            t[rows] = v.to(torch.int32)
-        mask = torch.zeros(B, dtype=torch.bool, device=eng.device)
-        mask[rows] = True
-        gap, bump = eng.surface_change(*full, mask=mask)
-        gap, bump = gap[rows], bump[rows]
-    return gap.to(torch.float32), bump.to(torch.float32)
 
 
 class BinPackVectorEnv(VectorEnv):
