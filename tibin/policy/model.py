@@ -11,8 +11,8 @@ Architecture (sized for 2 CPU cores): an encoder of the height map (the 3-state 
 to it for top-down placement: every cell below the height map is out of reach) and the item
 gives a bin context; a shared MLP scores each action from its features, a learned embedding of
 its slot (front / right / other x orientation; none for grid actions, whose slots are just list
-positions) and the context; the critic reads the context and the mean action embedding over
-the feasible actions.
+positions) and the context; the critic reads the context and the mean action embedding (over
+the feasible actions for grid actions).
 
 Heuristic prior (``prior > 0``, not in the paper): each logit is lowered by a learned scale
 (initialised to ``prior``) times :func:`heuristic_order`, the number of feasible actions that
@@ -96,6 +96,9 @@ class ActorCritic(nn.Module):
         self.slot_embedding = nn.Parameter(
             torch.zeros(self.num_actions, hidden), requires_grad=slot_embedding
         )
+        # the critic pools the action embeddings over the feasible actions when the slots are
+        # list positions (grid actions), over all 6 otherwise
+        self.pool_feasible = not slot_embedding
         self.action_in = _init(nn.Linear(NUM_FEATURES, hidden))
         self.context_in = _init(nn.Linear(hidden, hidden))
         self.action_mlp = nn.Sequential(nn.ReLU(), _init(nn.Linear(hidden, hidden)), nn.ReLU())
@@ -120,7 +123,10 @@ class ActorCritic(nn.Module):
             logits = logits - self.prior_scale * heuristic_order(action_features)
         if masked and action_mask is not None:
             logits = torch.where(action_mask.bool(), logits, torch.finfo(logits.dtype).min / 2)
-        feasible = action_features[..., _FEASIBLE : _FEASIBLE + 1]  # (B, A, 1): 0 / 1
-        pooled = (e * feasible).sum(dim=1) / feasible.sum(dim=1).clamp(min=1.0)
+        if self.pool_feasible:  # grid actions: most slots are empty
+            feasible = action_features[..., _FEASIBLE : _FEASIBLE + 1]  # (B, A, 1): 0 / 1
+            pooled = (e * feasible).sum(dim=1) / feasible.sum(dim=1).clamp(min=1.0)
+        else:  # the 6 HHPPO actions, as the HHPPO runs in the README were trained
+            pooled = e.mean(dim=1)
         value = self.critic(torch.cat([ctx, pooled], dim=-1)).squeeze(-1)
         return logits, value
