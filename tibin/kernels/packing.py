@@ -316,12 +316,7 @@ def evaluate_candidates(
                 key = 0
                 s_score = 0
                 if ep_valid[b, e] and (o == 0 or allow_rotation):
-                    a = items[b, 0]
-                    bb = items[b, 1]
-                    c = items[b, 2]
-                    if o == 1:
-                        a = items[b, 1]
-                        bb = items[b, 0]
+                    a, bb, c = _oriented(items, b, o)
                     x = ep_pos[b, e, 0]
                     y = ep_pos[b, e, 1]
                     if x + a <= L and y + bb <= W:
@@ -685,12 +680,7 @@ def place_items(
                                 bsame = diff
                                 bkey = k
                                 bscore = sc
-            a = items[b, 0]
-            bb = items[b, 1]
-            c = items[b, 2]
-            if ori == 1:
-                a = items[b, 1]
-                bb = items[b, 0]
+            a, bb, c = _oriented(items, b, ori)
             x = ep_pos[b, slot, 0]
             y = ep_pos[b, slot, 1]
             z = cand[b, slot, ori, CAND_Z]
@@ -725,6 +715,17 @@ def place_items(
 
 
 @ti.func
+def _oriented(items: ti.template(), b, o):
+    """``(a, b, c)``: bin b's current item in orientation ``o`` (1 swaps the footprint sides)."""
+    a = items[b, 0]
+    bb = items[b, 1]
+    if o == 1:
+        a = items[b, 1]
+        bb = items[b, 0]
+    return a, bb, items[b, 2]
+
+
+@ti.func
 def _footprint(heights: ti.template(), b, x, y, a, bb):
     """(max, sum) of the heights over a footprint."""
     zr = 0
@@ -746,12 +747,7 @@ def _target_ok(
     x = target[b, 0]
     y = target[b, 1]
     ori = target[b, 2]
-    a = items[b, 0]
-    bb = items[b, 1]
-    c = items[b, 2]
-    if ori == 1:
-        a = items[b, 1]
-        bb = items[b, 0]
+    a, bb, c = _oriented(items, b, ori)
     ok = 0
     if 0 <= x and 0 <= y and x + a <= L and y + bb <= W and (ori == 0 or (ori == 1 and allow_rotation)):
         ok = 1
@@ -864,12 +860,7 @@ def best_grid_positions(
             bz = container_height + 1
             for o in range(2):
                 if o == 0 or allow_rotation:
-                    a = items[b, 0]
-                    bb = items[b, 1]
-                    c = items[b, 2]
-                    if o == 1:
-                        a = items[b, 1]
-                        bb = items[b, 0]
+                    a, bb, c = _oriented(items, b, o)
                     if a <= L and bb <= W:
                         for x, y in ti.ndrange(L - a + 1, W - bb + 1):
                             z, _ = _footprint(heights, b, x, y, a, bb)
@@ -1013,12 +1004,7 @@ def grid_candidates(
         if mask[b]:
             zr = -1
             if o == 0 or allow_rotation:
-                a = items[b, 0]
-                bb = items[b, 1]
-                c = items[b, 2]
-                if o == 1:
-                    a = items[b, 1]
-                    bb = items[b, 0]
+                a, bb, c = _oriented(items, b, o)
                 if x + a <= L and y + bb <= W:
                     z, _ = _footprint(heights, b, x, y, a, bb)
                     if z + c <= container_height:
@@ -1058,12 +1044,7 @@ def grid_candidates(
                 x = pos[b, k, 0]
                 y = pos[b, k, 1]
                 o = pos[b, k, 2]
-                a = items[b, 0]
-                bb = items[b, 1]
-                c = items[b, 2]
-                if o == 1:
-                    a = items[b, 1]
-                    bb = items[b, 0]
+                a, bb, c = _oriented(items, b, o)
                 z, hsum = _footprint(heights, b, x, y, a, bb)
                 s_score = 0
                 for i, j in ti.ndrange(a, bb):
