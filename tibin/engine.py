@@ -187,11 +187,13 @@ class PackingEngine:
         if self.grid_actions:
             self.grid_count[idx.long()] = 0
 
-    def show(self, items, mask=None) -> torch.Tensor:
+    def show(self, items, mask=None, candidates: bool = True) -> torch.Tensor:
         """Show each bin its current item; evaluates every candidate and the 6 actions.
 
         ``items`` is ``(B, 3)`` integer sizes. Returns :attr:`any_feasible` (``(B,)``): 0 where
-        the item fits nowhere, which closes that bin.
+        the item fits nowhere, which closes that bin. ``candidates=False`` only records the
+        items (for :meth:`show_grid` and :meth:`place_at`): the EP candidates and the 6 actions
+        are not evaluated and :attr:`any_feasible` is 0, so :meth:`place` refuses these bins.
         """
         m = self._mask(mask)
         items = torch.as_tensor(items, device=self.device)
@@ -209,6 +211,12 @@ class PackingEngine:
             self.shown.fill_(1)
         else:
             self.shown[m.bool()] = 1
+        if not candidates:
+            if m is self._all:
+                self.any_feasible.zero_()
+            else:
+                self.any_feasible[m.bool()] = 0
+            return self.any_feasible
         self._k.evaluate_candidates(
             m,
             self.items,

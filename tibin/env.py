@@ -302,10 +302,10 @@ class BinPackVectorEnv(VectorEnv):
 
     def _show(self, items: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
         """Show the items; ``(B,)`` 1 where the item fits (by this env's action mode)."""
-        any_feasible = self.engine.show(items, mask)
-        if self.grid:
+        if self.grid:  # the EP candidates are not used in grid mode
+            self.engine.show(items, mask, candidates=False)
             return self.engine.show_grid(mask) > 0
-        return any_feasible
+        return self.engine.show(items, mask)
 
     def _current_items(self) -> torch.Tensor:
         need = self._more & (self._ptr >= PREFETCH)
