@@ -37,7 +37,7 @@ from tqdm import tqdm  # noqa: E402
 from tibin.env import BinPackVectorEnv  # noqa: E402
 from tibin.evaluate import evaluate, format_table, summary, write_json_atomic  # noqa: E402
 from tibin.heuristics import make_policy  # noqa: E402
-from tibin.items import ItemError, UniformItemGenerator  # noqa: E402
+from tibin.items import ItemError, SeededGenerator  # noqa: E402
 from tibin.policy.agent import (  # noqa: E402
     CheckpointError,
     PPOPolicy,
@@ -45,6 +45,7 @@ from tibin.policy.agent import (  # noqa: E402
     check_setting,
     load_checkpoint,
     load_model_state,
+    resolve_checkpoint,
     save_checkpoint,
     setting_of,
 )
@@ -119,6 +120,9 @@ class Args:
     """heuristic prior of the actor: each action's logit is lowered by this (learned) scale times
     the number of feasible actions the priority sorting ranks better, so that the untrained
     policy already prefers ep-priority's choice; 0 = no prior (the paper's agent)"""
+    prior_rule: str = "priority"
+    """the rule of the prior and of the imitation teacher: priority (ep-priority's priority
+    sorting, grid-priority's in grid mode) or flat (grid-flat's linear score)"""
     bc_coef: float = 0.0
     """weight of an imitation loss (cross-entropy towards the best-ranked feasible action, the
     choice of ep-priority) added to the PPO loss; 0 = pure PPO"""
@@ -152,6 +156,11 @@ class Args:
     """write latest.pt every N updates"""
     resume: str | None = None
     """continue from this checkpoint (latest.pt of a stopped run)"""
+    init_from: str | None = None
+    """fine-tune: start the model's weights from this checkpoint (``checkpoint:PATH`` or
+    ``pretrained:NAME``), trained for the same container, support rule, rotation and model shape
+    (action mode, grid actions, widths, encoder, prior on/off); the optimizer, the reward
+    normaliser and the step count start afresh"""
     stop_after_updates: int | None = None
     """stop after this many updates of this process, without saving (as if killed; for tests)"""
     quiet: bool = False
@@ -182,7 +191,34 @@ def make_env(args: Args, seed: int, num_bins: int) -> BinPackVectorEnv:
 def held_out_source(env: BinPackVectorEnv, seed: int):
     """The item source of the evaluations: a generator reseeded with ``seed``; a file as is."""
     src = env.source
-    return src.reseeded(seed) if isinstance(src, UniformItemGenerator) else src
+    return src.reseeded(seed) if isinstance(src, SeededGenerator) else src
+
+
+#: training arguments that fix the model's shape and what its inputs mean (``--init-from``)
+MODEL_SHAPE_ARGS = ("action_mode", "grid_actions", "hidden", "channels", "encoder", "prior_rule")
+
+
+def init_weights(model, args: Args, spec) -> None:
+    """Load ``--init-from``'s weights into ``model`` (CheckpointError if it does not fit)."""
+    name = args.init_from if ":" in args.init_from else f"checkpoint:{args.init_from}"
+    path = resolve_checkpoint(name)
+    data = load_checkpoint(path)
+    check_setting(data, spec, str(path))
+    saved, mine = data["args"], asdict(args)
+    keys = [k for k in MODEL_SHAPE_ARGS if k != "grid_actions" or mine["action_mode"] == "grid"]
+    saved = {**{k: Args.__dataclass_fields__[k].default for k in keys}, **saved}
+    for key in keys:
+        if saved[key] != mine[key]:
+            flag = "--" + key.replace("_", "-")
+            raise CheckpointError(
+                f"{path} has {flag} {saved[key]}, this run {mine[key]}: --init-from needs the same"
+            )
+    if (saved.get("prior", 0.0) != 0.0) != (mine["prior"] != 0.0):
+        raise CheckpointError(
+            f"{path} has --prior {saved.get('prior', 0.0)}, this run {mine['prior']}: "
+            "--init-from needs the prior on in both or off in both"
+        )
+    load_model_state(model, data["model"], str(path))
 
 
 def eval_indices(source, n: int) -> list[int]:
@@ -232,6 +268,8 @@ def train(args: Args) -> dict:
         next_done = resume["next_done"].to(device)
         start_update, global_step = resume["update"], resume["global_step"]
     else:
+        if args.init_from:
+            init_weights(model, args, spec)
         next_obs, _ = envs.reset(seed=args.seed)
 
     # rollout buffers (num_steps, num_bins, ...) on the device
@@ -325,7 +363,7 @@ def train(args: Args) -> dict:
         b_val = buf_value.reshape(-1)
         bc_weight = args.bc_coef * max(0.0, 1.0 - update / max(args.bc_fraction * num_updates, 1e-9))
         if bc_weight > 0:  # the teacher: ep-priority's choice, the action no feasible one ranks above
-            b_teacher = heuristic_order(b_feat).argmin(dim=1)
+            b_teacher = heuristic_order(b_feat, model.prior_weights).argmin(dim=1)
         info_loss = None
         for _epoch in range(args.update_epochs):
             order = torch.randperm(batch_size, device=device)

@@ -1,13 +1,10 @@
 """Grid actions (``action_mode="grid"``): the kernel against the NumPy oracle, their invariants,
 the env's grid mode, the ``grid-priority`` heuristic and a grid-mode agent end to end."""
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 import torch
+from _train_script import tiny_args, train_mod
 
 from tibin import kernels as K
 from tibin.engine import PackingEngine
@@ -18,8 +15,6 @@ from tibin.items import UniformItemGenerator, get_preset
 from tibin.policy.agent import PPOPolicy, build_model, load_checkpoint
 from tibin.reference import PENALTY_OTHER_POINT, ReferenceBin, surface_change
 from tibin.types import GRID_SELECTIONS, ContainerSpec
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def _run_both(spec, seqs, selection, max_candidates, steps, seed=0):
@@ -198,18 +193,9 @@ def test_grid_env_state_dict_round_trip():
         assert torch.equal(a[key], b[key]), key
 
 
-def _load_train():
-    spec = importlib.util.spec_from_file_location("train_taichi", ROOT / "scripts" / "train_taichi.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["train_taichi"] = mod
-    spec.loader.exec_module(mod)
-    return mod
-
-
 def test_grid_mode_training_checkpoint_and_eval(tmp_path):
     """A tiny grid-mode run trains, resumes exactly, and its checkpoint evaluates as a policy
     that places only grid candidates."""
-    train_mod = _load_train()
     kw = dict(
         preset="zhao2021",
         action_mode="grid",
@@ -217,19 +203,13 @@ def test_grid_mode_training_checkpoint_and_eval(tmp_path):
         grid_selection="all",
         invalid_action="mask",
         reward="utilization",
-        num_bins=16,
-        num_steps=8,
         total_timesteps=16 * 8 * 4,
-        eval_interval=0,
-        final_eval_episodes=0,
-        save_interval=2,
         hidden=16,
-        quiet=True,
     )
-    train_mod.train(train_mod.Args(out_dir=str(tmp_path / "a"), **kw))
-    train_mod.train(train_mod.Args(out_dir=str(tmp_path / "b"), stop_after_updates=3, **kw))
+    train_mod.train(tiny_args(tmp_path / "a", **kw))
+    train_mod.train(tiny_args(tmp_path / "b", stop_after_updates=3, **kw))
     latest = tmp_path / "b" / "hhppo-1" / "latest.pt"
-    train_mod.train(train_mod.Args(out_dir=str(tmp_path / "b"), resume=str(latest), **kw))
+    train_mod.train(tiny_args(tmp_path / "b", resume=str(latest), **kw))
     fa = load_checkpoint(tmp_path / "a" / "hhppo-1" / "final.pt")
     fb = load_checkpoint(tmp_path / "b" / "hhppo-1" / "final.pt")
     for k in fa["model"]:
@@ -248,9 +228,11 @@ def test_grid_mode_training_checkpoint_and_eval(tmp_path):
             ref.place_at(item, x, y, pl["orientation"])
 
 
-def test_untrained_grid_agent_with_the_prior_packs_like_grid_priority():
-    """Grid rank 0 is grid-priority's choice, so a fresh grid actor with the prior places every
-    item where grid-priority does."""
+@pytest.mark.parametrize("rule, heuristic", [("priority", "grid-priority"), ("flat", "grid-flat")])
+def test_untrained_grid_agent_with_the_prior_packs_like_its_heuristic(rule, heuristic):
+    """Order 0 is the rule's choice (grid rank 0 is grid-priority's; the lowest flat score is
+    grid-flat's), so a fresh grid actor with the prior places every item where the heuristic
+    does."""
     spec = get_preset("pct").spec()
     src = get_preset("pct").make_source(seed=5, spec=spec)
 
@@ -259,10 +241,10 @@ def test_untrained_grid_agent_with_the_prior_packs_like_grid_priority():
         return [[p["position"] + p["size"] for p in e.placements] for e in res.episodes]
 
     torch.manual_seed(0)
-    args = dict(hidden=16, channels=4, prior=2.0, action_mode="grid", grid_actions=40)
+    args = dict(hidden=16, channels=4, prior=2.0, prior_rule=rule, action_mode="grid", grid_actions=40)
     args.update(grid_selection="bottom-left", invalid_action="mask")
     with_prior = PPOPolicy.for_args(build_model(args, (10, 10, 10)), args)
     without = PPOPolicy.for_args(build_model({**args, "prior": 0.0}, (10, 10, 10)), args)
-    expected = placements(make_policy("grid-priority"))
+    expected = placements(make_policy(heuristic))
     assert placements(with_prior) == expected
     assert placements(without) != expected

@@ -8,9 +8,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
 
 from tibin.items import (
     PRESETS,
+    CutItemGenerator,
     FileItemSource,
     ItemError,
     ItemSource,
@@ -184,7 +187,7 @@ def test_generator_checks_largest_item_against_spec():
 
 
 def test_presets_exact_set_and_settings():
-    assert set(PRESETS) == {"paper-m1", "paper-m2", "zhao2021", "pct"}
+    assert set(PRESETS) == {"paper-m1", "paper-m2", "zhao2021", "zhao2021-cut1", "zhao2021-cut2", "pct"}
     m1, m2, zh, pct = (PRESETS[k] for k in ("paper-m1", "paper-m2", "zhao2021", "pct"))
     assert m1.container_dims == m2.container_dims == (40, 30, 20)
     assert m1.sides_x == m1.sides_y == m1.sides_z == (2, 3, 4, 5)
@@ -199,6 +202,13 @@ def test_presets_exact_set_and_settings():
     assert (zh.support_rule, zh.allow_rotation) == ("drl2021", False)
     assert pct.container_dims == (10, 10, 10) and pct.sides_z == (1, 2, 3, 4, 5)
     assert (pct.support_rule, pct.allow_rotation) == ("partial", True)
+    for name, order in (("zhao2021-cut1", "height"), ("zhao2021-cut2", "stack")):
+        cut = PRESETS[name]
+        assert (cut.container_dims, cut.support_rule, cut.allow_rotation) == ((10, 10, 10), "drl2021", False)
+        src = cut.make_source(0)
+        assert isinstance(src, CutItemGenerator) and src.order == order
+        assert (src.min_side, src.max_side) == ((2, 2, 2), (5, 5, 5))
+    assert all(PRESETS[k].generator == "uniform" for k in ("paper-m1", "paper-m2", "zhao2021", "pct"))
     assert "reconstruction" in m1.description.lower() and "83" in m1.description
     assert "reconstruction" in m2.description.lower()
     for p in PRESETS.values():
@@ -215,9 +225,13 @@ def test_preset_sources(name):
     assert isinstance(src, ItemSource) and src.name == name
     L, W, H = preset.container_dims
     min_vol = min(preset.sides_x) * min(preset.sides_y) * min(preset.sides_z)
-    assert src.max_len == L * W * H // min_vol + 1
     seq = src.sequence(4)
-    assert seq.shape == (src.max_len, 3)
+    if preset.generator == "uniform":
+        assert src.max_len == L * W * H // min_vol + 1
+        assert seq.shape == (src.max_len, 3)
+    else:  # a cut: the pieces fill the container exactly
+        assert src.max_len == L * W * H // min_vol
+        assert 1 <= len(seq) <= src.max_len and int(seq.prod(axis=1).sum()) == L * W * H
     for axis, sides in enumerate((preset.sides_x, preset.sides_y, preset.sides_z)):
         assert set(seq[:, axis].tolist()) <= set(sides)
     spec = preset.spec()
@@ -228,7 +242,7 @@ def test_preset_sources(name):
 
 def test_unknown_preset():
     msg = _raises(lambda: get_preset("x"), "unknown preset 'x'")
-    assert msg.endswith("choose one of paper-m1, paper-m2, pct, zhao2021")
+    assert msg.endswith("choose one of paper-m1, paper-m2, pct, zhao2021, zhao2021-cut1, zhao2021-cut2")
 
 
 def test_load_source(tmp_path):
@@ -448,3 +462,90 @@ def test_zhao_files_load(zhao_spec, name):
     if name == "cut_1":
         # cut from a full 10 x 10 x 10 bin: the volumes add up to 1000
         assert all(int(np.prod(s, axis=1).sum()) == 1000 for s in seqs)
+
+
+# --- cut generator (Zhao et al. 2021 CUT-1 / CUT-2) ---------------------------------------------
+
+
+def _check_cut(pieces: np.ndarray, container_dims, min_side, max_side, order: str) -> None:
+    """The pieces tile the container, have sides in range, and come in ``order``."""
+    L, W, H = container_dims
+    owner = np.full((L, W, H), -1)
+    for k, (x, y, z, l, w, h) in enumerate(pieces.tolist()):
+        assert all(lo <= s <= hi for s, lo, hi in zip((l, w, h), min_side, max_side)), pieces[k]
+        assert (owner[x : x + l, y : y + w, z : z + h] == -1).all(), "overlap"
+        owner[x : x + l, y : y + w, z : z + h] = k
+    assert (owner >= 0).all(), "a hole"
+    heights = np.zeros((L, W), dtype=int)
+    for x, y, z, l, w, h in pieces.tolist():
+        if order == "stack":  # everything under it came before, nothing above it did
+            assert (heights[x : x + l, y : y + w] == z).all()
+        heights[x : x + l, y : y + w] = np.maximum(heights[x : x + l, y : y + w], z + h)
+    if order == "height":
+        assert (np.diff(pieces[:, 2]) >= 0).all()
+
+
+@pytest.mark.parametrize("order", ["height", "stack"])
+def test_cut_generator_tiles_the_container_in_order(order):
+    gen = CutItemGenerator((10, 10, 10), 2, 5, order, seed=3)
+    for i in range(40):
+        pieces = gen.pieces(i)
+        _check_cut(pieces, (10, 10, 10), (2, 2, 2), (5, 5, 5), order)
+        assert np.array_equal(gen.sequence(i), pieces[:, 3:]) and gen.sequence(i).dtype == np.int32
+        assert len(pieces) <= gen.max_len == 125
+    assert np.array_equal(gen.prefix(7, 5), gen.sequence(7)[:5])
+    assert np.array_equal(CutItemGenerator((10, 10, 10), 2, 5, order, seed=3).pieces(5), gen.pieces(5))
+    assert not np.array_equal(gen.reseeded(4).pieces(5), gen.pieces(5))
+    assert gen.reseeded(4).order == order and gen.reseeded(4).seed == 4
+
+
+def test_cut_orders_share_the_cut_and_differ_in_order():
+    a = CutItemGenerator((10, 10, 10), 2, 5, "height", seed=1)
+    b = CutItemGenerator((10, 10, 10), 2, 5, "stack", seed=1)
+    rows = [
+        (sorted(map(tuple, a.pieces(i).tolist())), sorted(map(tuple, b.pieces(i).tolist()))) for i in range(5)
+    ]
+    assert all(x == y for x, y in rows)
+    assert any(not np.array_equal(a.pieces(i), b.pieces(i)) for i in range(5))
+
+
+@given(
+    dims=st.tuples(st.integers(1, 9), st.integers(1, 9), st.integers(1, 9)),
+    lo=st.integers(1, 3),
+    extra=st.integers(0, 3),
+    order=st.sampled_from(["height", "stack"]),
+    seed=st.integers(0, 1000),
+)
+@settings(max_examples=60, deadline=None)
+def test_cut_generator_property(dims, lo, extra, order, seed):
+    hi = 2 * lo - 1 + extra
+    assume(min(dims) >= lo)
+    gen = CutItemGenerator(dims, lo, hi, order, seed=seed)
+    _check_cut(gen.pieces(seed % 7), dims, (lo,) * 3, (hi,) * 3, order)
+
+
+@pytest.mark.parametrize("name", ["zhao2021-cut1", "zhao2021-cut2"])
+def test_cut_positions_replay_to_a_full_bin_under_the_presets_rule(name):
+    """Placed where they were cut, in sequence order, every piece is feasible under
+    ``drl2021``, rests at its cut height, and the bin ends 100 % full."""
+    from tibin.reference import ReferenceBin
+
+    preset = get_preset(name)
+    gen = preset.make_source(seed=9)
+    for i in range(5):
+        ref = ReferenceBin(preset.spec())
+        for x, y, z, l, w, h in gen.pieces(i).tolist():
+            placed = ref.place_at(np.array([l, w, h]), x, y, 0)
+            assert placed.position == (x, y, z)
+        assert int((ref.heights == 10).sum()) == 100
+
+
+def test_cut_generator_bad_input():
+    _raises(lambda: CutItemGenerator((10, 10, 10), 2, 5, "random", seed=0, name="c"), "c", "order")
+    _raises(lambda: CutItemGenerator((10, 10, 10), 3, 4, "height", seed=0), "cannot cut", "max_side >= 2")
+    _raises(lambda: CutItemGenerator((10, 1, 10), 2, 5, "height", seed=0), "axis 1", "cannot cut")
+    _raises(lambda: CutItemGenerator((10, 10), 2, 5, "height", seed=0), "container_dims")
+    _raises(lambda: CutItemGenerator((10, 10, 10), 0, 5, "height", seed=0), "min_side")
+    _raises(lambda: CutItemGenerator((10, 10, 10), 2, 5, "height", seed=-1), "seed")
+    spec = ContainerSpec(container_dims=(10, 10, 4), support_rule="drl2021", allow_rotation=False)
+    _raises(lambda: CutItemGenerator((10, 10, 10), 2, 5, "stack", seed=0, spec=spec), "largest item")

@@ -1,14 +1,12 @@
 """PPO pieces against plain loops, checkpoints, exact resume, determinism, and a tiny learning run."""
 
 import csv
-import importlib.util
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from _train_script import tiny_args, train_mod
 
 from tibin import kernels as K
 from tibin.cli import main as cli_main
@@ -21,19 +19,6 @@ from tibin.policy.model import ActorCritic, heuristic_order
 from tibin.policy.ppo import RewardNormalizer, compute_gae, ppo_loss
 from tibin.reward import REWARDS
 from tibin.types import ContainerSpec
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def _load_train():
-    spec = importlib.util.spec_from_file_location("train_taichi", ROOT / "scripts" / "train_taichi.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["train_taichi"] = mod  # dataclasses look their module up
-    spec.loader.exec_module(mod)
-    return mod
-
-
-train_mod = _load_train()
 
 
 def test_gae_matches_a_plain_python_loop():
@@ -107,21 +92,7 @@ def test_model_shapes_and_masking():
 
 
 def _tiny(tmp_path, **kw):
-    base = dict(
-        preset="pct",
-        num_bins=16,
-        num_steps=8,
-        total_timesteps=16 * 8 * 6,
-        eval_interval=0,
-        final_eval_episodes=0,
-        save_interval=2,
-        hidden=32,
-        channels=4,
-        out_dir=str(tmp_path),
-        quiet=True,
-    )
-    base.update(kw)
-    return train_mod.Args(**base)
+    return tiny_args(tmp_path, **kw)
 
 
 def _rows(path):
@@ -199,6 +170,34 @@ def test_checkpoints_load_in_eval_and_refuse_other_settings(tmp_path, capsys):
     save_checkpoint(tmp_path / "old.pt", data)
     with pytest.raises(CheckpointError, match="does not fit this tibin's model"):
         make_policy(f"checkpoint:{tmp_path / 'old.pt'}")
+
+
+def test_init_from_starts_from_the_checkpoints_weights(tmp_path, capsys):
+    train_mod.train(_tiny(tmp_path / "a", total_timesteps=16 * 8 * 2))
+    final = tmp_path / "a" / "hhppo-1" / "final.pt"
+    # learning rate 0: the fine-tuned model stays the weights it started from
+    train_mod.train(_tiny(tmp_path / "b", total_timesteps=16 * 8, learning_rate=0.0, init_from=str(final)))
+    a = load_checkpoint(final)["model"]
+    b = load_checkpoint(tmp_path / "b" / "hhppo-1" / "final.pt")["model"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    fresh = train_mod.train(_tiny(tmp_path / "c", total_timesteps=16 * 8, learning_rate=0.0))
+    c = load_checkpoint(tmp_path / "c" / "hhppo-1" / "final.pt")["model"]
+    assert not all(torch.equal(a[k], c[k]) for k in a) and not fresh.get("stopped")
+    # another width, another container: one line, exit code 2
+    base = [
+        "--preset",
+        "pct",
+        "--out-dir",
+        str(tmp_path / "d"),
+        "--quiet",
+        "--init-from",
+        f"checkpoint:{final}",
+    ]
+    assert train_mod.main([*base, "--hidden", "16", "--channels", "4", "--total-timesteps", "64"]) == 2
+    err = capsys.readouterr().err
+    assert "--hidden 32, this run 16" in err and "Traceback" not in err
+    assert train_mod.main([*base, "--preset", "zhao2021", "--hidden", "32", "--channels", "4"]) == 2
+    assert "trained for" in capsys.readouterr().err
 
 
 def test_training_script_bad_input_is_one_line(tmp_path, capsys):

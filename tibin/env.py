@@ -28,7 +28,7 @@ from gymnasium.vector.utils import batch_space
 
 from . import kernels as K
 from .engine import PackingEngine
-from .items import FileItemSource, ItemSource, UniformItemGenerator, get_preset, load_source
+from .items import FileItemSource, ItemSource, SeededGenerator, get_preset, load_source
 from .reference import PENALTY_OTHER_POINT
 from .reward import RewardFn
 from .types import GRID_SELECTIONS, NUM_ACTIONS, OCCUPIED, ContainerSpec
@@ -322,7 +322,7 @@ class BinPackVectorEnv(VectorEnv):
         ``options={"episode": k}`` starts the count at ``k``."""
         super().reset(seed=seed)
         if seed is not None:
-            if isinstance(self.source, UniformItemGenerator):
+            if isinstance(self.source, SeededGenerator):
                 self.source = self.source.reseeded(int(seed))
             self._next_episode = 0
         if options and "episode" in options:
@@ -448,7 +448,7 @@ class BinPackVectorEnv(VectorEnv):
                 f"env state is for {sd['num_envs']} bins of {sd['container_dims']}, "
                 f"this env has {self.num_envs} of {list(self.container.container_dims)}"
             )
-        if sd["source_seed"] is not None and isinstance(self.source, UniformItemGenerator):
+        if sd["source_seed"] is not None and isinstance(self.source, SeededGenerator):
             self.source = self.source.reseeded(int(sd["source_seed"]))
         dev = self.device
         self._episode_index = sd["episode_index"].to(dev).clone()

@@ -13,6 +13,9 @@ Sources
   64 items; block ``j`` uses
   ``np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, i, j])))``, so the first
   items of an episode are drawn without drawing the rest (:meth:`ItemSource.prefix`).
+- :class:`CutItemGenerator`: unlimited seeded sequences of the pieces of a full container cut
+  into boxes (Zhao et al. 2021's CUT-1 / CUT-2 data), in a bottom-to-top or a stacking order.
+  Both generators are :class:`SeededGenerator` s (``reseeded(seed)``).
 - :class:`FileItemSource`: sequences read from a file (formats below), loaded and validated
   eagerly, so a bad file fails at once with the file, line and item named.
 - :data:`PRESETS`: named settings (container, support rule, rotation, item sizes); see
@@ -66,12 +69,17 @@ Presets and their provenance
   Learning", AAAI 2021, random-sequence (RS) setting: bin ``(10, 10, 10)``, sides in ``{2..5}``
   (64 types), their stability rule (``drl2021``), no rotation. Their public test sets are in
   ``shared/benchmarks/zhao2021/`` (see its README).
+- ``zhao2021-cut1`` / ``zhao2021-cut2``: the same bin, rule and sides, CUT-1 / CUT-2: the
+  sequences of :class:`CutItemGenerator` (``height`` / ``stack`` order), which match the
+  statistics of their test files ``cut_1.jsonl`` / ``cut_2.jsonl`` (26.2 pieces per sequence
+  against 26.3, the same side frequencies). The files' CUT-2 sequences end with a
+  ``[10, 10, 10]`` that never fits; a generated sequence just ends (so does the episode).
 - ``pct``: PCT (Zhao, Yu, Xu, "Learning Efficient Online 3D Bin Packing on Packing
   Configuration Trees", ICLR 2022), setting 1: bin ``(10, 10, 10)``, sides in ``{1..5}``
   (125 types), stability (``partial`` here) and 2 orientations (rotation on).
 
-A preset's generator draws ``volume // min_item_volume + 1`` items per sequence: no bin can take
-more than ``volume // min_item_volume`` items, plus one for the item that closes the bin.
+A uniform preset's generator draws ``volume // min_item_volume + 1`` items per sequence: no bin
+can take more than ``volume // min_item_volume`` items, plus one for the item that closes the bin.
 """
 
 from __future__ import annotations
@@ -94,7 +102,10 @@ __all__ = [
     "ItemError",
     "validate_items",
     "ItemSource",
+    "SeededGenerator",
     "UniformItemGenerator",
+    "CUT_ORDERS",
+    "CutItemGenerator",
     "FileItemSource",
     "Preset",
     "PRESETS",
@@ -239,7 +250,28 @@ def _check_sides(sides: Any, axis: str, name: str) -> tuple[int, ...]:
     return tuple(clean)
 
 
-class UniformItemGenerator(ItemSource):
+class SeededGenerator(ItemSource):
+    """An unlimited source whose sequence ``i`` is a pure function of ``(seed, i)``.
+
+    Attributes:
+        seed: the item seed; :meth:`reseeded` gives the same generator with another one (the
+            env's ``reset(seed=...)`` and the held-out evaluations use it).
+    """
+
+    seed: int
+
+    @abc.abstractmethod
+    def reseeded(self, seed: int) -> SeededGenerator:
+        """The same generator with another seed."""
+
+
+def _check_seed(seed: Any, name: str) -> int:
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, numbers.Integral) or int(seed) < 0:
+        raise ItemError(f"{name}: seed must be an integer >= 0, got {seed!r}")
+    return int(seed)
+
+
+class UniformItemGenerator(SeededGenerator):
     """Unlimited seeded sequences of ``length`` items, each side uniform over its own set.
 
     Sequence ``i`` is the first ``length`` items of blocks ``j = 0, 1, ...`` of
@@ -267,8 +299,7 @@ class UniformItemGenerator(ItemSource):
         self.sides_x = _check_sides(sides_x, "x", self.name)
         self.sides_y = _check_sides(sides_y, "y", self.name)
         self.sides_z = _check_sides(sides_z, "z", self.name)
-        if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, numbers.Integral) or int(seed) < 0:
-            raise ItemError(f"{self.name}: seed must be an integer >= 0, got {seed!r}")
+        seed = _check_seed(seed, self.name)
         if (
             isinstance(length, (bool, np.bool_))
             or not isinstance(length, numbers.Integral)
@@ -286,7 +317,6 @@ class UniformItemGenerator(ItemSource):
             _check_item(list(biggest), spec, f"{self.name}: largest item")
 
     def reseeded(self, seed: int) -> UniformItemGenerator:
-        """The same generator with another seed."""
         return UniformItemGenerator(
             self.sides_x, self.sides_y, self.sides_z, seed=seed, length=self.length, name=self.name
         )
@@ -310,6 +340,135 @@ class UniformItemGenerator(ItemSource):
         for axis in range(3):
             out[:, axis] = self._tables[axis][picks[:, axis]]
         return out
+
+
+#: Orders of :class:`CutItemGenerator` (Zhao et al. 2021, section "Data"): ``height`` is their
+#: CUT-1 (the pieces by the height of their bottom face, ties in random order), ``stack`` their
+#: CUT-2 (a piece comes only once every piece under it has come; a random one of those).
+CUT_ORDERS = ("height", "stack")
+
+
+def _check_cut_sides(value: Any, name: str, what: str) -> tuple[int, int, int]:
+    values = [value] * 3 if isinstance(value, numbers.Integral) and not isinstance(value, bool) else value
+    try:
+        sides = tuple(values)
+    except TypeError:
+        sides = ()
+    if len(sides) != 3 or not all(
+        isinstance(v, numbers.Integral) and not isinstance(v, (bool, np.bool_)) and int(v) > 0 for v in sides
+    ):
+        raise ItemError(f"{name}: {what} must be a positive int or 3 positive ints, got {_short_repr(value)}")
+    return tuple(int(v) for v in sides)
+
+
+class CutItemGenerator(SeededGenerator):
+    """Unlimited seeded sequences of the pieces of a full container cut into boxes.
+
+    Zhao et al. 2021's CUT-1 / CUT-2 data (their ``envs/bpp0/cutCreator.py``, re-implemented):
+    the container is cut recursively, and every piece that is longer than ``max_side`` on some
+    axis is split on one of those axes (chosen uniformly) at a uniform position that leaves both
+    halves at least ``min_side`` long, until every side lies in ``[min_side, max_side]``. The
+    pieces' volumes sum to the container's, so a perfect packing exists. ``order`` sorts them:
+
+    - ``height`` (CUT-1): by the height of their bottom face, ties in random order;
+    - ``stack`` (CUT-2): repeatedly a random piece among those whose whole bottom face rests
+      on the floor or on pieces already sent.
+
+    Sequence ``i`` uses ``np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed,
+    i])))``. :meth:`pieces` gives the positions too (the packing the pieces came from). No piece
+    is rotated. A sequence ends with its last piece (the env then ends the episode).
+    """
+
+    def __init__(
+        self,
+        container_dims: tuple[int, int, int],
+        min_side: int | tuple[int, int, int],
+        max_side: int | tuple[int, int, int],
+        order: str,
+        seed: int,
+        name: str = "cut",
+        spec: ContainerSpec | None = None,
+    ) -> None:
+        self.name = str(name)
+        self.container_dims = _check_cut_sides(container_dims, self.name, "container_dims")
+        self.min_side = _check_cut_sides(min_side, self.name, "min_side")
+        self.max_side = _check_cut_sides(max_side, self.name, "max_side")
+        if order not in CUT_ORDERS:
+            raise ItemError(f"{self.name}: order must be one of {', '.join(CUT_ORDERS)}, got {order!r}")
+        self.order = order
+        for axis, (dim, lo, hi) in enumerate(zip(self.container_dims, self.min_side, self.max_side)):
+            if dim < lo or hi < 2 * lo - 1:
+                # a side longer than hi must split into two sides >= lo: hi + 1 >= 2 lo
+                raise ItemError(
+                    f"{self.name}: axis {axis}: cannot cut {dim} into sides in [{lo}, {hi}] "
+                    f"(needs container side >= min_side and max_side >= 2 * min_side - 1)"
+                )
+        self.seed = _check_seed(seed, self.name)
+        self.num_sequences = None
+        L, W, H = self.container_dims
+        self.max_len = (L * W * H) // int(np.prod(self.min_side))
+        if spec is not None:
+            biggest = [min(d, hi) for d, hi in zip(self.container_dims, self.max_side)]
+            _check_item(biggest, spec, f"{self.name}: largest item")
+
+    def reseeded(self, seed: int) -> CutItemGenerator:
+        return CutItemGenerator(
+            self.container_dims, self.min_side, self.max_side, self.order, seed=seed, name=self.name
+        )
+
+    def pieces(self, index: int) -> np.ndarray:
+        """Sequence ``index`` with its cut positions: ``(n, 6)`` int32 rows ``[x, y, z, l, w, h]``."""
+        index = _check_index(index, self.name)
+        rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([self.seed, index])))
+        lo, hi = self.min_side, self.max_side
+        todo = [(0, 0, 0, *self.container_dims)]
+        done: list[tuple[int, ...]] = []
+        while todo:
+            box = todo.pop()
+            long_axes = [a for a in range(3) if box[3 + a] > hi[a]]
+            if not long_axes:
+                done.append(box)
+                continue
+            a = long_axes[int(rng.integers(len(long_axes)))]
+            side = box[3 + a]
+            cut = int(rng.integers(lo[a], side - lo[a] + 1))
+            first, second = list(box), list(box)
+            first[3 + a] = cut
+            second[a] += cut
+            second[3 + a] = side - cut
+            todo += [tuple(second), tuple(first)]
+        boxes = np.array(done, dtype=np.int32)
+        boxes = boxes[rng.permutation(len(boxes))]
+        if self.order == "height":
+            boxes = boxes[np.argsort(boxes[:, 2], kind="stable")]
+        else:
+            boxes = self._stack_order(boxes, rng)
+        return boxes
+
+    @staticmethod
+    def _stack_order(boxes: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """``boxes`` in a random order in which each one comes after all the boxes it rests on."""
+        x, y, z, l, w, h = boxes.T[:, :, None]  # (n, 1) each; [k, j] compares box k with box j
+        rests_on = (
+            (z == (boxes[:, 2] + boxes[:, 5])[None])
+            & (x < (boxes[:, 0] + boxes[:, 3])[None])
+            & (boxes[:, 0][None] < x + l)
+            & (y < (boxes[:, 1] + boxes[:, 4])[None])
+            & (boxes[:, 1][None] < y + w)
+        )  # (n, n): box k rests on box j
+        waiting = rests_on.sum(axis=1)
+        sent = np.zeros(len(boxes), dtype=bool)
+        out = []
+        for _ in range(len(boxes)):
+            ready = np.flatnonzero((waiting == 0) & ~sent)  # never empty: the lowest box is ready
+            k = int(ready[rng.integers(len(ready))])
+            sent[k] = True
+            waiting -= rests_on[:, k]
+            out.append(k)
+        return boxes[out]
+
+    def sequence(self, index: int) -> np.ndarray:
+        return np.ascontiguousarray(self.pieces(index)[:, 3:])
 
 
 class FileItemSource(ItemSource):
@@ -521,6 +680,10 @@ class Preset:
     sides_z: tuple[int, ...]
     description: str
     source_note: str
+    generator: str = "uniform"
+    """``uniform`` (:class:`UniformItemGenerator` over the side sets) or ``cut-height`` /
+    ``cut-stack`` (:class:`CutItemGenerator`: the container cut into sides from
+    ``min(sides)`` to ``max(sides)`` per axis, in that order)"""
 
     def spec(self, max_eps: int = 256) -> ContainerSpec:
         """The preset's :class:`ContainerSpec`."""
@@ -537,12 +700,25 @@ class Preset:
 
     @property
     def sequence_length(self) -> int:
-        """``volume // min_item_volume + 1``: more than any bin can take."""
+        """The generator's sequence length: ``volume // min_item_volume + 1`` (more than any bin
+        can take) for ``uniform``; at most ``volume // min_item_volume`` for a cut."""
         L, W, H = self.container_dims
-        return (L * W * H) // self.min_item_volume + 1
+        return (L * W * H) // self.min_item_volume + (self.generator == "uniform")
 
-    def make_source(self, seed: int, spec: ContainerSpec | None = None) -> UniformItemGenerator:
+    def make_source(self, seed: int, spec: ContainerSpec | None = None) -> SeededGenerator:
         """The preset's seeded generator (items checked to fit ``spec``, default the preset's)."""
+        spec = spec if spec is not None else self.spec()
+        if self.generator.startswith("cut-"):
+            sides = (self.sides_x, self.sides_y, self.sides_z)
+            return CutItemGenerator(
+                self.container_dims,
+                min_side=tuple(min(s) for s in sides),
+                max_side=tuple(max(s) for s in sides),
+                order=self.generator[len("cut-") :],
+                seed=seed,
+                name=self.name,
+                spec=spec,
+            )
         return UniformItemGenerator(
             self.sides_x,
             self.sides_y,
@@ -550,7 +726,7 @@ class Preset:
             seed=seed,
             length=self.sequence_length,
             name=self.name,
-            spec=spec if spec is not None else self.spec(),
+            spec=spec,
         )
 
 
@@ -614,6 +790,26 @@ PRESETS: dict[str, Preset] = {
             ),
             source_note="Zhao et al., Online 3D Bin Packing with Constrained Deep Reinforcement "
             "Learning, AAAI 2021 (RS setting); test sets in shared/benchmarks/zhao2021/",
+        ),
+        *(
+            Preset(
+                name=f"zhao2021-cut{k}",
+                container_dims=(10, 10, 10),
+                support_rule="drl2021",
+                allow_rotation=False,
+                sides_x=tuple(range(2, 6)),
+                sides_y=tuple(range(2, 6)),
+                sides_z=tuple(range(2, 6)),
+                description=(
+                    f"Zhao et al. 2021 CUT-{k}: a 10x10x10 bin cut into sides in {{2..5}}, the pieces "
+                    + ("by the height of their bottom" if k == 1 else "in a stacking order")
+                    + " (100 % is possible); their stability rule, no rotation."
+                ),
+                source_note="Zhao et al., Online 3D Bin Packing with Constrained Deep Reinforcement "
+                f"Learning, AAAI 2021 (CUT-{k} setting); test set shared/benchmarks/zhao2021/cut_{k}.jsonl",
+                generator=order,
+            )
+            for k, order in ((1, "cut-height"), (2, "cut-stack"))
         ),
     )
 }
