@@ -2,9 +2,10 @@
 
 import numpy as np
 import pytest
+import torch
 
 from tibin.evaluate import evaluate, summary
-from tibin.heuristics import HEURISTICS, make_policy
+from tibin.heuristics import FLAT_WEIGHTS, HEURISTICS, GridScore, make_policy
 from tibin.items import UniformItemGenerator
 from tibin.reference import ReferenceBin, oriented_size
 from tibin.types import ContainerSpec
@@ -73,7 +74,9 @@ def _expected(name: str, ref: ReferenceBin, item):
     return None if best is None else best[1]
 
 
-@pytest.mark.parametrize("name", [n for n in HEURISTICS if n != "random"])
+# grid-flat (a weighted sum of the env's features) is checked below: as dbl-grid with
+# lexicographic weights, and as the argmin of its score recomputed in float64
+@pytest.mark.parametrize("name", [n for n in HEURISTICS if n not in ("random", "grid-flat")])
 def test_heuristic_choices_match_brute_force(name):
     result = evaluate(SPEC, SOURCE, make_policy(name), [0, 1, 2], num_bins=2)
     for ep in result.episodes:
@@ -89,6 +92,46 @@ def test_heuristic_choices_match_brute_force(name):
         assert ep.unplaced_item == seq[len(ep.placements)].tolist()
         assert _expected(name, ref, seq[len(ep.placements)]) is None
         assert ep.utilization == ref.utilization
+
+
+def test_grid_score_with_lexicographic_weights_is_dbl_grid():
+    """Lowest z, then x, then y (the features are z / H, x / L, y / W): deepest-bottom-left,
+    which is always a bottom-left candidate, so GridScore chooses what dbl-grid does."""
+    policy = GridScore({"z": 1.0, "x": 0.01, "y": 0.0001}, grid_actions=128)
+    ours = evaluate(SPEC, SOURCE, policy, [0, 1, 2], num_bins=3)
+    dbl = evaluate(SPEC, SOURCE, make_policy("dbl-grid"), [0, 1, 2], num_bins=3)
+    assert [e.placements for e in ours.episodes] == [e.placements for e in dbl.episodes]
+    assert sum(len(e.placements) for e in ours.episodes) > 30
+
+
+def test_grid_flat_picks_the_lowest_weighted_feature_sum():
+    from tibin.engine import PackingEngine
+    from tibin.env import FEATURE_NAMES, grid_action_features
+
+    assert set(FLAT_WEIGHTS) <= set(FEATURE_NAMES)
+    w = np.array([FLAT_WEIGHTS.get(n, 0.0) for n in FEATURE_NAMES])
+    policy = make_policy("grid-flat")
+    engine = PackingEngine(SPEC, 4)
+    mask = torch.ones(4, dtype=torch.bool)
+    chosen = 0
+    for t in range(40):
+        items = torch.tensor(np.stack([SOURCE.sequence(i)[t] for i in range(4)]), dtype=torch.int32)
+        engine.show(items, mask, candidates=False)
+        decision = policy.act(engine, mask)
+        f = grid_action_features(engine).numpy().astype(np.float64)
+        score = np.where(f[..., 0] > 0, f @ w, np.inf)
+        open_ = ~decision.closed.numpy()
+        for b in np.flatnonzero(open_):
+            k = [tuple(p) for p in engine.grid_pos[b].tolist()].index(tuple(decision.targets[b].tolist()))
+            assert score[b, k] <= score[b].min() + 1e-4, (t, b)
+            chosen += 1
+        mask = mask & torch.from_numpy(open_)
+        if not mask.any():
+            break
+        engine.place_at(decision.targets, mask)
+    assert chosen > 40
+    with pytest.raises(ValueError, match="unknown feature"):
+        GridScore({"height": 1.0})
 
 
 def test_random_is_seeded_and_feasible():

@@ -24,6 +24,9 @@ The trained PPO agent implements the same interface.
                    bottom-left footprint of the grid, :data:`~tibin.types.GRID_SELECTIONS`)
                    instead of the extreme points: lowest key, then highest DBLF score, then
                    lowest ``x, y``, orientation. Not in the paper; the fixed rule of grid mode.
+``grid-flat``      the grid candidate (bottom-left footprints) with the lowest weighted sum of
+                   its action features (:data:`FLAT_WEIGHTS`: flat surface, little waste,
+                   low), a tuned linear rule. Not in the paper.
 ``random``         uniform among the feasible EP candidates (seeded; unlike the others its
                    choices depend on the number of bins, which share one generator).
 =================  ==========================================================================
@@ -157,6 +160,76 @@ class GridPriority(Policy):
         return Decision(closed=count == 0, targets=targets.contiguous())
 
 
+#: ``grid-flat``'s weights over :data:`tibin.env.FEATURE_NAMES` (the score of a grid candidate
+#: is the weighted sum of its features; the lowest wins; features not named weigh 0). Found by
+#: a cross-entropy search over these ten weights (24 samples x 12 rounds, the mean
+#: utilization of 300 sequences of the ``zhao2021-cut1`` generator, seed 0, ``corners``
+#: selection), rounded to 2 decimals: ``python benchmarks/tune_grid_score.py``. They keep the
+#: surface flat (``bump_change``, ``gap_change``) and waste little, and they carry over to the
+#: other presets (README, "Heuristics").
+FLAT_WEIGHTS = {
+    "x": 0.05,
+    "y": -3.02,
+    "z": 30.31,
+    "waste": 51.29,
+    "residual_class": 10.55,
+    "residual_waste": -16.64,
+    "score": -18.99,
+    "rank": 8.08,
+    "gap_change": 71.2,
+    "bump_change": 164.76,
+}
+
+
+def weight_vector(weights: dict[str, float]) -> torch.Tensor:
+    """``(NUM_FEATURES,)`` float32 vector of named feature weights (ValueError on a bad name)."""
+    from .env import FEATURE_NAMES
+
+    unknown = sorted(set(weights) - set(FEATURE_NAMES))
+    if unknown:
+        raise ValueError(f"unknown feature(s) {', '.join(unknown)}; features: {', '.join(FEATURE_NAMES)}")
+    return torch.tensor([float(weights.get(n, 0.0)) for n in FEATURE_NAMES], dtype=torch.float32)
+
+
+class GridScore(Policy):
+    """The feasible grid candidate with the lowest weighted sum of its features (ties: the
+    first in the candidates' x, y, orientation order). The sum is taken term by term in the
+    order of ``weights`` (float32), so a search that scores the same way finds the same choices."""
+
+    name = "grid-score"
+
+    def __init__(
+        self, weights: dict[str, float], grid_actions: int = 128, grid_selection: str = "bottom-left"
+    ):
+        from .env import FEATURE_NAMES
+
+        weight_vector(weights)  # checks the names
+        self.terms = [(FEATURE_NAMES.index(n), float(w)) for n, w in weights.items()]
+        self.grid_actions = grid_actions
+        self.grid_selection = grid_selection
+
+    def act(self, engine, mask):
+        from .env import grid_action_features
+
+        engine.enable_grid(self.grid_actions, self.grid_selection)
+        count = engine.show_grid(mask)
+        features = grid_action_features(engine)
+        score = torch.zeros(features.shape[:2], device=features.device)
+        for index, weight in self.terms:
+            score = score + weight * features[..., index]
+        feasible = engine.grid_cand[..., K.CAND_FEASIBLE] > 0
+        best = torch.where(feasible, score, torch.inf).argmin(dim=1)
+        targets = engine.grid_pos[torch.arange(engine.num_bins, device=engine.device), best]
+        return Decision(closed=count == 0, targets=targets.contiguous())
+
+
+class GridFlat(GridScore):
+    name = "grid-flat"
+
+    def __init__(self, grid_actions: int = 128, grid_selection: str = "bottom-left"):
+        super().__init__(FLAT_WEIGHTS, grid_actions, grid_selection)
+
+
 class HHPPOActions(Policy):
     """Wraps a function ``obs-like engine -> (B,) actions`` as a policy of HHPPO actions."""
 
@@ -169,7 +242,8 @@ class HHPPOActions(Policy):
 
 
 HEURISTICS = {
-    p.name: p for p in (EPPriority, DBLF, FirstFit, HeightmapMin, DBLGrid, GridPriority, RandomPolicy)
+    p.name: p
+    for p in (EPPriority, DBLF, FirstFit, HeightmapMin, DBLGrid, GridPriority, GridFlat, RandomPolicy)
 }
 """Name -> policy class of every heuristic baseline."""
 

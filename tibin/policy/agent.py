@@ -91,6 +91,7 @@ def build_model(args: dict, container_dims) -> ActorCritic:
         prior=args.get("prior", 0.0),
         num_actions=args["grid_actions"] if grid else NUM_ACTIONS,
         slot_embedding=not grid,
+        prior_rule=args.get("prior_rule", "priority"),
     )
 
 

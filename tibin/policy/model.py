@@ -16,10 +16,11 @@ the feasible actions for grid actions).
 
 Heuristic prior (``prior > 0``, not in the paper): each logit is lowered by a learned scale
 (initialised to ``prior``) times :func:`heuristic_order`, the number of feasible actions that
-the priority sorting ranks better. Rank 0 is ep-priority's choice (``grid-priority``'s with
-grid actions), and the MLP's logits start near 0 (gain 0.01), so the untrained greedy agent
-packs exactly like that heuristic and PPO learns corrections to it instead of starting from a
-random policy.
+the rule ranks better. With ``prior_rule="priority"`` the rule is the priority sorting: rank 0
+is ep-priority's choice (``grid-priority``'s with grid actions); with ``prior_rule="flat"`` it
+is ``grid-flat``'s linear score. The MLP's logits start near 0 (gain 0.01), so the untrained
+greedy agent packs exactly like that heuristic and PPO learns corrections to it instead of
+starting from a random policy.
 """
 
 from __future__ import annotations
@@ -44,10 +45,16 @@ _RANK = FEATURE_NAMES.index("rank")
 _FEASIBLE = FEATURE_NAMES.index("feasible")
 
 
-def heuristic_order(action_features: torch.Tensor) -> torch.Tensor:
-    """``(B, 6)`` float: for each action, how many feasible actions the priority sorting ranks
-    strictly better (0 for ep-priority's choice and any action that ties with it)."""
-    rank = action_features[..., _RANK]
+#: rules the prior can follow: the priority sorting's ``rank`` feature, or ``grid-flat``'s score
+PRIOR_RULES = ("priority", "flat")
+
+
+def heuristic_order(action_features: torch.Tensor, weights: torch.Tensor | None = None) -> torch.Tensor:
+    """``(B, A)`` float: for each action, how many feasible actions the rule ranks strictly
+    better (0 for the rule's choice and any action that ties with it). The rule is the priority
+    sorting (the ``rank`` feature) or, with ``weights`` ``(NUM_FEATURES,)``, the lowest
+    ``action_features @ weights`` (:class:`tibin.heuristics.GridScore`)."""
+    rank = action_features[..., _RANK] if weights is None else action_features @ weights
     feasible = action_features[..., _FEASIBLE] > 0
     better = (rank[:, None, :] < rank[:, :, None]) & feasible[:, None, :]
     return better.sum(-1).to(action_features.dtype)
@@ -69,10 +76,13 @@ class ActorCritic(nn.Module):
         prior: float = 0.0,
         num_actions: int = NUM_ACTIONS,
         slot_embedding: bool = True,
+        prior_rule: str = "priority",
     ):
         super().__init__()
         if encoder not in ENCODERS:
             raise ValueError(f"encoder must be one of {ENCODERS}, got {encoder!r}")
+        if prior_rule not in PRIOR_RULES:
+            raise ValueError(f"prior_rule must be one of {PRIOR_RULES}, got {prior_rule!r}")
         L, W, H = (int(v) for v in container_dims)
         self.container_dims = (L, W, H)
         if encoder == "conv":
@@ -106,6 +116,13 @@ class ActorCritic(nn.Module):
         # the heuristic prior: logit -= prior_scale * (how many feasible actions rank better)
         self.use_prior = prior != 0.0
         self.prior_scale = nn.Parameter(torch.tensor(float(prior)), requires_grad=self.use_prior)
+        self.prior_rule = prior_rule
+        if prior_rule == "flat":  # a buffer, so the checkpoint keeps the weights it was trained with
+            from ..heuristics import FLAT_WEIGHTS, weight_vector
+
+            self.register_buffer("prior_weights", weight_vector(FLAT_WEIGHTS))
+        else:
+            self.prior_weights = None
         self.critic = nn.Sequential(
             _init(nn.Linear(2 * hidden, hidden)), nn.ReLU(), _init(nn.Linear(hidden, 1), gain=1.0)
         )
@@ -120,7 +137,7 @@ class ActorCritic(nn.Module):
         e = self.action_mlp(x + self.context_in(ctx)[:, None, :])  # (B, A, hidden)
         logits = self.logit(e).squeeze(-1)
         if self.use_prior:
-            logits = logits - self.prior_scale * heuristic_order(action_features)
+            logits = logits - self.prior_scale * heuristic_order(action_features, self.prior_weights)
         if masked and action_mask is not None:
             logits = torch.where(action_mask.bool(), logits, torch.finfo(logits.dtype).min / 2)
         if self.pool_feasible:  # grid actions: most slots are empty
