@@ -176,3 +176,23 @@ def test_summary_rows():
         summary([])
     with pytest.raises(ValueError, match="unknown policy"):
         make_policy("nope")
+
+
+def test_tune_grid_score_search_is_deterministic(tmp_path):
+    """benchmarks/tune_grid_score.py --quick: the same weights twice, a JSON written atomically."""
+    import importlib.util
+    import json
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "tune_grid_score.py"
+    spec = importlib.util.spec_from_file_location("tune_grid_score", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    runs = []
+    for k in range(2):
+        out = tmp_path / f"r{k}.json"
+        assert mod.main(["--quick", "--out", str(out)]) == 0
+        runs.append(json.loads(out.read_text()))
+    assert runs[0]["weights"] == runs[1]["weights"] and list(runs[0]["weights"]) == list(mod.NAMES)
+    assert len(runs[0]["rounds"]) == 2 and 0 < runs[0]["held_out"]["best"] <= 100
+    assert not list(tmp_path.glob("*.tmp"))
