@@ -14,7 +14,7 @@ script searches the weights of ten of them (:data:`NAMES`) with the cross-entrop
   ``--val-episodes`` held-out sequences (item seed 10000).
 
 The defaults are the search that gave :data:`tibin.heuristics.FLAT_WEIGHTS` (``zhao2021-cut1``,
-``corners`` selection, 32 actions, 24 x 12 evaluations of 300 episodes, 3-5 minutes on 2
+``corners`` selection, 32 actions, 24 x 12 evaluations of 300 episodes, 4-10 minutes on 2
 cores); its best vector, rounded to 2 decimals, is printed in that form. The search is
 deterministic: a rerun prints the same weights. JSON (every round, the best, the validation)
 goes to ``--out``, atomically.

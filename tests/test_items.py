@@ -481,11 +481,11 @@ def _check_cut(pieces: np.ndarray, container_dims, min_side, max_side, order: st
         if order == "stack":  # everything under it came before, nothing above it did
             assert (heights[x : x + l, y : y + w] == z).all()
         heights[x : x + l, y : y + w] = np.maximum(heights[x : x + l, y : y + w], z + h)
-    if order == "height":
+    if order.startswith("height"):
         assert (np.diff(pieces[:, 2]) >= 0).all()
 
 
-@pytest.mark.parametrize("order", ["height", "stack"])
+@pytest.mark.parametrize("order", ["height", "height-stable", "stack"])
 def test_cut_generator_tiles_the_container_in_order(order):
     gen = CutItemGenerator((10, 10, 10), 2, 5, order, seed=3)
     for i in range(40):
@@ -500,13 +500,19 @@ def test_cut_generator_tiles_the_container_in_order(order):
 
 
 def test_cut_orders_share_the_cut_and_differ_in_order():
-    a = CutItemGenerator((10, 10, 10), 2, 5, "height", seed=1)
-    b = CutItemGenerator((10, 10, 10), 2, 5, "stack", seed=1)
-    rows = [
-        (sorted(map(tuple, a.pieces(i).tolist())), sorted(map(tuple, b.pieces(i).tolist()))) for i in range(5)
+    gens = [
+        CutItemGenerator((10, 10, 10), 2, 5, order, seed=1) for order in ("height", "height-stable", "stack")
     ]
-    assert all(x == y for x, y in rows)
-    assert any(not np.array_equal(a.pieces(i), b.pieces(i)) for i in range(5))
+    for i in range(5):
+        cuts = [sorted(map(tuple, g.pieces(i).tolist())) for g in gens]
+        assert cuts[0] == cuts[1] == cuts[2]
+    for a, b in ((0, 1), (0, 2), (1, 2)):
+        assert any(not np.array_equal(gens[a].pieces(i), gens[b].pieces(i)) for i in range(5))
+    # height-stable: a layer's pieces in the cut tree's order; a 20 x 5 x 2 slab can only be cut
+    # in x (y and z are already in range), so that is increasing x
+    slab = CutItemGenerator((20, 5, 2), (2, 5, 2), (9, 5, 2), "height-stable", seed=4)
+    for i in range(5):
+        assert len(slab.pieces(i)) > 1 and (np.diff(slab.pieces(i)[:, 0]) > 0).all()
 
 
 @given(
@@ -520,6 +526,7 @@ def test_cut_orders_share_the_cut_and_differ_in_order():
 def test_cut_generator_property(dims, lo, extra, order, seed):
     hi = 2 * lo - 1 + extra
     assume(min(dims) >= lo)
+    order = order if seed % 3 else "height-stable"
     gen = CutItemGenerator(dims, lo, hi, order, seed=seed)
     _check_cut(gen.pieces(seed % 7), dims, (lo,) * 3, (hi,) * 3, order)
 

@@ -343,9 +343,11 @@ class UniformItemGenerator(SeededGenerator):
 
 
 #: Orders of :class:`CutItemGenerator` (Zhao et al. 2021, section "Data"): ``height`` is their
-#: CUT-1 (the pieces by the height of their bottom face, ties in random order), ``stack`` their
-#: CUT-2 (a piece comes only once every piece under it has come; a random one of those).
-CUT_ORDERS = ("height", "stack")
+#: CUT-1 (the pieces by the height of their bottom face, ties in random order);
+#: ``height-stable`` the same with ties in the cut's own order (the leaves of the cut tree, the
+#: lower half of each cut first); ``stack`` their CUT-2 (a piece comes only once every piece
+#: under it has come; a random one of those).
+CUT_ORDERS = ("height", "height-stable", "stack")
 
 
 def _check_cut_sides(value: Any, name: str, what: str) -> tuple[int, int, int]:
@@ -371,6 +373,8 @@ class CutItemGenerator(SeededGenerator):
     pieces' volumes sum to the container's, so a perfect packing exists. ``order`` sorts them:
 
     - ``height`` (CUT-1): by the height of their bottom face, ties in random order;
+    - ``height-stable``: the same, ties in the cut's order (the leaves of the cut tree from the
+      lower half of each cut to the upper): pieces cut from one block come together;
     - ``stack`` (CUT-2): repeatedly a random piece among those whose whole bottom face rests
       on the floor or on pieces already sent.
 
@@ -397,11 +401,11 @@ class CutItemGenerator(SeededGenerator):
             raise ItemError(f"{self.name}: order must be one of {', '.join(CUT_ORDERS)}, got {order!r}")
         self.order = order
         for axis, (dim, lo, hi) in enumerate(zip(self.container_dims, self.min_side, self.max_side)):
-            if dim < lo or hi < 2 * lo - 1:
+            if dim < lo or (dim > hi and hi < 2 * lo - 1):
                 # a side longer than hi must split into two sides >= lo: hi + 1 >= 2 lo
                 raise ItemError(
                     f"{self.name}: axis {axis}: cannot cut {dim} into sides in [{lo}, {hi}] "
-                    f"(needs container side >= min_side and max_side >= 2 * min_side - 1)"
+                    f"(needs container side >= min_side, and max_side >= 2 * min_side - 1 to cut it)"
                 )
         self.seed = _check_seed(seed, self.name)
         self.num_sequences = None
@@ -437,13 +441,12 @@ class CutItemGenerator(SeededGenerator):
             second[a] += cut
             second[3 + a] = side - cut
             todo += [tuple(second), tuple(first)]
-        boxes = np.array(done, dtype=np.int32)
-        boxes = boxes[rng.permutation(len(boxes))]
-        if self.order == "height":
-            boxes = boxes[np.argsort(boxes[:, 2], kind="stable")]
-        else:
-            boxes = self._stack_order(boxes, rng)
-        return boxes
+        boxes = np.array(done, dtype=np.int32)  # the leaves of the cut tree, lower halves first
+        if self.order != "height-stable":
+            boxes = boxes[rng.permutation(len(boxes))]
+        if self.order == "stack":
+            return self._stack_order(boxes, rng)
+        return boxes[np.argsort(boxes[:, 2], kind="stable")]
 
     @staticmethod
     def _stack_order(boxes: np.ndarray, rng: np.random.Generator) -> np.ndarray:
