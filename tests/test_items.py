@@ -556,3 +556,21 @@ def test_cut_generator_bad_input():
     _raises(lambda: CutItemGenerator((10, 10, 10), 2, 5, "height", seed=-1), "seed")
     spec = ContainerSpec(container_dims=(10, 10, 4), support_rule="drl2021", allow_rotation=False)
     _raises(lambda: CutItemGenerator((10, 10, 10), 2, 5, "stack", seed=0, spec=spec), "largest item")
+
+
+@pytest.mark.skipif(not (ZHAO / "cut_1.jsonl").is_file(), reason="shared/benchmarks not beside the repo")
+@pytest.mark.parametrize("k", [1, 2])
+def test_cut_presets_match_the_statistics_of_zhaos_test_files(k):
+    """Pieces per sequence and side frequencies of the generator against cut_{k}.jsonl."""
+    spec = get_preset(f"zhao2021-cut{k}").spec()
+    files = FileItemSource(ZHAO / f"cut_{k}.jsonl", spec)
+    file_seqs = [
+        s[(s < 10).all(axis=1)] for s in (files.sequence(i) for i in files.indices())
+    ]  # no [10, 10, 10]
+    gen = get_preset(f"zhao2021-cut{k}").make_source(seed=0)
+    gen_seqs = [gen.sequence(i) for i in range(2000)]
+    assert abs(np.mean([len(s) for s in file_seqs]) - np.mean([len(s) for s in gen_seqs])) < 0.5
+    for axis in range(3):
+        f = np.bincount(np.concatenate(file_seqs)[:, axis], minlength=6)[2:] / sum(map(len, file_seqs))
+        g = np.bincount(np.concatenate(gen_seqs)[:, axis], minlength=6)[2:] / sum(map(len, gen_seqs))
+        assert np.abs(f - g).max() < 0.02, (axis, f, g)

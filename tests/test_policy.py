@@ -281,9 +281,11 @@ def test_space_reward_is_volume_minus_waste():
 # zhao2021 episodes, ~10 items, need many for a stable mean; the margin over ep-priority these
 # episodes must show, well under the README's 100-episode gains of 3.7 and ~10 points)
 SHIPPED = {
-    "paper-m1": ("paper-m1", 8, 0.02),
-    "paper-m2": ("paper-m2", 30, 0.04),
+    "paper-m1": ("paper-m1", 8, 0.04),
+    "paper-m2": ("paper-m2", 30, 0.08),
     "zhao2021": ("zhao2021", 400, 0.05),
+    "zhao2021-cut1": ("zhao2021-cut1", 200, 0.1),
+    "zhao2021-cut2": ("zhao2021-cut2", 200, 0.07),
 }
 
 
