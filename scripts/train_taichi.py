@@ -125,7 +125,7 @@ class Args:
     sorting, grid-priority's in grid mode) or flat (grid-flat's linear score)"""
     bc_coef: float = 0.0
     """weight of an imitation loss (cross-entropy towards the best-ranked feasible action, the
-    choice of ep-priority) added to the PPO loss; 0 = pure PPO"""
+    choice of the ``--prior-rule`` heuristic) added to the PPO loss; 0 = pure PPO"""
     bc_fraction: float = 0.3
     """the imitation weight decays linearly from bc_coef to 0 over this fraction of the updates"""
     norm_reward: bool = True
@@ -362,7 +362,7 @@ def train(args: Args) -> dict:
         b_ret = returns.reshape(-1)
         b_val = buf_value.reshape(-1)
         bc_weight = args.bc_coef * max(0.0, 1.0 - update / max(args.bc_fraction * num_updates, 1e-9))
-        if bc_weight > 0:  # the teacher: ep-priority's choice, the action no feasible one ranks above
+        if bc_weight > 0:  # the teacher: the prior rule's choice, the action no feasible one ranks above
             b_teacher = heuristic_order(b_feat, model.prior_weights).argmin(dim=1)
         info_loss = None
         for _epoch in range(args.update_epochs):

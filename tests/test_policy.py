@@ -91,21 +91,17 @@ def test_model_shapes_and_masking():
     assert (torch.softmax(logits, 1)[:, [1, 3, 4, 5]] == 0).all()
 
 
-def _tiny(tmp_path, **kw):
-    return tiny_args(tmp_path, **kw)
-
-
 def _rows(path):
     with open(path) as f:
         return list(csv.DictReader(f))
 
 
 def test_resume_continues_exactly_like_an_uninterrupted_run(tmp_path):
-    full = train_mod.train(_tiny(tmp_path / "a"))
+    full = train_mod.train(tiny_args(tmp_path / "a"))
     run_b = tmp_path / "b"
-    stopped = train_mod.train(_tiny(run_b, stop_after_updates=3))  # dies after update 3, saved at 2
+    stopped = train_mod.train(tiny_args(run_b, stop_after_updates=3))  # dies after update 3, saved at 2
     assert stopped["stopped"]
-    resumed = train_mod.train(_tiny(run_b, resume=str(run_b / "hhppo-1" / "latest.pt")))
+    resumed = train_mod.train(tiny_args(run_b, resume=str(run_b / "hhppo-1" / "latest.pt")))
     a = load_checkpoint(tmp_path / "a" / "hhppo-1" / "final.pt")["model"]
     b = load_checkpoint(run_b / "hhppo-1" / "final.pt")["model"]
     for k in a:
@@ -117,9 +113,9 @@ def test_resume_continues_exactly_like_an_uninterrupted_run(tmp_path):
 
 
 def test_same_seed_same_first_updates(tmp_path):
-    a = train_mod.train(_tiny(tmp_path / "a", total_timesteps=16 * 8 * 2))
-    b = train_mod.train(_tiny(tmp_path / "b", total_timesteps=16 * 8 * 2))
-    c = train_mod.train(_tiny(tmp_path / "c", total_timesteps=16 * 8 * 2, seed=2))
+    a = train_mod.train(tiny_args(tmp_path / "a", total_timesteps=16 * 8 * 2))
+    b = train_mod.train(tiny_args(tmp_path / "b", total_timesteps=16 * 8 * 2))
+    c = train_mod.train(tiny_args(tmp_path / "c", total_timesteps=16 * 8 * 2, seed=2))
     key = ("policy_loss", "value_loss", "entropy")
     assert [[h[k] for k in key] for h in a["history"]] == [[h[k] for k in key] for h in b["history"]]
     assert [[h[k] for k in key] for h in a["history"]] != [[h[k] for k in key] for h in c["history"]]
@@ -127,7 +123,7 @@ def test_same_seed_same_first_updates(tmp_path):
 
 def test_tiny_run_improves_over_its_first_evaluation(tmp_path):
     """On `pct` (10 x 10 x 10) with the utilization reward, a short run beats its first evaluation."""
-    args = _tiny(
+    args = tiny_args(
         tmp_path,
         preset="pct",
         reward="utilization",
@@ -146,7 +142,7 @@ def test_tiny_run_improves_over_its_first_evaluation(tmp_path):
 
 
 def test_checkpoints_load_in_eval_and_refuse_other_settings(tmp_path, capsys):
-    train_mod.train(_tiny(tmp_path, total_timesteps=16 * 8 * 2))
+    train_mod.train(tiny_args(tmp_path, total_timesteps=16 * 8 * 2))
     final = tmp_path / "hhppo-1" / "final.pt"
     assert (
         cli_main(["eval", "--preset", "pct", "--policy", f"checkpoint:{final}", "--episodes", "4", "--quiet"])
@@ -173,14 +169,16 @@ def test_checkpoints_load_in_eval_and_refuse_other_settings(tmp_path, capsys):
 
 
 def test_init_from_starts_from_the_checkpoints_weights(tmp_path, capsys):
-    train_mod.train(_tiny(tmp_path / "a", total_timesteps=16 * 8 * 2))
+    train_mod.train(tiny_args(tmp_path / "a", total_timesteps=16 * 8 * 2))
     final = tmp_path / "a" / "hhppo-1" / "final.pt"
     # learning rate 0: the fine-tuned model stays the weights it started from
-    train_mod.train(_tiny(tmp_path / "b", total_timesteps=16 * 8, learning_rate=0.0, init_from=str(final)))
+    train_mod.train(
+        tiny_args(tmp_path / "b", total_timesteps=16 * 8, learning_rate=0.0, init_from=str(final))
+    )
     a = load_checkpoint(final)["model"]
     b = load_checkpoint(tmp_path / "b" / "hhppo-1" / "final.pt")["model"]
     assert all(torch.equal(a[k], b[k]) for k in a)
-    fresh = train_mod.train(_tiny(tmp_path / "c", total_timesteps=16 * 8, learning_rate=0.0))
+    fresh = train_mod.train(tiny_args(tmp_path / "c", total_timesteps=16 * 8, learning_rate=0.0))
     c = load_checkpoint(tmp_path / "c" / "hhppo-1" / "final.pt")["model"]
     assert not all(torch.equal(a[k], c[k]) for k in a) and not fresh.get("stopped")
     # another width, another container: one line, exit code 2
@@ -238,7 +236,7 @@ def test_untrained_agent_with_the_prior_packs_like_ep_priority():
 def test_imitation_loss_teaches_the_ranked_choice(tmp_path):
     """With a large imitation weight and no prior, a short run learns to pick rank 0."""
     out = train_mod.train(
-        _tiny(
+        tiny_args(
             tmp_path,
             num_bins=32,
             num_steps=16,

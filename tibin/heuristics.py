@@ -165,8 +165,8 @@ class GridPriority(Policy):
 #: a cross-entropy search over these ten weights (24 samples x 12 rounds, the mean
 #: utilization of 300 sequences of the ``zhao2021-cut1`` generator, seed 0, ``corners``
 #: selection), rounded to 2 decimals: ``python benchmarks/tune_grid_score.py``. They keep the
-#: surface flat (``bump_change``, ``gap_change``) and waste little, and they carry over to the
-#: other presets (README, "Heuristics").
+#: surface flat (``bump_change``, ``gap_change``) and waste little; they carry over to
+#: ``paper-m1`` and ``paper-m2`` (README, "Heuristics"), less to ``pct`` and RS.
 FLAT_WEIGHTS = {
     "x": 0.05,
     "y": -3.02,
@@ -191,20 +191,26 @@ def weight_vector(weights: dict[str, float]) -> torch.Tensor:
     return torch.tensor([float(weights.get(n, 0.0)) for n in FEATURE_NAMES], dtype=torch.float32)
 
 
+def linear_score(features: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """``(..., F) -> (...)``: the features' weighted sum, taken term by term in feature order
+    (float32), so that the heuristic, the agent's prior and the weight search all compute the
+    same numbers (a matrix product may round differently and break near-ties otherwise)."""
+    score = torch.zeros(features.shape[:-1], dtype=features.dtype, device=features.device)
+    for i in range(features.shape[-1]):
+        score = score + weights[i] * features[..., i]
+    return score
+
+
 class GridScore(Policy):
-    """The feasible grid candidate with the lowest weighted sum of its features (ties: the
-    first in the candidates' x, y, orientation order). The sum is taken term by term in the
-    order of ``weights`` (float32), so a search that scores the same way finds the same choices."""
+    """The feasible grid candidate with the lowest :func:`linear_score` of its features (ties:
+    the first in the candidates' x, y, orientation order)."""
 
     name = "grid-score"
 
     def __init__(
         self, weights: dict[str, float], grid_actions: int = 128, grid_selection: str = "bottom-left"
     ):
-        from .env import FEATURE_NAMES
-
-        weight_vector(weights)  # checks the names
-        self.terms = [(FEATURE_NAMES.index(n), float(w)) for n, w in weights.items()]
+        self.weights = weight_vector(weights)
         self.grid_actions = grid_actions
         self.grid_selection = grid_selection
 
@@ -214,9 +220,7 @@ class GridScore(Policy):
         engine.enable_grid(self.grid_actions, self.grid_selection)
         count = engine.show_grid(mask)
         features = grid_action_features(engine)
-        score = torch.zeros(features.shape[:2], device=features.device)
-        for index, weight in self.terms:
-            score = score + weight * features[..., index]
+        score = linear_score(features, self.weights.to(features.device))
         feasible = engine.grid_cand[..., K.CAND_FEASIBLE] > 0
         best = torch.where(feasible, score, torch.inf).argmin(dim=1)
         targets = engine.grid_pos[torch.arange(engine.num_bins, device=engine.device), best]

@@ -29,6 +29,7 @@ import torch
 from torch import nn
 
 from ..env import FEATURE_NAMES, NUM_FEATURES
+from ..heuristics import FLAT_WEIGHTS, linear_score, weight_vector
 from ..types import NUM_ACTIONS
 
 
@@ -53,8 +54,8 @@ def heuristic_order(action_features: torch.Tensor, weights: torch.Tensor | None 
     """``(B, A)`` float: for each action, how many feasible actions the rule ranks strictly
     better (0 for the rule's choice and any action that ties with it). The rule is the priority
     sorting (the ``rank`` feature) or, with ``weights`` ``(NUM_FEATURES,)``, the lowest
-    ``action_features @ weights`` (:class:`tibin.heuristics.GridScore`)."""
-    rank = action_features[..., _RANK] if weights is None else action_features @ weights
+    :func:`tibin.heuristics.linear_score` (:class:`tibin.heuristics.GridScore`'s rule)."""
+    rank = action_features[..., _RANK] if weights is None else linear_score(action_features, weights)
     feasible = action_features[..., _FEASIBLE] > 0
     better = (rank[:, None, :] < rank[:, :, None]) & feasible[:, None, :]
     return better.sum(-1).to(action_features.dtype)
@@ -118,8 +119,6 @@ class ActorCritic(nn.Module):
         self.prior_scale = nn.Parameter(torch.tensor(float(prior)), requires_grad=self.use_prior)
         self.prior_rule = prior_rule
         if prior_rule == "flat":  # a buffer, so the checkpoint keeps the weights it was trained with
-            from ..heuristics import FLAT_WEIGHTS, weight_vector
-
             self.register_buffer("prior_weights", weight_vector(FLAT_WEIGHTS))
         else:
             self.prior_weights = None
