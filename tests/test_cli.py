@@ -133,3 +133,13 @@ def test_plot_and_view_from_an_eval_results_file(tmp_path, capsys):
 def test_audit_subcommand_is_wired(tmp_path, capsys):
     assert main(["audit", str(tmp_path / "missing.json")]) == 2
     assert "tibin audit: error:" in capsys.readouterr().err
+
+
+def test_presets_lists_every_preset_aligned(capsys):
+    from tibin.items import PRESETS
+
+    assert main(["presets"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    names = [line.split()[0] for line in lines[::2]]
+    assert names == list(PRESETS)
+    assert len({line.index(" x ") for line in lines[::2]}) == 1  # the dims column lines up

@@ -156,11 +156,12 @@ def _view(args) -> int:
 def _presets(_args) -> int:
     from .items import PRESETS
 
+    width = max(len(name) for name in PRESETS)
     for p in PRESETS.values():
         dims = " x ".join(map(str, p.container_dims))
         rotation = "on" if p.allow_rotation else "off"
-        print(f"{p.name:10s} {dims:12s} {p.support_rule:8s} rotation {rotation}")
-        print(f"{'':10s} {p.description}")
+        print(f"{p.name:{width}s} {dims:12s} {p.support_rule:8s} rotation {rotation}")
+        print(f"{'':{width}s} {p.description}")
     return 0
 
 
