@@ -220,7 +220,9 @@ class GridScore(Policy):
         engine.enable_grid(self.grid_actions, self.grid_selection)
         count = engine.show_grid(mask)
         features = grid_action_features(engine)
-        score = linear_score(features, self.weights.to(features.device))
+        if self.weights.device != features.device:  # moved once, not every step
+            self.weights = self.weights.to(features.device)
+        score = linear_score(features, self.weights)
         feasible = engine.grid_cand[..., K.CAND_FEASIBLE] > 0
         best = torch.where(feasible, score, torch.inf).argmin(dim=1)
         targets = engine.grid_pos[torch.arange(engine.num_bins, device=engine.device), best]

@@ -90,7 +90,7 @@ import json
 import math
 import numbers
 import pickle
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -733,6 +733,23 @@ class Preset:
         )
 
 
+#: the Zhao 2021 RS setting; its CUT-1 / CUT-2 presets differ only in the generator
+_ZHAO2021_RS = Preset(
+    name="zhao2021",
+    container_dims=(10, 10, 10),
+    support_rule="drl2021",
+    allow_rotation=False,
+    sides_x=tuple(range(2, 6)),
+    sides_y=tuple(range(2, 6)),
+    sides_z=tuple(range(2, 6)),
+    description=(
+        "Zhao et al. 2021 random sequences (RS): 10x10x10 bin, sides in {2..5} (64 types), "
+        "their stability rule, no rotation."
+    ),
+    source_note="Zhao et al., Online 3D Bin Packing with Constrained Deep Reinforcement "
+    "Learning, AAAI 2021 (RS setting); test sets in shared/benchmarks/zhao2021/",
+)
+
 PRESETS: dict[str, Preset] = {
     p.name: p
     for p in (
@@ -779,30 +796,11 @@ PRESETS: dict[str, Preset] = {
             source_note="Zhao, Yu, Xu, Learning Efficient Online 3D Bin Packing on Packing "
             "Configuration Trees, ICLR 2022 (setting 1)",
         ),
-        Preset(
-            name="zhao2021",
-            container_dims=(10, 10, 10),
-            support_rule="drl2021",
-            allow_rotation=False,
-            sides_x=tuple(range(2, 6)),
-            sides_y=tuple(range(2, 6)),
-            sides_z=tuple(range(2, 6)),
-            description=(
-                "Zhao et al. 2021 random sequences (RS): 10x10x10 bin, sides in {2..5} (64 types), "
-                "their stability rule, no rotation."
-            ),
-            source_note="Zhao et al., Online 3D Bin Packing with Constrained Deep Reinforcement "
-            "Learning, AAAI 2021 (RS setting); test sets in shared/benchmarks/zhao2021/",
-        ),
+        _ZHAO2021_RS,
         *(
-            Preset(
+            replace(
+                _ZHAO2021_RS,
                 name=f"zhao2021-cut{k}",
-                container_dims=(10, 10, 10),
-                support_rule="drl2021",
-                allow_rotation=False,
-                sides_x=tuple(range(2, 6)),
-                sides_y=tuple(range(2, 6)),
-                sides_z=tuple(range(2, 6)),
                 description=(
                     f"Zhao et al. 2021 CUT-{k}: a 10x10x10 bin cut into sides in {{2..5}}, the pieces "
                     + ("by the height of their bottom" if k == 1 else "in a stacking order")
