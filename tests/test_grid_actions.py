@@ -13,6 +13,7 @@ from tibin.evaluate import evaluate, summary
 from tibin.heuristics import make_policy
 from tibin.items import UniformItemGenerator, get_preset
 from tibin.policy.agent import PPOPolicy, build_model, load_checkpoint
+from tibin.policy.model import PATCH_CHANNELS, ActorCritic, local_patches
 from tibin.reference import PENALTY_OTHER_POINT, ReferenceBin, surface_change
 from tibin.types import GRID_SELECTIONS, ContainerSpec
 
@@ -248,3 +249,47 @@ def test_untrained_grid_agent_with_the_prior_packs_like_its_heuristic(rule, heur
     expected = placements(make_policy(heuristic))
     assert placements(with_prior) == expected
     assert placements(without) != expected
+
+
+def _patch_by_loop(heights, x, y, z, a, bb, c, size, H):
+    """:func:`local_patches` of one action, cell by cell."""
+    L, W = heights.shape
+    out = np.zeros((3, size, size), dtype=np.float32)
+    for i in range(size):
+        for j in range(size):
+            cx, cy = x - 1 + i, y - 1 + j
+            h = heights[cx, cy] if 0 <= cx < L and 0 <= cy < W else 3 * H
+            out[0, i, j] = min(max((h - z) / H, -1.0), 1.0)
+            out[1, i, j] = min(max((h - z - c) / H, -1.0), 1.0)
+            out[2, i, j] = float(1 <= i <= a and 1 <= j <= bb)
+    return out
+
+
+def test_local_patches_match_a_plain_loop_and_feed_the_model():
+    """The window of each grid candidate, read back from its features, equals a cell-by-cell
+    loop over the height map (walls outside the bin), also for footprints at the far walls."""
+    env = _grid_env(num_envs=3, preset="zhao2021")
+    obs, _ = env.reset(seed=3)
+    for t in range(8):
+        obs, *_ = env.step(torch.remainder(torch.full((3,), t), env.engine.grid_count.clamp(min=1)))
+    eng = env.engine
+    size = 6
+    got = local_patches(eng.state.heights, obs["action_features"], (10, 10, 10), size)
+    assert got.shape == (3, 32, PATCH_CHANNELS, size, size)
+    far = 0
+    for b in range(3):
+        heights = eng.state.heights[b].numpy()
+        item = eng.items[b].tolist()
+        for k in range(int(eng.grid_count[b])):
+            x, y, o = eng.grid_pos[b, k].tolist()
+            a, bb = (item[0], item[1]) if o == 0 else (item[1], item[0])
+            z = int(eng.grid_cand[b, k, K.CAND_Z])
+            want = _patch_by_loop(heights, x, y, z, a, bb, item[2], size, 10)
+            np.testing.assert_allclose(got[b, k].numpy(), want, atol=1e-6)
+            far += x + size - 1 > 10 or y + size - 1 > 10
+    assert far > 0  # some windows reach past the far walls
+    model = ActorCritic((10, 10, 10), hidden=16, num_actions=32, slot_embedding=False, patch=size)
+    logits, value = model(eng.state.heights, eng.items, obs["action_features"], obs["action_mask"], True)
+    assert logits.shape == (3, 32) and value.shape == (3,)
+    with pytest.raises(ValueError, match="patch"):
+        ActorCritic((10, 10, 10), patch=-1)

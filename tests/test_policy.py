@@ -181,6 +181,12 @@ def test_init_from_starts_from_the_checkpoints_weights(tmp_path, capsys):
     fresh = train_mod.train(tiny_args(tmp_path / "c", total_timesteps=16 * 8, learning_rate=0.0))
     c = load_checkpoint(tmp_path / "c" / "hhppo-1" / "final.pt")["model"]
     assert not all(torch.equal(a[k], c[k]) for k in a) and not fresh.get("stopped")
+    # a run with the local view may start from a model without it: same policy at first
+    train_mod.train(
+        tiny_args(tmp_path / "p", total_timesteps=16 * 8, learning_rate=0.0, init_from=str(final), patch=4)
+    )
+    p = load_checkpoint(tmp_path / "p" / "hhppo-1" / "final.pt")["model"]
+    assert all(torch.equal(a[k], p[k]) for k in a) and not p["patch_in.weight"].any()
     # another width, another container: one line, exit code 2
     base = [
         "--preset",

@@ -92,6 +92,7 @@ def build_model(args: dict, container_dims) -> ActorCritic:
         num_actions=args["grid_actions"] if grid else NUM_ACTIONS,
         slot_embedding=not grid,
         prior_rule=args.get("prior_rule", "priority"),
+        patch=args.get("patch", 0),
     )
 
 

@@ -21,6 +21,9 @@ is ep-priority's choice (``grid-priority``'s with grid actions); with ``prior_ru
 is ``grid-flat``'s linear score. The MLP's logits start near 0 (gain 0.01), so the untrained
 greedy agent packs exactly like that heuristic and PPO learns corrections to it instead of
 starting from a random policy.
+
+Local view (``patch > 0``, not in the paper): each action also sees a small window of the height
+map at its footprint (:func:`local_patches`): which neighbours it touches, the gaps it leaves.
 """
 
 from __future__ import annotations
@@ -61,6 +64,44 @@ def heuristic_order(action_features: torch.Tensor, weights: torch.Tensor | None 
     return better.sum(-1).to(action_features.dtype)
 
 
+#: channels of :func:`local_patches`
+PATCH_CHANNELS = 3
+_X, _Y, _Z = (FEATURE_NAMES.index(k) for k in ("x", "y", "z"))
+_SX, _SY, _SZ = (FEATURE_NAMES.index(k) for k in ("size_x", "size_y", "size_z"))
+
+
+def local_patches(heights, action_features, container_dims, size: int) -> torch.Tensor:
+    """``(B, A, 3, size, size)`` float32: the height map around each action's footprint, in a
+    window whose corner cell ``(0, 0)`` is the cell diagonally before the footprint's corner
+    (so the footprint starts at ``(1, 1)``; cells outside the bin are walls). Channels, for an
+    item resting at ``z`` with top ``z + c``: ``(h - z) / H`` and ``(h - z - c) / H``, both
+    clipped to [-1, 1] (walls are 1), and 1 on the footprint's cells, else 0. Positions and
+    sizes are read back from the action features (``x * L`` ...), so no extra observation."""
+    L, W, H = container_dims
+    f = action_features.to(torch.float32)
+    B, A, _ = f.shape
+    x = (f[..., _X] * L).round().long()
+    y = (f[..., _Y] * W).round().long()
+    z = f[..., _Z : _Z + 1, None] * H  # (B, A, 1, 1)
+    c = f[..., _SZ : _SZ + 1, None] * H
+    a = (f[..., _SX] * L).round()
+    b = (f[..., _SY] * W).round()
+    wall = 3 * H
+    padded = torch.full((B, L + size + 1, W + size + 1), float(wall), device=f.device)
+    padded[:, 1 : L + 1, 1 : W + 1] = heights.to(torch.float32)
+    offs = torch.arange(size, device=f.device)
+    ix = (x[..., None] + offs).clamp(max=L + size)  # (B, A, size): padded rows x-1+i -> x+i
+    iy = (y[..., None] + offs).clamp(max=W + size)
+    rows = torch.arange(B, device=f.device)[:, None, None, None]
+    window = padded[rows, ix[..., :, None], iy[..., None, :]]  # (B, A, size, size)
+    rel = ((window - z) / H).clamp(-1.0, 1.0)
+    rel_top = ((window - z - c) / H).clamp(-1.0, 1.0)
+    inside_x = (offs >= 1) & (offs <= a[..., None])  # (B, A, size)
+    inside_y = (offs >= 1) & (offs <= b[..., None])
+    foot = (inside_x[..., :, None] & inside_y[..., None, :]).to(torch.float32)
+    return torch.stack([rel, rel_top, foot], dim=2)
+
+
 class ActorCritic(nn.Module):
     """``encoder="pool"`` (default): the height map average-pooled to at most 16 x 16 and a linear
     layer; ``"conv"``: two strided convolutions. Measured on 2 CPU cores (paper-m1, 256 bins x 64
@@ -78,6 +119,7 @@ class ActorCritic(nn.Module):
         num_actions: int = NUM_ACTIONS,
         slot_embedding: bool = True,
         prior_rule: str = "priority",
+        patch: int = 0,
     ):
         super().__init__()
         if encoder not in ENCODERS:
@@ -111,6 +153,13 @@ class ActorCritic(nn.Module):
         # list positions (grid actions), over all 6 otherwise
         self.pool_feasible = not slot_embedding
         self.action_in = _init(nn.Linear(NUM_FEATURES, hidden))
+        # the local view (``patch > 0``): a patch x patch window of the height map at each
+        # action's footprint, 3 channels (see :func:`local_patches`), into the same first layer
+        self.patch = int(patch)
+        if self.patch < 0:
+            raise ValueError(f"patch must be >= 0, got {patch}")
+        if self.patch:
+            self.patch_in = _init(nn.Linear(PATCH_CHANNELS * self.patch**2, hidden))
         self.context_in = _init(nn.Linear(hidden, hidden))
         self.action_mlp = nn.Sequential(nn.ReLU(), _init(nn.Linear(hidden, hidden)), nn.ReLU())
         self.logit = _init(nn.Linear(hidden, 1), gain=0.01)
@@ -133,6 +182,9 @@ class ActorCritic(nn.Module):
         scale = torch.tensor([L, W, H], dtype=torch.float32, device=h.device)
         ctx = self.context(torch.cat([self.encoder(h), item.to(torch.float32) / scale], dim=1))
         x = self.action_in(action_features.to(torch.float32)) + self.slot_embedding
+        if self.patch:
+            p = local_patches(heights, action_features, self.container_dims, self.patch)
+            x = x + self.patch_in(p.flatten(2))
         e = self.action_mlp(x + self.context_in(ctx)[:, None, :])  # (B, A, hidden)
         logits = self.logit(e).squeeze(-1)
         if self.use_prior:
