@@ -123,6 +123,7 @@ class PackingEngine:
         self._all = torch.ones((B,), dtype=torch.uint8, device=self.device)
         self._arange = torch.arange(B, dtype=torch.int32, device=self.device)
         self._num_bad = torch.zeros((1,), **i32)
+        self._zmap = None  # (B, 2, L, W) footprint heights, made by the first grid query
         self.grid_actions = 0
         self.grid_selection = grid_selection
         if int(grid_actions):
@@ -140,7 +141,7 @@ class PackingEngine:
 
     def _commit_arrays(self) -> tuple[torch.Tensor, ...]:
         """The state arrays a placement writes, in the order of the placing kernels' arguments
-        (``place_items`` and ``place_at`` share ``_commit``)."""
+        (``place_items`` and ``place_at`` share ``_commit``; ``reset_bins`` takes them too)."""
         s = self.state
         return (
             s.grid,
@@ -164,21 +165,7 @@ class PackingEngine:
             idx = torch.nonzero(self._mask(mask)).flatten().to(torch.int32)
             if idx.numel() == 0:
                 return
-        s = self.state
-        self._k.reset_bins(
-            idx,
-            s.grid,
-            s.heights,
-            s.score,
-            s.colsum,
-            s.ep_pos,
-            s.ep_valid,
-            s.ep_birth,
-            s.min_h,
-            s.last_slots,
-            s.last_pos,
-            s.stats,
-        )
+        self._k.reset_bins(idx, *self._commit_arrays(), self.state.min_h)
         # a reset bin has no current item until the next show(): place() must refuse it
         self.any_feasible[idx.long()] = 0
         self.num_feasible[idx.long()] = 0
@@ -254,10 +241,8 @@ class PackingEngine:
         if K == self.grid_actions:
             return
         B = self.num_bins
-        L, W, _ = self.spec.container_dims
         i32 = dict(dtype=torch.int32, device=self.device)
         self.grid_actions = K
-        self._zmap = torch.zeros((B, 2, L, W), **i32)
         self.grid_pos = torch.full((B, K, 3), -1, **i32)
         self.grid_cand = torch.zeros((B, K, self._k.NUM_CAND_FIELDS), **i32)
         self.grid_rank = torch.zeros((B, K), **i32)
@@ -274,25 +259,39 @@ class PackingEngine:
                 "this engine has no grid actions (PackingEngine(..., grid_actions=K) or enable_grid)"
             )
         m = self._mask(mask)
-        spec = self.spec
         self._k.grid_candidates(
             m,
             self.items,
             self.state.heights,
             self.state.colsum,
             self.state.min_h,
-            self._zmap,
+            self._footprint_heights(m),
             self.grid_pos,
             self.grid_cand,
             self.grid_rank,
             self.grid_count,
             self.grid_total,
-            spec.support_rule_id,
-            int(spec.allow_rotation),
-            spec.z_len,
             GRID_SELECTIONS.index(self.grid_selection),
         )
         return self.grid_count
+
+    def _footprint_heights(self, m: torch.Tensor) -> torch.Tensor:
+        """``(B, 2, L, W)`` resting height of each feasible footprint of the current items
+        (``-1`` where infeasible), for the masked bins (``kernels.footprint_heights``)."""
+        if self._zmap is None:
+            L, W, _ = self.spec.container_dims
+            self._zmap = torch.zeros((self.num_bins, 2, L, W), dtype=torch.int32, device=self.device)
+        spec = self.spec
+        self._k.footprint_heights(
+            m,
+            self.items,
+            self.state.heights,
+            self._zmap,
+            spec.support_rule_id,
+            int(spec.allow_rotation),
+            spec.z_len,
+        )
+        return self._zmap
 
     def place(self, actions, mask=None) -> torch.Tensor:
         """Place each masked bin's current item by its HHPPO action (0..5), with the fallback.
@@ -359,16 +358,7 @@ class PackingEngine:
         position for the current items (lowest z, then x, then y); ``-1`` rows where none."""
         m = self._mask(mask)
         target = torch.full((self.num_bins, 3), -1, dtype=torch.int32, device=self.device)
-        spec = self.spec
-        self._k.best_grid_positions(
-            m,
-            self.items,
-            self.state.heights,
-            target,
-            spec.support_rule_id,
-            int(spec.allow_rotation),
-            spec.z_len,
-        )
+        self._k.best_grid_positions(m, self._footprint_heights(m), target)
         return target
 
     def surface_change(self, x, y, a, b, top, bins=None) -> tuple[torch.Tensor, torch.Tensor]:

@@ -72,6 +72,7 @@ __all__ = [
     "place_items",
     "place_at",
     "best_grid_positions",
+    "footprint_heights",
     "surface_change",
     "grid_candidates",
 ]
@@ -94,12 +95,13 @@ def reset_bins(
     ep_pos: I32_3,
     ep_valid: I32_2,
     ep_birth: I32_2,
-    min_h: I32_3,
     last_slots: I32_2,
     last_pos: I32_2,
     stats: I32_2,
+    min_h: I32_3,
 ):
-    """Empty the bins listed in ``idx`` (bin indices): floor supported, one EP at the origin."""
+    """Empty the bins listed in ``idx`` (bin indices): floor supported, one EP at the origin.
+    The arrays come in the engine's ``_commit_arrays`` order, then ``min_h``."""
     L = grid.shape[1]
     W = grid.shape[2]
     H = grid.shape[3]
@@ -838,43 +840,55 @@ def place_at(
 
 
 @ti.kernel
-def best_grid_positions(
+def footprint_heights(
     mask: U8_1,
     items: I32_2,
     heights: I32_3,
-    target: I32_2,
+    zmap: I32_4,
     rule: ti.i32,
     allow_rotation: ti.i32,
     container_height: ti.i32,
 ):
-    """Deepest-bottom-left over every footprint position: the feasible ``(x, y, orientation)``
-    with the lowest resting ``z``, then lowest ``x``, then ``y``, then orientation; ``(-1, -1,
-    -1)`` if none."""
+    """``zmap[b, o, x, y]`` (``(B, 2, L, W)``): the resting height of the current item's
+    footprint at ``(x, y)`` in orientation ``o`` where it is feasible (inside, under the lid,
+    supported by ``rule``), else -1. The grid actions and deepest-bottom-left read it."""
     L = heights.shape[1]
     W = heights.shape[2]
+    for b, o, x, y in ti.ndrange(mask.shape[0], 2, L, W):
+        if mask[b]:
+            zr = -1
+            if o == 0 or allow_rotation:
+                a, bb, c = _oriented(items, b, o)
+                if x + a <= L and y + bb <= W:
+                    z, _ = _footprint(heights, b, x, y, a, bb)
+                    if z + c <= container_height:
+                        if _support_ok(heights, b, x, y, a, bb, z, rule):
+                            zr = z
+            zmap[b, o, x, y] = zr
+
+
+@ti.kernel
+def best_grid_positions(mask: U8_1, zmap: I32_4, target: I32_2):
+    """Deepest-bottom-left over :func:`footprint_heights`' ``zmap``: the feasible ``(x, y,
+    orientation)`` with the lowest resting ``z``, then lowest ``x``, then ``y``, then
+    orientation; ``(-1, -1, -1)`` if none."""
+    L = zmap.shape[2]
+    W = zmap.shape[3]
     for b in range(mask.shape[0]):
         if mask[b]:
             bx = -1
             by = -1
             bo = -1
-            bz = container_height + 1
-            for o in range(2):
-                if o == 0 or allow_rotation:
-                    a, bb, c = _oriented(items, b, o)
-                    if a <= L and bb <= W:
-                        for x, y in ti.ndrange(L - a + 1, W - bb + 1):
-                            z, _ = _footprint(heights, b, x, y, a, bb)
-                            better = 0
-                            if z < bz:
-                                better = 1
-                            elif z == bz and (x < bx or (x == bx and y < by)):
-                                better = 1
-                            if better and z + c <= container_height:
-                                if _support_ok(heights, b, x, y, a, bb, z, rule):
-                                    bx = x
-                                    by = y
-                                    bo = o
-                                    bz = z
+            bz = -1
+            for x in range(L):
+                for y in range(W):
+                    for o in range(2):
+                        z = zmap[b, o, x, y]
+                        if z >= 0 and (bz < 0 or z < bz):
+                            bx = x
+                            by = y
+                            bo = o
+                            bz = z
             target[b, 0] = bx
             target[b, 1] = by
             target[b, 2] = bo
@@ -983,16 +997,13 @@ def grid_candidates(
     rank: I32_2,
     count: I32_1,
     total: I32_1,
-    rule: ti.i32,
-    allow_rotation: ti.i32,
-    container_height: ti.i32,
     selection: ti.i32,
 ):
-    """The grid actions (:meth:`tibin.reference.ReferenceBin.grid_candidates`) of every masked bin.
+    """The grid actions (:meth:`tibin.reference.ReferenceBin.grid_candidates`) of every masked
+    bin, from :func:`footprint_heights`' ``zmap``.
 
-    ``zmap[b, o, x, y]`` (``(B, 2, L, W)`` scratch): the resting height of a feasible footprint,
-    else -1. Then, per bin, the selected positions in ``x, y, orientation`` order fill the ``K``
-    slots: ``pos[b, k] = (x, y, orientation)`` (``(B, K, 3)``, -1 past ``count[b]``),
+    Per bin, the selected positions in ``x, y, orientation`` order fill the ``K`` slots:
+    ``pos[b, k] = (x, y, orientation)`` (``(B, K, 3)``, -1 past ``count[b]``),
     ``cand[b, k] = (feasible, z, waste, key, score)`` (``(B, K, 5)``, as the EP candidates),
     ``rank[b, k]`` = candidates ranked before by ``(key, -score, k)`` (``count[b]`` past it);
     ``total[b]`` counts the selected positions before the cut at ``K``.
@@ -1000,17 +1011,6 @@ def grid_candidates(
     L = heights.shape[1]
     W = heights.shape[2]
     K = pos.shape[1]
-    for b, o, x, y in ti.ndrange(mask.shape[0], 2, L, W):
-        if mask[b]:
-            zr = -1
-            if o == 0 or allow_rotation:
-                a, bb, c = _oriented(items, b, o)
-                if x + a <= L and y + bb <= W:
-                    z, _ = _footprint(heights, b, x, y, a, bb)
-                    if z + c <= container_height:
-                        if _support_ok(heights, b, x, y, a, bb, z, rule):
-                            zr = z
-            zmap[b, o, x, y] = zr
     for b in range(mask.shape[0]):
         if mask[b]:
             n = 0
