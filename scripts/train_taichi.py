@@ -32,6 +32,7 @@ os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 import tyro  # noqa: E402
+from torch import nn  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 from tibin.env import BinPackVectorEnv  # noqa: E402
@@ -136,6 +137,9 @@ class Args:
     """height-map encoder: pool (pooled + linear, fast on CPU) or conv (strided convolutions)"""
     channels: int = 16
     """channels of the conv encoder"""
+    patch: int = 0
+    """local view: each action also sees a patch x patch window of the height map at its footprint
+    (0 = off; the largest item side + 2 covers every footprint and its neighbours)"""
     device: str = "cpu"
     """torch device of the model, the buffers and the env state (cpu, cuda)"""
     taichi_arch: str = "cpu"
@@ -159,8 +163,8 @@ class Args:
     init_from: str | None = None
     """fine-tune: start the model's weights from this checkpoint (``checkpoint:PATH`` or
     ``pretrained:NAME``), trained for the same container, support rule, rotation and model shape
-    (action mode, grid actions, widths, encoder, prior on/off); the optimizer, the reward
-    normaliser and the step count start afresh"""
+    (action mode, grid actions, widths, encoder, prior on/off; a checkpoint without ``--patch``
+    may start a run with it); the optimizer, the reward normaliser and the step count start afresh"""
     stop_after_updates: int | None = None
     """stop after this many updates of this process, without saving (as if killed; for tests)"""
     quiet: bool = False
@@ -178,6 +182,7 @@ def make_env(args: Args, seed: int, num_bins: int) -> BinPackVectorEnv:
         invalid_action=args.invalid_action,
         reward_fn=REWARDS[args.reward](),
         include_grid=False,
+        final_obs=False,  # episodes end only by termination: the closing observation is unused
         torch_obs=True,
         device=args.device,
         taichi_arch=args.taichi_arch,
@@ -195,11 +200,13 @@ def held_out_source(env: BinPackVectorEnv, seed: int):
 
 
 #: training arguments that fix the model's shape and what its inputs mean (``--init-from``)
-MODEL_SHAPE_ARGS = ("action_mode", "grid_actions", "hidden", "channels", "encoder", "prior_rule")
+MODEL_SHAPE_ARGS = ("action_mode", "grid_actions", "hidden", "channels", "encoder", "prior_rule", "patch")
 
 
 def init_weights(model, args: Args, spec) -> None:
-    """Load ``--init-from``'s weights into ``model`` (CheckpointError if it does not fit)."""
+    """Load ``--init-from``'s weights into ``model`` (CheckpointError if it does not fit). A
+    checkpoint without ``--patch`` may start a run with it: the patch layer starts at zero, so
+    the first policy is the checkpoint's."""
     name = args.init_from if ":" in args.init_from else f"checkpoint:{args.init_from}"
     path = resolve_checkpoint(name)
     data = load_checkpoint(path)
@@ -207,8 +214,10 @@ def init_weights(model, args: Args, spec) -> None:
     saved, mine = data["args"], asdict(args)
     keys = [k for k in MODEL_SHAPE_ARGS if k != "grid_actions" or mine["action_mode"] == "grid"]
     saved = {**{k: Args.__dataclass_fields__[k].default for k in keys}, **saved}
+    # a model without the local view can start one with it: the new layer starts at zero
+    add_patch = saved["patch"] == 0 and mine["patch"] > 0
     for key in keys:
-        if saved[key] != mine[key]:
+        if saved[key] != mine[key] and not (key == "patch" and add_patch):
             flag = "--" + key.replace("_", "-")
             raise CheckpointError(
                 f"{path} has {flag} {saved[key]}, this run {mine[key]}: --init-from needs the same"
@@ -218,7 +227,11 @@ def init_weights(model, args: Args, spec) -> None:
             f"{path} has --prior {saved.get('prior', 0.0)}, this run {mine['prior']}: "
             "--init-from needs the prior on in both or off in both"
         )
-    load_model_state(model, data["model"], str(path))
+    state = data["model"]
+    if add_patch:
+        nn.init.zeros_(model.patch_in.weight)
+        state = {**state, **{f"patch_in.{k}": v for k, v in model.patch_in.state_dict().items()}}
+    load_model_state(model, state, str(path))
 
 
 def eval_indices(source, n: int) -> list[int]:

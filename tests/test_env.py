@@ -122,9 +122,13 @@ def test_episodes_do_not_depend_on_num_envs():
 
 def test_autoreset_same_step_reports_final_obs_and_episode():
     envs = BinPackVectorEnv(num_envs=2, preset="pct")
+    lean = BinPackVectorEnv(num_envs=2, preset="pct", final_obs=False)
     obs, _ = envs.reset(seed=0)
+    lean.reset(seed=0)
     for _ in range(500):
         obs, reward, terminated, truncated, info = envs.step(np.array([4, 4]))
+        obs_l, reward_l, terminated_l, _, info_l = lean.step(np.array([4, 4]))
+        np.testing.assert_array_equal(reward, reward_l)
         assert not truncated.any()
         if terminated.any():
             b = int(np.flatnonzero(terminated)[0])
@@ -133,6 +137,9 @@ def test_autoreset_same_step_reports_final_obs_and_episode():
             assert info["final_obs"]["heights"][0].sum() > 0
             assert info["episode"]["num_items"][b] > 0
             assert 0 < info["episode"]["utilization"][b] <= 1
+            # final_obs=False: the same episode, without the closing observation
+            assert "final_obs" not in info_l and "_final_obs" not in info_l
+            np.testing.assert_array_equal(info_l["episode"]["utilization"], info["episode"]["utilization"])
             return
     pytest.fail("no bin terminated in 500 steps")
 

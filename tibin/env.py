@@ -179,8 +179,9 @@ class BinPackVectorEnv(VectorEnv):
     no footprint of the grid in grid mode; or its file sequence ends);
     it is reset in the same step (``AutoresetMode.SAME_STEP``): the returned observation is the
     new episode's first, ``info["final_obs"]`` holds the closing observation of the terminated
-    bins and ``info["episode"]`` (with mask ``info["_episode"]``) their return ``r``, length
-    ``l``, ``utilization``, ``num_items`` and item-stream ``index``. There is no truncation.
+    bins (unless ``final_obs=False``: a learner without truncation never reads it) and
+    ``info["episode"]`` (with mask ``info["_episode"]``) their return ``r``, length ``l``,
+    ``utilization``, ``num_items`` and item-stream ``index``. There is no truncation.
 
     Item streams: episode ``k`` (counted over all bins, in reset order) packs sequence ``k`` of
     the item source, so ``reset(seed=s)`` gives the same episodes whatever ``num_envs`` is.
@@ -208,6 +209,7 @@ class BinPackVectorEnv(VectorEnv):
         action_mode: str = "hhppo",
         grid_actions: int = DEFAULT_GRID_ACTIONS,
         grid_selection: str = "bottom-left",
+        final_obs: bool = True,
     ):
         if invalid_action not in INVALID_ACTION_MODES:
             raise ValueError(f"invalid_action must be one of {INVALID_ACTION_MODES}, got {invalid_action!r}")
@@ -226,6 +228,7 @@ class BinPackVectorEnv(VectorEnv):
         self.include_grid = include_grid
         self.torch_obs = torch_obs
         self.autoreset = autoreset
+        self.final_obs = bool(final_obs)
         self.action_mode = action_mode
         self.grid = action_mode == "grid"
         self.num_actions = int(grid_actions) if self.grid else NUM_ACTIONS
@@ -402,8 +405,9 @@ class BinPackVectorEnv(VectorEnv):
                 "index": self._to_out(torch.where(terminated, self._episode_index, -1)),
             }
             info["_episode"] = self._to_out(terminated)
-            info["final_obs"] = self._observation(idx, copy=True)
-            info["_final_obs"] = info["_episode"]
+            if self.final_obs:
+                info["final_obs"] = self._observation(idx, copy=True)
+                info["_final_obs"] = info["_episode"]
             if self.autoreset:
                 self._start_episodes(idx)
             else:
