@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -209,6 +210,10 @@ def test_presets_exact_set_and_settings():
         assert isinstance(src, CutItemGenerator) and src.order == order
         assert (src.min_side, src.max_side) == ((2, 2, 2), (5, 5, 5))
     assert all(PRESETS[k].generator == "uniform" for k in ("paper-m1", "paper-m2", "zhao2021", "pct"))
+    with pytest.raises(ValueError, match="cut_order"):
+        replace(cut, generator="uniform")
+    with pytest.raises(ValueError, match="generator must be"):
+        replace(cut, generator="cut-height", cut_order=None)
     assert "reconstruction" in m1.description.lower() and "83" in m1.description
     assert "reconstruction" in m2.description.lower()
     for p in PRESETS.values():

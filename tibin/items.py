@@ -105,6 +105,7 @@ __all__ = [
     "SeededGenerator",
     "UniformItemGenerator",
     "CUT_ORDERS",
+    "PRESET_GENERATORS",
     "CutItemGenerator",
     "FileItemSource",
     "Preset",
@@ -670,6 +671,10 @@ def _load_pt(path: Path, label: str, spec: ContainerSpec) -> list[np.ndarray]:
     return [validate_items(seq, spec, f"{label} sequence {k}") for k, seq in enumerate(data)]
 
 
+#: the generators a :class:`Preset` can name
+PRESET_GENERATORS = ("uniform", "cut")
+
+
 @dataclass(frozen=True)
 class Preset:
     """A named setting: container, placement rules and the item size sets of its generator."""
@@ -684,9 +689,19 @@ class Preset:
     description: str
     source_note: str
     generator: str = "uniform"
-    """``uniform`` (:class:`UniformItemGenerator` over the side sets) or ``cut-height`` /
-    ``cut-stack`` (:class:`CutItemGenerator`: the container cut into sides from
-    ``min(sides)`` to ``max(sides)`` per axis, in that order)"""
+    """``uniform`` (:class:`UniformItemGenerator` over the side sets) or ``cut``
+    (:class:`CutItemGenerator`: the container cut into sides from ``min(sides)`` to
+    ``max(sides)`` per axis, sent in ``cut_order``)"""
+    cut_order: str | None = None
+    """the order of the pieces of a ``cut`` generator, one of :data:`CUT_ORDERS`"""
+
+    def __post_init__(self):
+        if self.generator not in PRESET_GENERATORS:
+            raise ValueError(f"generator must be one of {PRESET_GENERATORS}, got {self.generator!r}")
+        if (self.generator == "cut") != (self.cut_order in CUT_ORDERS):
+            raise ValueError(
+                f"cut_order must be one of {CUT_ORDERS} for a cut, else None; got {self.cut_order!r}"
+            )
 
     def spec(self, max_eps: int = 256) -> ContainerSpec:
         """The preset's :class:`ContainerSpec`."""
@@ -711,13 +726,13 @@ class Preset:
     def make_source(self, seed: int, spec: ContainerSpec | None = None) -> SeededGenerator:
         """The preset's seeded generator (items checked to fit ``spec``, default the preset's)."""
         spec = spec if spec is not None else self.spec()
-        if self.generator.startswith("cut-"):
+        if self.generator == "cut":
             sides = (self.sides_x, self.sides_y, self.sides_z)
             return CutItemGenerator(
                 self.container_dims,
                 min_side=tuple(min(s) for s in sides),
                 max_side=tuple(max(s) for s in sides),
-                order=self.generator[len("cut-") :],
+                order=self.cut_order,
                 seed=seed,
                 name=self.name,
                 spec=spec,
@@ -808,9 +823,10 @@ PRESETS: dict[str, Preset] = {
                 ),
                 source_note="Zhao et al., Online 3D Bin Packing with Constrained Deep Reinforcement "
                 f"Learning, AAAI 2021 (CUT-{k} setting); test set shared/benchmarks/zhao2021/cut_{k}.jsonl",
-                generator=order,
+                generator="cut",
+                cut_order=order,
             )
-            for k, order in ((1, "cut-height"), (2, "cut-stack"))
+            for k, order in ((1, "height"), (2, "stack"))
         ),
     )
 }
