@@ -396,27 +396,20 @@ def _series_plot(fig, x, y, *, ylabel: str, color: str, fmt: str, unit: str, mar
     mean = float(ys.mean())
     ax.axhline(mean, color="0.15", linestyle="--", linewidth=1.2, label=f"mean = {mean:{fmt}}{unit}")
     if mark_extremes and n > 1:
-        hi, lo = int(np.argmax(ys)), int(np.argmin(ys))
-        ax.plot(
-            [xs[hi]],
-            [ys[hi]],
-            "^",
-            color="#2ca02c",
-            markersize=8,
-            markeredgecolor="k",
-            markeredgewidth=0.6,
-            label=f"best: episode {xs[hi]} ({ys[hi]:{fmt}}{unit})",
-        )
-        ax.plot(
-            [xs[lo]],
-            [ys[lo]],
-            "v",
-            color="#ff7f0e",
-            markersize=8,
-            markeredgecolor="k",
-            markeredgewidth=0.6,
-            label=f"worst: episode {xs[lo]} ({ys[lo]:{fmt}}{unit})",
-        )
+        for k, marker, color, word in (
+            (int(np.argmax(ys)), "^", "#2ca02c", "best"),
+            (int(np.argmin(ys)), "v", "#ff7f0e", "worst"),
+        ):
+            ax.plot(
+                [xs[k]],
+                [ys[k]],
+                marker,
+                color=color,
+                markersize=8,
+                markeredgecolor="k",
+                markeredgewidth=0.6,
+                label=f"{word}: episode {xs[k]} ({ys[k]:{fmt}}{unit})",
+            )
     ax.set_xlabel("test index")
     ax.set_ylabel(ylabel)
     ax.grid(True, alpha=0.3)
