@@ -13,15 +13,17 @@ script searches the weights of ten of them (:data:`NAMES`) with the cross-entrop
 - after ``--rounds`` rounds: the best vector seen, and the last mean, are evaluated on
   ``--val-episodes`` held-out sequences (item seed 10000).
 
-The defaults are the search that gave :data:`tibin.heuristics.FLAT_WEIGHTS` (``zhao2021-cut1``,
-``corners`` selection, 32 actions, 24 x 12 evaluations of 300 episodes, 4-10 minutes on 2
-cores); its best vector, rounded to 2 decimals, is printed in that form. The search is
+The defaults with ``--cut-order height`` are the search that gave
+:data:`tibin.heuristics.FLAT_WEIGHTS` (``zhao2021-cut1`` cuts with random ties, the order that
+preset had before its ``layer`` order was found; ``corners`` selection, 32 actions, 24 x 12
+evaluations of 300 episodes, 4-10 minutes on 2 cores); its best vector, rounded to 2
+decimals, is printed in that form. The search is
 deterministic: a rerun prints the same weights. JSON (every round, the best, the validation)
 goes to ``--out``, atomically.
 
 Usage::
 
-    python benchmarks/tune_grid_score.py                       # the search behind grid-flat
+    python benchmarks/tune_grid_score.py --cut-order height    # the search behind grid-flat
     python benchmarks/tune_grid_score.py --preset paper-m2 --grid-selection corners --grid-actions 128
     python benchmarks/tune_grid_score.py --quick               # smoke run (seconds)
 """
@@ -32,6 +34,7 @@ import argparse
 import os
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
@@ -44,7 +47,7 @@ if str(REPO_ROOT) not in sys.path:  # run as a script from a checkout without in
 
 from tibin.evaluate import evaluate, summary, write_json_atomic  # noqa: E402
 from tibin.heuristics import GridScore  # noqa: E402
-from tibin.items import get_preset  # noqa: E402
+from tibin.items import CUT_ORDERS, get_preset  # noqa: E402
 
 #: the features searched over (the others weigh 0: feasible is 1 for every candidate taken,
 #: the item sizes are the same for every candidate without rotation)
@@ -68,6 +71,12 @@ TRAIN_SEED, VAL_SEED = 0, 10_000
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--preset", default="zhao2021-cut1")
+    ap.add_argument(
+        "--cut-order",
+        choices=CUT_ORDERS,
+        default=None,
+        help="the piece order of a cut preset's generator (default: the preset's own)",
+    )
     ap.add_argument("--grid-selection", default="corners")
     ap.add_argument("--grid-actions", type=int, default=32)
     ap.add_argument("--episodes", type=int, default=300, help="training sequences per evaluation")
@@ -89,6 +98,10 @@ def main(argv=None) -> int:
 
     init_taichi("cpu")
     preset = get_preset(args.preset)
+    if args.cut_order is not None:
+        if preset.generator != "cut":
+            ap.error(f"--cut-order: preset {args.preset} is not a cut preset")
+        preset = replace(preset, cut_order=args.cut_order)
     spec = preset.spec()
     train_src, val_src = preset.make_source(TRAIN_SEED, spec=spec), preset.make_source(VAL_SEED, spec=spec)
 

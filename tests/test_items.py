@@ -203,7 +203,7 @@ def test_presets_exact_set_and_settings():
     assert (zh.support_rule, zh.allow_rotation) == ("drl2021", False)
     assert pct.container_dims == (10, 10, 10) and pct.sides_z == (1, 2, 3, 4, 5)
     assert (pct.support_rule, pct.allow_rotation) == ("partial", True)
-    for name, order in (("zhao2021-cut1", "height"), ("zhao2021-cut2", "stack")):
+    for name, order in (("zhao2021-cut1", "layer"), ("zhao2021-cut2", "stack")):
         cut = PRESETS[name]
         assert (cut.container_dims, cut.support_rule, cut.allow_rotation) == ((10, 10, 10), "drl2021", False)
         src = cut.make_source(0)
@@ -486,11 +486,11 @@ def _check_cut(pieces: np.ndarray, container_dims, min_side, max_side, order: st
         if order == "stack":  # everything under it came before, nothing above it did
             assert (heights[x : x + l, y : y + w] == z).all()
         heights[x : x + l, y : y + w] = np.maximum(heights[x : x + l, y : y + w], z + h)
-    if order.startswith("height"):
+    if order != "stack":
         assert (np.diff(pieces[:, 2]) >= 0).all()
 
 
-@pytest.mark.parametrize("order", ["height", "height-stable", "stack"])
+@pytest.mark.parametrize("order", ["layer", "height", "height-stable", "stack"])
 def test_cut_generator_tiles_the_container_in_order(order):
     gen = CutItemGenerator((10, 10, 10), 2, 5, order, seed=3)
     for i in range(40):
@@ -520,11 +520,64 @@ def test_cut_orders_share_the_cut_and_differ_in_order():
         assert len(slab.pieces(i)) > 1 and (np.diff(slab.pieces(i)[:, 0]) > 0).all()
 
 
+def _their_layer_cut(rng, dims, lo, hi):
+    """Zhao et al.'s layer cut written as their loop is (``for`` over the list it removes from
+    and appends to), with the draws of ``CutItemGenerator``: the ``layer`` order's reference."""
+    todo, done = [list((0, 0, 0, *dims))], []
+    while todo:
+        for box in todo:
+            axes = [a for a in range(3) if box[3 + a] > hi]
+            a = axes[int(rng.integers(len(axes)))]
+            cut = int(rng.integers(1, box[3 + a] + 1))
+            if cut < lo or box[3 + a] - cut < lo:
+                continue
+            todo.remove(box)
+            first, second = list(box), list(box)
+            first[3 + a], second[a], second[3 + a] = cut, box[a] + cut, box[3 + a] - cut
+            for half in (first, second):
+                (done if max(half[3:]) <= hi else todo).append(half)
+    done = np.array(done)
+    return done[np.argsort(done[:, 2], kind="stable")]
+
+
+def test_layer_order_is_their_loop_and_keeps_a_cuts_halves_together():
+    gen = CutItemGenerator((10, 10, 10), 2, 5, "layer", seed=5)
+    for i in range(30):
+        rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([5, i])))
+        assert np.array_equal(gen.pieces(i), _their_layer_cut(rng, (10, 10, 10), 2, 5)), i
+    # a 20 x 5 x 2 slab is cut in x only; a half that is short enough comes out at once, before
+    # the pieces of a longer half cut later: the x order is not height-stable's increasing one
+    slab = CutItemGenerator((20, 5, 2), (2, 5, 2), (9, 5, 2), "layer", seed=4)
+    orders = [slab.pieces(i)[:, 0].tolist() for i in range(40)]
+    assert all(len(o) > 1 for o in orders) and any(o != sorted(o) for o in orders)
+
+
+def _lag1_equal_sides(sequences) -> float:
+    """Fraction of consecutive items with at least two equal sides."""
+    same = [((s[:-1] == s[1:]).sum(axis=1) >= 2) for s in sequences]
+    return float(np.concatenate(same).mean())
+
+
+def test_layer_order_is_as_clustered_as_their_cut_1_file():
+    """Pieces of one block share sides; the file keeps them together as ``layer`` does (0.58
+    of consecutive pairs share two sides), random ties (``height``) far less (0.46)."""
+    path = SHARED / "benchmarks" / "zhao2021" / "cut_1.jsonl"
+    if not path.is_file():
+        pytest.skip(f"{path} not found")
+    spec = get_preset("zhao2021-cut1").spec()
+    file_seqs = [load_source(path, spec).sequence(i) for i in range(400)]
+    layer = get_preset("zhao2021-cut1").make_source(0)
+    height = CutItemGenerator((10, 10, 10), 2, 5, "height", seed=0)
+    got, want = _lag1_equal_sides([layer.sequence(i) for i in range(400)]), _lag1_equal_sides(file_seqs)
+    assert abs(got - want) < 0.03, (got, want)
+    assert _lag1_equal_sides([height.sequence(i) for i in range(400)]) < want - 0.07
+
+
 @given(
     dims=st.tuples(st.integers(1, 9), st.integers(1, 9), st.integers(1, 9)),
     lo=st.integers(1, 3),
     extra=st.integers(0, 3),
-    order=st.sampled_from(["height", "stack"]),
+    order=st.sampled_from(["layer", "height", "stack"]),
     seed=st.integers(0, 1000),
 )
 @settings(max_examples=60, deadline=None)

@@ -163,8 +163,9 @@ class GridPriority(Policy):
 #: ``grid-flat``'s weights over :data:`tibin.env.FEATURE_NAMES` (the score of a grid candidate
 #: is the weighted sum of its features; the lowest wins; features not named weigh 0). Found by
 #: a cross-entropy search over these ten weights (24 samples x 12 rounds, the mean
-#: utilization of 300 sequences of the ``zhao2021-cut1`` generator, seed 0, ``corners``
-#: selection), rounded to 2 decimals: ``python benchmarks/tune_grid_score.py``. They keep the
+#: utilization of 300 sequences of the ``zhao2021-cut1`` generator with random ties, seed 0,
+#: ``corners`` selection), rounded to 2 decimals: ``python benchmarks/tune_grid_score.py
+#: --cut-order height``. They keep the
 #: surface flat (``bump_change``, ``gap_change``) and waste little; they carry over to
 #: ``paper-m1`` and ``paper-m2`` (README, "Heuristics"), less to ``pct`` and RS.
 FLAT_WEIGHTS = {

@@ -70,9 +70,10 @@ Presets and their provenance
   (64 types), their stability rule (``drl2021``), no rotation. Their public test sets are in
   ``shared/benchmarks/zhao2021/`` (see its README).
 - ``zhao2021-cut1`` / ``zhao2021-cut2``: the same bin, rule and sides, CUT-1 / CUT-2: the
-  sequences of :class:`CutItemGenerator` (``height`` / ``stack`` order), which match the
-  statistics of their test files ``cut_1.jsonl`` / ``cut_2.jsonl`` (26.2 pieces per sequence
-  against 26.3, the same side frequencies). The files' CUT-2 sequences end with a
+  sequences of :class:`CutItemGenerator` (``layer`` / ``stack`` order), which match their
+  test files ``cut_1.jsonl`` / ``cut_2.jsonl``: 26.2 pieces per sequence against 26.3, the same
+  side frequencies, the same order statistics and ``grid-flat`` scores
+  (``python benchmarks/cut_orders.py``). The files' CUT-2 sequences end with a
   ``[10, 10, 10]`` that never fits; a generated sequence just ends (so does the episode).
 - ``pct``: PCT (Zhao, Yu, Xu, "Learning Efficient Online 3D Bin Packing on Packing
   Configuration Trees", ICLR 2022), setting 1: bin ``(10, 10, 10)``, sides in ``{1..5}``
@@ -343,12 +344,12 @@ class UniformItemGenerator(SeededGenerator):
         return out
 
 
-#: Orders of :class:`CutItemGenerator` (Zhao et al. 2021, section "Data"): ``height`` is their
-#: CUT-1 (the pieces by the height of their bottom face, ties in random order);
-#: ``height-stable`` the same with ties in the cut's own order (the leaves of the cut tree, the
-#: lower half of each cut first); ``stack`` their CUT-2 (a piece comes only once every piece
-#: under it has come; a random one of those).
-CUT_ORDERS = ("height", "height-stable", "stack")
+#: Orders of :class:`CutItemGenerator` (Zhao et al. 2021, section "Data"): ``layer`` is their
+#: CUT-1 (the pieces by the height of their bottom face, ties in the order their layer cut makes
+#: them); ``height`` the same with ties in random order; ``height-stable`` with ties in the cut
+#: tree's order (the lower half of each cut first); ``stack`` their CUT-2 (a piece comes only
+#: once every piece under it has come; a random one of those).
+CUT_ORDERS = ("layer", "height", "height-stable", "stack")
 
 
 def _check_cut_sides(value: Any, name: str, what: str) -> tuple[int, int, int]:
@@ -367,13 +368,24 @@ def _check_cut_sides(value: Any, name: str, what: str) -> tuple[int, int, int]:
 class CutItemGenerator(SeededGenerator):
     """Unlimited seeded sequences of the pieces of a full container cut into boxes.
 
-    Zhao et al. 2021's CUT-1 / CUT-2 data (their ``envs/bpp0/cutCreator.py``, re-implemented):
-    the container is cut recursively, and every piece that is longer than ``max_side`` on some
-    axis is split on one of those axes (chosen uniformly) at a uniform position that leaves both
-    halves at least ``min_side`` long, until every side lies in ``[min_side, max_side]``. The
-    pieces' volumes sum to the container's, so a perfect packing exists. ``order`` sorts them:
+    Zhao et al. 2021's CUT-1 / CUT-2 data (their ``envs/bpp0/mdCreator.py`` and
+    ``cutCreator.py``, re-implemented): the container is cut recursively, and every piece that
+    is longer than ``max_side`` on some axis is split on one of those axes (chosen uniformly) at
+    a uniform position that leaves both halves at least ``min_side`` long, until every side lies
+    in ``[min_side, max_side]``. The pieces' volumes sum to the container's, so a perfect packing
+    exists. ``order`` sorts them:
 
-    - ``height`` (CUT-1): by the height of their bottom face, ties in random order;
+    - ``layer`` (CUT-1, their ``MDlayerBoxCreator``): the cut works through a list of the
+      pieces still too long, front to back and round after round. A cut position is drawn
+      uniformly along the whole side and a draw that leaves a half shorter than ``min_side``
+      is refused (the piece waits for the next visit, and draws its axis again). Pieces come
+      out in the order the cut finishes them (the halves of a cut together when both are short
+      enough), then sorted by the height of their bottom face with ties kept in that order. The refusals favour the
+      longer axes, so the cut itself differs a little from the other orders'. This is the order
+      that matches their test file ``cut_1.jsonl``: ``grid-flat`` (32 ``corners`` candidates)
+      packs 71.4 % of 2,000 ``layer`` sequences and of the file's first 2,000, 67.7 % of
+      ``height``'s and 76.3 % of ``height-stable``'s (``python benchmarks/cut_orders.py``);
+    - ``height``: by the height of their bottom face, ties in random order;
     - ``height-stable``: the same, ties in the cut's order (the leaves of the cut tree from the
       lower half of each cut to the upper): pieces cut from one block come together;
     - ``stack`` (CUT-2): repeatedly a random piece among those whose whole bottom face rests
@@ -425,6 +437,9 @@ class CutItemGenerator(SeededGenerator):
         """Sequence ``index`` with its cut positions: ``(n, 6)`` int32 rows ``[x, y, z, l, w, h]``."""
         index = _check_index(index, self.name)
         rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([self.seed, index])))
+        if self.order == "layer":
+            boxes = self._layer_cut(rng)
+            return boxes[np.argsort(boxes[:, 2], kind="stable")]
         lo, hi = self.min_side, self.max_side
         todo = [(0, 0, 0, *self.container_dims)]
         done: list[tuple[int, ...]] = []
@@ -448,6 +463,36 @@ class CutItemGenerator(SeededGenerator):
         if self.order == "stack":
             return self._stack_order(boxes, rng)
         return boxes[np.argsort(boxes[:, 2], kind="stable")]
+
+    def _layer_cut(self, rng: np.random.Generator) -> np.ndarray:
+        """The pieces of the ``layer`` cut, ``(n, 6)`` rows in the order the cut finishes them."""
+        lo, hi = self.min_side, self.max_side
+        container = (0, 0, 0, *self.container_dims)
+        if all(d <= h for d, h in zip(self.container_dims, hi)):
+            return np.array([container], dtype=np.int32)
+        todo = [container]  # pieces still too long on some axis
+        done: list[tuple[int, ...]] = []
+        while todo:  # one round: visit the list front to back (pieces cut in it are not revisited)
+            i = 0
+            while i < len(todo):
+                box = todo[i]
+                long_axes = [a for a in range(3) if box[3 + a] > hi[a]]
+                a = long_axes[int(rng.integers(len(long_axes)))]
+                side = box[3 + a]
+                cut = int(rng.integers(1, side + 1))
+                if lo[a] <= cut <= side - lo[a]:
+                    first, second = list(box), list(box)
+                    first[3 + a] = cut
+                    second[a] += cut
+                    second[3 + a] = side - cut
+                    del todo[i]
+                    for half in (tuple(first), tuple(second)):
+                        fits = all(half[3 + k] <= hi[k] for k in range(3))
+                        (done if fits else todo).append(half)
+                # skip one: after a cut, the next piece moved into slot i (their loop, which
+                # iterates over the list it removes from, does the same)
+                i += 1
+        return np.array(done, dtype=np.int32)
 
     @staticmethod
     def _stack_order(boxes: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -826,7 +871,7 @@ PRESETS: dict[str, Preset] = {
                 generator="cut",
                 cut_order=order,
             )
-            for k, order in ((1, "height"), (2, "stack"))
+            for k, order in ((1, "layer"), (2, "stack"))
         ),
     )
 }
