@@ -196,3 +196,29 @@ def test_tune_grid_score_search_is_deterministic(tmp_path):
     assert runs[0]["weights"] == runs[1]["weights"] and list(runs[0]["weights"]) == list(mod.NAMES)
     assert len(runs[0]["rounds"]) == 2 and 0 < runs[0]["held_out"]["best"] <= 100
     assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_cut_orders_benchmark_statistics_and_smoke(tmp_path, monkeypatch):
+    """benchmarks/cut_orders.py: its order statistics on a hand-made sequence, and a tiny run."""
+    import importlib.util
+    import json
+    from pathlib import Path
+
+    bench = Path(__file__).resolve().parents[1] / "benchmarks"
+    monkeypatch.syspath_prepend(str(bench))  # it imports _machine from beside itself
+    spec = importlib.util.spec_from_file_location("cut_orders", bench / "cut_orders.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    seq = np.array([[2, 3, 4], [2, 3, 5], [4, 4, 4], [2, 3, 5]])
+    stats = mod.order_statistics([seq], (4, 3, 9))
+    # lag 1: only the first pair shares two sides; lag 2: (2,3,5)-(2,3,5) does, (2,3,4)-(4,4,4)
+    # does not; lag 3: (2,3,4)-(2,3,5) does; the first layer is the first two items (6 + 6 cells)
+    assert stats["lag1"] == pytest.approx(1 / 3) and stats["lag2"] == 0.5 and stats["lag3"] == 1.0
+    assert stats["floor"] == 1.0 and stats["items"] == 4.0
+    out = tmp_path / "orders.json"
+    assert mod.main(["--sequences", "8", "--bins", "8", "--out", str(out)]) == 0
+    rows = json.loads(out.read_text())["rows"]
+    orders = ("layer", "height", "height-stable", "stack")
+    assert [r["row"] for r in rows][:4] == [f"order {o}" for o in orders]
+    assert all(0 < r["grid_flat"] <= 100 and r["sequences"] == 8 for r in rows)
+    assert not list(tmp_path.glob("*.tmp"))

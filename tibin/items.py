@@ -380,8 +380,9 @@ class CutItemGenerator(SeededGenerator):
       uniformly along the whole side and a draw that leaves a half shorter than ``min_side``
       is refused (the piece waits for the next visit, and draws its axis again). Pieces come
       out in the order the cut finishes them (the halves of a cut together when both are short
-      enough), then sorted by the height of their bottom face with ties kept in that order. The refusals favour the
-      longer axes, so the cut itself differs a little from the other orders'. This is the order
+      enough), then sorted by the height of their bottom face with ties kept in that order.
+      The refusals favour the longer axes, so the cut itself differs a little from the other
+      orders'. This is the order
       that matches their test file ``cut_1.jsonl``: ``grid-flat`` (32 ``corners`` candidates)
       packs 71.4 % of 2,000 ``layer`` sequences and of the file's first 2,000, 67.7 % of
       ``height``'s and 76.3 % of ``height-stable``'s (``python benchmarks/cut_orders.py``);
@@ -472,7 +473,7 @@ class CutItemGenerator(SeededGenerator):
             return np.array([container], dtype=np.int32)
         todo = [container]  # pieces still too long on some axis
         done: list[tuple[int, ...]] = []
-        while todo:  # one round: visit the list front to back (pieces cut in it are not revisited)
+        while todo:  # a round: the list front to back; halves still too long join its end
             i = 0
             while i < len(todo):
                 box = todo[i]
