@@ -540,7 +540,7 @@ def _their_layer_cut(rng, dims, lo, hi):
     return done[np.argsort(done[:, 2], kind="stable")]
 
 
-def test_layer_order_is_their_loop_and_keeps_a_cuts_halves_together():
+def test_layer_order_is_their_loop():
     gen = CutItemGenerator((10, 10, 10), 2, 5, "layer", seed=5)
     for i in range(30):
         rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([5, i])))
@@ -565,7 +565,8 @@ def test_layer_order_is_as_clustered_as_their_cut_1_file():
     if not path.is_file():
         pytest.skip(f"{path} not found")
     spec = get_preset("zhao2021-cut1").spec()
-    file_seqs = [load_source(path, spec).sequence(i) for i in range(400)]
+    source = load_source(path, spec)
+    file_seqs = [source.sequence(i) for i in range(400)]
     layer = get_preset("zhao2021-cut1").make_source(0)
     height = CutItemGenerator((10, 10, 10), 2, 5, "height", seed=0)
     got, want = _lag1_equal_sides([layer.sequence(i) for i in range(400)]), _lag1_equal_sides(file_seqs)
