@@ -365,6 +365,15 @@ def _check_cut_sides(value: Any, name: str, what: str) -> tuple[int, int, int]:
     return tuple(int(v) for v in sides)
 
 
+def _split(box: tuple[int, ...], axis: int, cut: int) -> tuple[tuple[int, ...], tuple[int, ...]]:
+    """Box ``[x, y, z, l, w, h]`` cut ``cut`` cells from its low end on ``axis``: (lower, upper)."""
+    first, second = list(box), list(box)
+    first[3 + axis] = cut
+    second[axis] += cut
+    second[3 + axis] = box[3 + axis] - cut
+    return tuple(first), tuple(second)
+
+
 class CutItemGenerator(SeededGenerator):
     """Unlimited seeded sequences of the pieces of a full container cut into boxes.
 
@@ -453,11 +462,8 @@ class CutItemGenerator(SeededGenerator):
             a = long_axes[int(rng.integers(len(long_axes)))]
             side = box[3 + a]
             cut = int(rng.integers(lo[a], side - lo[a] + 1))
-            first, second = list(box), list(box)
-            first[3 + a] = cut
-            second[a] += cut
-            second[3 + a] = side - cut
-            todo += [tuple(second), tuple(first)]
+            first, second = _split(box, a, cut)
+            todo += [second, first]
         boxes = np.array(done, dtype=np.int32)  # the leaves of the cut tree, lower halves first
         if self.order != "height-stable":
             boxes = boxes[rng.permutation(len(boxes))]
@@ -482,12 +488,8 @@ class CutItemGenerator(SeededGenerator):
                 side = box[3 + a]
                 cut = int(rng.integers(1, side + 1))
                 if lo[a] <= cut <= side - lo[a]:
-                    first, second = list(box), list(box)
-                    first[3 + a] = cut
-                    second[a] += cut
-                    second[3 + a] = side - cut
                     del todo[i]
-                    for half in (tuple(first), tuple(second)):
+                    for half in _split(box, a, cut):
                         fits = all(half[3 + k] <= hi[k] for k in range(3))
                         (done if fits else todo).append(half)
                 # skip one: after a cut, the next piece moved into slot i (their loop, which
