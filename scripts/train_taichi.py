@@ -13,7 +13,8 @@ Eq. 6 / 7 / 4 of the paper (``--reward hhppo``) or the utilization gained per st
 buffers are ``(num_steps, num_bins, ...)`` torch tensors on ``--device``; the env hands torch
 tensors over without copies. Logs go to ``runs/<exp-name>-<seed>/`` (``progress.csv`` and
 TensorBoard), checkpoints to ``latest.pt`` (every ``--save-interval`` updates, written
-atomically) and ``final.pt``. A resumed run continues exactly as if it had not been stopped.
+atomically), ``best.pt`` (the agent of the best periodic evaluation so far) and ``final.pt``.
+A resumed run continues exactly as if it had not been stopped.
 At the end the agent and ``--compare`` (the paper's heuristic) are evaluated on the same
 held-out episodes and printed as the paper's Tables 3 and 4.
 """
@@ -147,7 +148,8 @@ class Args:
     torch_threads: int = 0
     """torch intra-op threads (0: torch's default)"""
     eval_interval: int = 10
-    """evaluate every N updates on the held-out episodes (0: only at the end)"""
+    """evaluate every N updates on the held-out episodes, keeping the best agent in ``best.pt``
+    (0: only at the end)"""
     eval_episodes: int = 20
     """held-out episodes of the periodic evaluation"""
     eval_seed: int = 10_000
@@ -269,6 +271,7 @@ def train(args: Args) -> dict:
     L, W, _ = spec.container_dims
 
     start_update, global_step = 0, 0
+    best_eval = None  # the best periodic evaluation so far (best.pt holds its agent)
     next_done = torch.zeros(B, dtype=torch.float32, device=device)
     if resume is not None:
         check_setting(resume, spec, args.resume)
@@ -280,6 +283,7 @@ def train(args: Args) -> dict:
         next_obs = envs.observation()
         next_done = resume["next_done"].to(device)
         start_update, global_step = resume["update"], resume["global_step"]
+        best_eval = resume.get("best_eval")
     else:
         if args.init_from:
             init_weights(model, args, spec)
@@ -423,6 +427,17 @@ def train(args: Args) -> dict:
             model.train()
             eval_util = 100 * summary([e.utilization for e in res.episodes])["average"]
             first_eval = eval_util if first_eval is None else first_eval
+            if best_eval is None or eval_util > best_eval:
+                best_eval = eval_util
+                best = {
+                    "args": asdict(args),
+                    "setting": setting_of(spec, source_name),
+                    "model": model.state_dict(),
+                    "update": update + 1,
+                    "global_step": global_step,
+                    "eval_utilization": eval_util,
+                }
+                save_checkpoint(run_dir / "best.pt", best)
         row = {
             "update": update + 1,
             "global_step": global_step,
@@ -462,6 +477,7 @@ def train(args: Args) -> dict:
                 "next_done": next_done.cpu(),
                 "update": update + 1,
                 "global_step": global_step,
+                "best_eval": best_eval,
             }
             save_checkpoint(run_dir / "latest.pt", payload)
     bar.close()
@@ -479,6 +495,7 @@ def train(args: Args) -> dict:
     save_checkpoint(run_dir / "final.pt", final)
 
     summary_out = {"run_dir": str(run_dir), "global_step": global_step, "history": history}
+    summary_out["best_eval_utilization"] = best_eval
     if args.final_eval_episodes > 0:
         idx = eval_indices(eval_source, args.final_eval_episodes)
         kw = dict(num_bins=min(len(idx), 100), device=args.device, taichi_arch=args.taichi_arch)
@@ -493,6 +510,8 @@ def train(args: Args) -> dict:
         mean_sps = float(np.mean([h["steps_per_s"] for h in history]))
         print(f"\ntraining: {global_step} steps, {mean_sps:.0f} steps/s (env + policy + update)")
         print(f"checkpoint: {run_dir / 'final.pt'} (tibin eval --policy checkpoint:{run_dir / 'final.pt'})")
+        if best_eval is not None:
+            print(f"best periodic evaluation: {best_eval:.1f} % ({run_dir / 'best.pt'})")
         summary_out.update(final_utilization=u, compare_utilization=ou, final_items=n, compare_items=on)
         summary_out["first_eval_utilization"] = first_eval
     write_json_atomic(summary_out, run_dir / "summary.json")

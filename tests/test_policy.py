@@ -112,6 +112,32 @@ def test_resume_continues_exactly_like_an_uninterrupted_run(tmp_path):
     assert ra[-1]["policy_loss"] == rb[-1]["policy_loss"]
 
 
+def test_best_checkpoint_holds_the_best_evaluation_and_survives_resume(tmp_path):
+    """best.pt is the agent of the best periodic evaluation (re-evaluating it gives that number),
+    and a killed + resumed run ends with the same best.pt as an uninterrupted one."""
+    kw = dict(eval_interval=1, eval_episodes=6, learning_rate=3e-3, seed=2)  # best at update 2 of 6
+    full = train_mod.train(tiny_args(tmp_path / "a", **kw))
+    evals = [h["eval_utilization"] for h in full["history"]]
+    best = load_checkpoint(tmp_path / "a" / "hhppo-2" / "best.pt")
+    assert full["best_eval_utilization"] == best["eval_utilization"] == max(evals)
+    assert best["update"] == evals.index(max(evals)) + 1
+    assert best["update"] < len(evals), evals  # so best.pt is not simply the last agent
+    spec = get_preset("pct").spec()
+    held_out = get_preset("pct").make_source(0).reseeded(train_mod.Args.eval_seed)
+    policy = make_policy(f"checkpoint:{tmp_path / 'a' / 'hhppo-2' / 'best.pt'}", spec)
+    res = evaluate(spec, held_out, policy, list(range(6)), num_bins=6)
+    assert 100 * float(np.mean([e.utilization for e in res.episodes])) == pytest.approx(max(evals))
+
+    run_b = tmp_path / "b"
+    train_mod.train(tiny_args(run_b, stop_after_updates=3, **kw))
+    resumed = train_mod.train(tiny_args(run_b, resume=str(run_b / "hhppo-2" / "latest.pt"), **kw))
+    again = load_checkpoint(run_b / "hhppo-2" / "best.pt")
+    assert resumed["best_eval_utilization"] == full["best_eval_utilization"]
+    assert again["update"] == best["update"]
+    for k in best["model"]:
+        assert torch.equal(best["model"][k], again["model"][k]), k
+
+
 def test_same_seed_same_first_updates(tmp_path):
     a = train_mod.train(tiny_args(tmp_path / "a", total_timesteps=16 * 8 * 2))
     b = train_mod.train(tiny_args(tmp_path / "b", total_timesteps=16 * 8 * 2))
