@@ -316,6 +316,16 @@ def train(args: Args) -> dict:
     except ImportError:  # pragma: no cover - tensorboard is a dependency; CSV logs still work
         pass
 
+    def agent(update: int) -> dict:
+        """The slim checkpoint (final.pt, best.pt; latest.pt adds the training state)."""
+        return {
+            "args": asdict(args),
+            "setting": setting_of(spec, source_name),
+            "model": model.state_dict(),
+            "update": update,
+            "global_step": global_step,
+        }
+
     eval_source = held_out_source(envs, args.eval_seed)
     first_eval = None
     history = []
@@ -429,14 +439,7 @@ def train(args: Args) -> dict:
             first_eval = eval_util if first_eval is None else first_eval
             if best_eval is None or eval_util > best_eval:
                 best_eval = eval_util
-                best = {
-                    "args": asdict(args),
-                    "setting": setting_of(spec, source_name),
-                    "model": model.state_dict(),
-                    "update": update + 1,
-                    "global_step": global_step,
-                    "eval_utilization": eval_util,
-                }
+                best = {**agent(update + 1), "eval_utilization": eval_util}
                 save_checkpoint(run_dir / "best.pt", best)
         row = {
             "update": update + 1,
@@ -467,16 +470,12 @@ def train(args: Args) -> dict:
         )
         if (update + 1) % args.save_interval == 0 or update + 1 == num_updates:
             payload = {
-                "args": asdict(args),
-                "setting": setting_of(spec, source_name),
-                "model": model.state_dict(),
+                **agent(update + 1),
                 "optimizer": optimizer.state_dict(),
                 "normalizer": normalizer.state_dict(),
                 "torch_rng": torch.get_rng_state(),
                 "env": envs.state_dict(),
                 "next_done": next_done.cpu(),
-                "update": update + 1,
-                "global_step": global_step,
                 "best_eval": best_eval,
             }
             save_checkpoint(run_dir / "latest.pt", payload)
@@ -485,14 +484,7 @@ def train(args: Args) -> dict:
         writer.close()
 
     # the final checkpoint: the agent and its setting, without the optimizer and env state
-    final = {
-        "args": asdict(args),
-        "setting": setting_of(spec, source_name),
-        "model": model.state_dict(),
-        "update": num_updates,
-        "global_step": global_step,
-    }
-    save_checkpoint(run_dir / "final.pt", final)
+    save_checkpoint(run_dir / "final.pt", agent(num_updates))
 
     summary_out = {"run_dir": str(run_dir), "global_step": global_step, "history": history}
     summary_out["best_eval_utilization"] = best_eval
