@@ -66,7 +66,8 @@ class Args:
     seed: int = 1
     """seed of torch, the item streams and the env"""
     preset: str | None = "paper-m1"
-    """item preset (container, support rule, rotation, item sizes); see ``tibin presets``"""
+    """item preset (container, support rule, rotation, item sizes), or presets of one setting mixed
+    with ``+`` (``zhao2021-cut1+zhao2021-cut2``: half the episodes each); see ``tibin presets``"""
     items: str | None = None
     """item file (.jsonl, .csv, .pt) instead of a preset; needs ``--container``"""
     container: tuple[int, int, int] | None = None

@@ -140,6 +140,8 @@ def test_presets_lists_every_preset_aligned(capsys):
 
     assert main(["presets"]) == 0
     lines = capsys.readouterr().out.splitlines()
-    names = [line.split()[0] for line in lines[::2]]
+    table, footer = lines[: 2 * len(PRESETS)], lines[2 * len(PRESETS) :]
+    names = [line.split()[0] for line in table[::2]]
     assert names == list(PRESETS)
-    assert len({line.index(" x ") for line in lines[::2]}) == 1  # the dims column lines up
+    assert len({line.index(" x ") for line in table[::2]}) == 1  # the dims column lines up
+    assert "--preset zhao2021-cut1+zhao2021-cut2" in footer[-1]  # how to mix presets

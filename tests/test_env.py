@@ -317,3 +317,15 @@ def test_action_features_of_some_bins_equal_those_of_all_bins():
         env.step(torch.zeros(6, dtype=torch.long))
     idx = torch.tensor([4, 1])
     assert torch.equal(env.action_features(idx), env.action_features()[idx])
+
+
+def test_a_preset_mix_alternates_its_item_sets_over_the_bins():
+    from tibin.items import get_preset
+
+    envs = BinPackVectorEnv(num_envs=4, preset="zhao2021-cut1+zhao2021-cut2", include_grid=False)
+    obs, _ = envs.reset(seed=5)
+    assert envs.container.support_rule == "drl2021" and not envs.container.allow_rotation
+    src = get_preset("zhao2021-cut1+zhao2021-cut2").make_source(5)
+    parts = [get_preset(f"zhao2021-cut{k}").make_source(src.parts[k - 1].seed) for k in (1, 2)]
+    for b in range(4):  # bin b starts episode b: part b % 2, its sequence b // 2
+        assert np.array_equal(obs["item"][b], parts[b % 2].sequence(b // 2)[0])

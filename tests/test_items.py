@@ -18,9 +18,11 @@ from tibin.items import (
     FileItemSource,
     ItemError,
     ItemSource,
+    MixedGenerator,
     Preset,
     UniformItemGenerator,
     get_preset,
+    is_preset,
     load_source,
     validate_items,
 )
@@ -263,6 +265,59 @@ def test_load_source(tmp_path):
     _raises(
         lambda: load_source("paper-m2", ContainerSpec((8, 8, 8))), "paper-m2", "larger than the container"
     )
+
+
+# --- mixes of presets ------------------------------------------------------------------------------
+
+
+def test_mixed_preset_interleaves_its_parts_with_their_own_seeds():
+    mix = get_preset("zhao2021-cut1+zhao2021-cut2")
+    cut1, cut2 = get_preset("zhao2021-cut1"), get_preset("zhao2021-cut2")
+    assert (mix.container_dims, mix.support_rule, mix.allow_rotation) == (
+        cut1.container_dims,
+        cut1.support_rule,
+        cut1.allow_rotation,
+    )
+    assert mix.generator == "mix" and mix.mix == ("zhao2021-cut1", "zhao2021-cut2")
+    src = mix.make_source(seed=7)
+    assert isinstance(src, MixedGenerator) and src.name == "zhao2021-cut1+zhao2021-cut2"
+    s1, s2 = (MixedGenerator.part_seed(7, j) for j in (0, 1))
+    assert len({7, s1, s2}) == 3
+    one, two = cut1.make_source(s1), cut2.make_source(s2)
+    for i in range(6):  # episode i from part i % 2, its sequence i // 2
+        part = one if i % 2 == 0 else two
+        assert np.array_equal(src.sequence(i), part.sequence(i // 2))
+        assert np.array_equal(src.prefix(i, 5), part.sequence(i // 2)[:5])
+    # the parts follow a reseed; the same seed gives the same sequences
+    held = src.reseeded(10_000)
+    assert np.array_equal(held.sequence(3), cut2.make_source(MixedGenerator.part_seed(10_000, 1)).sequence(1))
+    assert np.array_equal(mix.make_source(seed=7).sequence(5), src.sequence(5))
+    assert not np.array_equal(held.sequence(5), src.sequence(5))
+    assert src.max_len == max(one.max_len, two.max_len) == mix.sequence_length
+
+
+def test_mixed_preset_of_uniform_sets_joins_their_sides():
+    mix = get_preset("paper-m1+paper-m2")
+    assert mix.sides_x == tuple(range(2, 11)) and mix.sides_z == tuple(range(2, 7))
+    assert mix.sequence_length == get_preset("paper-m1").sequence_length
+    src = load_source("paper-m1+paper-m2", mix.spec(), seed=1)
+    assert isinstance(src, MixedGenerator)
+    assert set(src.sequence(0)[:, 0].tolist()) <= set(range(2, 6))  # paper-m1's sides
+    assert max(src.sequence(1)[:, 0].tolist()) > 5  # paper-m2's bigger boxes
+
+
+def test_mixed_preset_bad_input():
+    assert is_preset("pct") and is_preset("zhao2021+zhao2021-cut2")
+    assert not is_preset("pct+x.jsonl") and not is_preset("a.jsonl") and not is_preset(None)
+    _raises(lambda: get_preset("zhao2021+pct"), "zhao2021 and pct differ in support_rule")
+    _raises(lambda: get_preset("paper-m1+pct"), "differ in container_dims")
+    _raises(lambda: get_preset("pct+pct"), "names a preset twice")
+    _raises(lambda: get_preset("pct+nope"), "unknown preset 'nope'")
+    _raises(lambda: get_preset("pct+"), "unknown preset ''")
+    with pytest.raises(ItemError, match="two or more seeded generators"):
+        MixedGenerator([get_preset("pct").make_source(0)], seed=0)
+    with pytest.raises(ValueError, match="mix must name"):
+        replace(get_preset("pct"), generator="mix")
 
 
 # --- JSONL ---------------------------------------------------------------------------------------

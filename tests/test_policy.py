@@ -14,7 +14,13 @@ from tibin.env import FEATURE_NAMES, NUM_FEATURES, BinPackVectorEnv
 from tibin.evaluate import evaluate
 from tibin.heuristics import make_policy
 from tibin.items import get_preset
-from tibin.policy.agent import CheckpointError, PPOPolicy, load_checkpoint, save_checkpoint
+from tibin.policy.agent import (
+    CheckpointError,
+    PPOPolicy,
+    load_checkpoint,
+    resolve_checkpoint,
+    save_checkpoint,
+)
 from tibin.policy.model import ActorCritic, heuristic_order
 from tibin.policy.ppo import RewardNormalizer, compute_gae, ppo_loss
 from tibin.reward import REWARDS
@@ -187,6 +193,9 @@ def test_checkpoints_load_in_eval_and_refuse_other_settings(tmp_path, capsys):
     assert not list(tmp_path.glob("*.tmp"))
     with pytest.raises(CheckpointError, match="no pretrained model"):
         make_policy("pretrained:nothing")
+    for bare in (str(final), "model:x"):
+        with pytest.raises(CheckpointError, match="checkpoint:PATH or pretrained:NAME"):
+            resolve_checkpoint(bare)
     data = load_checkpoint(final)  # a checkpoint of another architecture: one clear error
     data["model"]["action_in.weight"] = data["model"]["action_in.weight"][:, :-1]
     save_checkpoint(tmp_path / "old.pt", data)

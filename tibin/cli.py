@@ -162,11 +162,13 @@ def _presets(_args) -> int:
         rotation = "on" if p.allow_rotation else "off"
         print(f"{p.name:{width}s} {dims:12s} {p.support_rule:8s} rotation {rotation}")
         print(f"{'':{width}s} {p.description}")
+    print("Presets of one container, rule and rotation mix with '+' (half the episodes each), e.g.")
+    print("--preset zhao2021-cut1+zhao2021-cut2")
     return 0
 
 
 def _add_eval_arguments(p: argparse.ArgumentParser, default_policy: str) -> None:
-    p.add_argument("--preset", default=None, help="item preset (default paper-m1; see `tibin presets`)")
+    p.add_argument("--preset", default=None, help="item preset, or presets mixed with '+' (default paper-m1; see `tibin presets`)")
     p.add_argument("--items", default=None, help="item file (.jsonl, .csv, .pt) instead of a preset")
     p.add_argument("--container", type=int, nargs=3, metavar=("L", "W", "H"), help="container cells")
     p.add_argument("--support", default=None, help="support rule: partial, full, drl2021, none")

@@ -16,6 +16,8 @@ Sources
 - :class:`CutItemGenerator`: unlimited seeded sequences of the pieces of a full container cut
   into boxes (Zhao et al. 2021's CUT-1 / CUT-2 data), in a bottom-to-top or a stacking order.
   Both generators are :class:`SeededGenerator` s (``reseeded(seed)``).
+- :class:`MixedGenerator`: interleaves seeded generators (sequence ``i`` from part
+  ``i % k``); ``get_preset("a+b")`` mixes presets that share the container, rule and rotation.
 - :class:`FileItemSource`: sequences read from a file (formats below), loaded and validated
   eagerly, so a bad file fails at once with the file, line and item named.
 - :data:`PRESETS`: named settings (container, support rule, rotation, item sizes); see
@@ -79,6 +81,10 @@ Presets and their provenance
   Configuration Trees", ICLR 2022), setting 1: bin ``(10, 10, 10)``, sides in ``{1..5}``
   (125 types), stability (``partial`` here) and 2 orientations (rotation on).
 
+Presets of one container, support rule and rotation mix with ``+``: ``zhao2021-cut1+zhao2021-cut2``
+(:func:`get_preset`) interleaves their generators, half the episodes each, so one agent can be
+trained on both item sets (``scripts/train_taichi.py --preset zhao2021-cut1+zhao2021-cut2``).
+
 A uniform preset's generator draws ``volume // min_item_volume + 1`` items per sequence: no bin
 can take more than ``volume // min_item_volume`` items, plus one for the item that closes the bin.
 """
@@ -108,10 +114,12 @@ __all__ = [
     "CUT_ORDERS",
     "PRESET_GENERATORS",
     "CutItemGenerator",
+    "MixedGenerator",
     "FileItemSource",
     "Preset",
     "PRESETS",
     "get_preset",
+    "is_preset",
     "load_source",
 ]
 
@@ -523,6 +531,44 @@ class CutItemGenerator(SeededGenerator):
         return np.ascontiguousarray(self.pieces(index)[:, 3:])
 
 
+class MixedGenerator(SeededGenerator):
+    """Interleaves ``k >= 2`` seeded generators: sequence ``i`` is part ``i % k``'s sequence
+    ``i // k``, so any ``k`` consecutive episodes hold one of each part.
+
+    Part ``j`` runs with seed ``SeedSequence([seed, j]).generate_state(1)[0]`` (the parts never
+    share a random stream, even when they are the same generator); :meth:`reseeded` reseeds
+    them all that way.
+    """
+
+    def __init__(self, parts: list[SeededGenerator], seed: int, name: str = "mix") -> None:
+        self.name = str(name)
+        parts = list(parts)
+        if len(parts) < 2 or not all(isinstance(p, SeededGenerator) for p in parts):
+            raise ItemError(f"{self.name}: a mix needs two or more seeded generators, got {parts!r}")
+        self.seed = _check_seed(seed, self.name)
+        self.parts = [p.reseeded(self.part_seed(self.seed, j)) for j, p in enumerate(parts)]
+        self.num_sequences = None
+        self.max_len = max(p.max_len for p in self.parts)
+
+    @staticmethod
+    def part_seed(seed: int, j: int) -> int:
+        """The seed of part ``j`` of a mix seeded with ``seed``."""
+        return int(np.random.SeedSequence([seed, j]).generate_state(1)[0])
+
+    def reseeded(self, seed: int) -> MixedGenerator:
+        return MixedGenerator(self.parts, seed=seed, name=self.name)
+
+    def sequence(self, index: int) -> np.ndarray:
+        index = _check_index(index, self.name)
+        k = len(self.parts)
+        return self.parts[index % k].sequence(index // k)
+
+    def prefix(self, index: int, n: int) -> np.ndarray:
+        index = _check_index(index, self.name)
+        k = len(self.parts)
+        return self.parts[index % k].prefix(index // k, n)
+
+
 class FileItemSource(ItemSource):
     """Sequences loaded from a ``.jsonl``, ``.csv`` or ``.pt`` file (see the module docstring).
 
@@ -720,7 +766,7 @@ def _load_pt(path: Path, label: str, spec: ContainerSpec) -> list[np.ndarray]:
 
 
 #: the generators a :class:`Preset` can name
-PRESET_GENERATORS = ("uniform", "cut")
+PRESET_GENERATORS = ("uniform", "cut", "mix")
 
 
 @dataclass(frozen=True)
@@ -742,10 +788,14 @@ class Preset:
     ``max(sides)`` per axis, sent in ``cut_order``)"""
     cut_order: str | None = None
     """the order of the pieces of a ``cut`` generator, one of :data:`CUT_ORDERS`"""
+    mix: tuple[str, ...] = ()
+    """the presets a ``mix`` interleaves (:class:`MixedGenerator`; see :func:`get_preset`)"""
 
     def __post_init__(self):
         if self.generator not in PRESET_GENERATORS:
             raise ValueError(f"generator must be one of {PRESET_GENERATORS}, got {self.generator!r}")
+        if (self.generator == "mix") != bool(self.mix):
+            raise ValueError(f"mix must name two or more presets for a mix, else be empty; got {self.mix!r}")
         if (self.generator == "cut") != (self.cut_order in CUT_ORDERS):
             raise ValueError(
                 f"cut_order must be one of {CUT_ORDERS} for a cut, else None; got {self.cut_order!r}"
@@ -768,12 +818,17 @@ class Preset:
     def sequence_length(self) -> int:
         """The generator's sequence length: ``volume // min_item_volume + 1`` (more than any bin
         can take) for ``uniform``; at most ``volume // min_item_volume`` for a cut."""
+        if self.generator == "mix":
+            return max(get_preset(name).sequence_length for name in self.mix)
         L, W, H = self.container_dims
         return (L * W * H) // self.min_item_volume + (self.generator == "uniform")
 
     def make_source(self, seed: int, spec: ContainerSpec | None = None) -> SeededGenerator:
         """The preset's seeded generator (items checked to fit ``spec``, default the preset's)."""
         spec = spec if spec is not None else self.spec()
+        if self.generator == "mix":
+            parts = [get_preset(name).make_source(0, spec=spec) for name in self.mix]
+            return MixedGenerator(parts, seed=seed, name=self.name)
         if self.generator == "cut":
             sides = (self.sides_x, self.sides_y, self.sides_z)
             return CutItemGenerator(
@@ -881,11 +936,63 @@ PRESETS: dict[str, Preset] = {
 
 
 def get_preset(name: str) -> Preset:
-    """The preset called ``name`` (ItemError naming the choices if there is none)."""
+    """The preset called ``name`` (ItemError naming the choices if there is none).
+
+    ``"a+b"`` (two or more names joined by ``+``) is the mix of presets ``a`` and ``b``: their
+    container, support rule and rotation (which must agree), their side sets joined, and a
+    :class:`MixedGenerator` of their generators (episode ``i`` from part ``i % k``).
+    """
+    if isinstance(name, str) and "+" in name:
+        return _mixed_preset(name)
     try:
         return PRESETS[name]
     except (KeyError, TypeError):
         raise ItemError(f"unknown preset {name!r}; choose one of {', '.join(sorted(PRESETS))}") from None
+
+
+def _mixed_preset(name: str) -> Preset:
+    names = name.split("+")
+    if len(names) != len(set(names)):
+        raise ItemError(f"preset mix {name!r} names a preset twice")
+    parts = []
+    for part in names:
+        if part not in PRESETS:
+            raise ItemError(
+                f"preset mix {name!r}: unknown preset {part!r}; choose from {', '.join(sorted(PRESETS))}"
+            )
+        parts.append(PRESETS[part])
+    first = parts[0]
+    for p in parts[1:]:
+        for key in ("container_dims", "support_rule", "allow_rotation"):
+            if getattr(p, key) != getattr(first, key):
+                raise ItemError(
+                    f"preset mix {name!r}: {first.name} and {p.name} differ in {key} "
+                    f"({getattr(first, key)} vs {getattr(p, key)}); only presets of one setting mix"
+                )
+
+    def joined(axis: str) -> tuple[int, ...]:
+        return tuple(sorted({s for p in parts for s in getattr(p, f"sides_{axis}")}))
+
+    return Preset(
+        name=name,
+        container_dims=first.container_dims,
+        support_rule=first.support_rule,
+        allow_rotation=first.allow_rotation,
+        sides_x=joined("x"),
+        sides_y=joined("y"),
+        sides_z=joined("z"),
+        description=f"a mix of {', '.join(names)}: episode i from preset i % {len(names)} of that list",
+        source_note="; ".join(p.source_note for p in parts),
+        generator="mix",
+        mix=tuple(names),
+    )
+
+
+def is_preset(name: Any) -> bool:
+    """Whether ``name`` names a preset or a ``+`` mix of presets (see :func:`get_preset`)."""
+    return isinstance(name, str) and (
+        name in PRESETS or ("+" in name and all(n in PRESETS for n in name.split("+")))
+    )
 
 
 def load_source(
@@ -901,10 +1008,10 @@ def load_source(
     and ``first`` / ``last`` must be None (they select lines of a file). A path needs a spec.
     """
     text = str(path_or_preset)
-    if text in PRESETS:
+    if is_preset(text):
         if first is not None or last is not None:
             raise ItemError(f"preset {text!r}: first/last select sequences of an item file, not of a preset")
-        return PRESETS[text].make_source(seed, spec=spec_or_none)
+        return get_preset(text).make_source(seed, spec=spec_or_none)
     path = Path(text)
     if path.suffix.lower() not in FILE_SUFFIXES and not path.exists():
         raise ItemError(

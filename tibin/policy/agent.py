@@ -100,6 +100,8 @@ def resolve_checkpoint(name: str) -> Path:
     """``checkpoint:PATH`` -> PATH; ``pretrained:NAME`` -> the file shipped in the package."""
     if name.startswith("checkpoint:"):
         return Path(name.split(":", 1)[1])
+    if not name.startswith("pretrained:"):
+        raise CheckpointError(f"{name!r}: name a model as checkpoint:PATH or pretrained:NAME")
     key = name.split(":", 1)[1]
     available = sorted(p.stem for p in PRETRAINED_DIR.glob("*.pt")) if PRETRAINED_DIR.is_dir() else []
     path = PRETRAINED_DIR / f"{key}.pt"
