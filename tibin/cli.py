@@ -168,7 +168,11 @@ def _presets(_args) -> int:
 
 
 def _add_eval_arguments(p: argparse.ArgumentParser, default_policy: str) -> None:
-    p.add_argument("--preset", default=None, help="item preset, or presets mixed with '+' (default paper-m1; see `tibin presets`)")
+    p.add_argument(
+        "--preset",
+        default=None,
+        help="item preset, or presets mixed with '+' (default paper-m1; see `tibin presets`)",
+    )
     p.add_argument("--items", default=None, help="item file (.jsonl, .csv, .pt) instead of a preset")
     p.add_argument("--container", type=int, nargs=3, metavar=("L", "W", "H"), help="container cells")
     p.add_argument("--support", default=None, help="support rule: partial, full, drl2021, none")
