@@ -51,7 +51,7 @@ from tibin.policy.agent import (  # noqa: E402
     save_checkpoint,
     setting_of,
 )
-from tibin.policy.model import heuristic_order  # noqa: E402
+from tibin.policy.model import heuristic_order, widen_state  # noqa: E402
 from tibin.policy.ppo import RewardNormalizer, compute_gae, ppo_loss  # noqa: E402
 from tibin.reward import REWARDS  # noqa: E402
 from tibin.types import SpecError  # noqa: E402
@@ -208,8 +208,9 @@ MODEL_SHAPE_ARGS = ("action_mode", "grid_actions", "hidden", "channels", "encode
 
 def init_weights(model, args: Args, spec) -> None:
     """Load ``--init-from``'s weights into ``model`` (CheckpointError if it does not fit). A
-    checkpoint without ``--patch`` may start a run with it: the patch layer starts at zero, so
-    the first policy is the checkpoint's."""
+    checkpoint without ``--patch`` may start a run with it: the patch layer starts at zero; a
+    checkpoint with a smaller ``--hidden`` too: its layers are widened (:func:`widen_state`).
+    Either way the first policy is the checkpoint's."""
     name = args.init_from if ":" in args.init_from else f"checkpoint:{args.init_from}"
     path = resolve_checkpoint(name)
     data = load_checkpoint(path)
@@ -219,8 +220,9 @@ def init_weights(model, args: Args, spec) -> None:
     saved = {**{k: Args.__dataclass_fields__[k].default for k in keys}, **saved}
     # a model without the local view can start one with it: the new layer starts at zero
     add_patch = saved["patch"] == 0 and mine["patch"] > 0
+    widen = saved["hidden"] < mine["hidden"]  # a narrower model can start a wider one
     for key in keys:
-        if saved[key] != mine[key] and not (key == "patch" and add_patch):
+        if saved[key] != mine[key] and not (key == "patch" and add_patch) and not (key == "hidden" and widen):
             flag = "--" + key.replace("_", "-")
             raise CheckpointError(
                 f"{path} has {flag} {saved[key]}, this run {mine[key]}: --init-from needs the same"
@@ -233,7 +235,13 @@ def init_weights(model, args: Args, spec) -> None:
     state = data["model"]
     if add_patch:
         nn.init.zeros_(model.patch_in.weight)
-        state = {**state, **{f"patch_in.{k}": v for k, v in model.patch_in.state_dict().items()}}
+        patch_layer = {
+            f"patch_in.{k}": v[: state["action_in.bias"].shape[0]]
+            for k, v in model.patch_in.state_dict().items()
+        }
+        state = {**state, **patch_layer}
+    if widen:
+        state = widen_state(state, model)
     load_model_state(model, state, str(path))
 
 

@@ -21,7 +21,7 @@ from tibin.policy.agent import (
     resolve_checkpoint,
     save_checkpoint,
 )
-from tibin.policy.model import ActorCritic, heuristic_order
+from tibin.policy.model import ActorCritic, heuristic_order, widen_state
 from tibin.policy.ppo import RewardNormalizer, compute_gae, ppo_loss
 from tibin.reward import REWARDS
 from tibin.types import ContainerSpec
@@ -95,6 +95,33 @@ def test_model_shapes_and_masking():
     )
     assert logits.shape == (5, 6) and value.shape == (5,)
     assert (torch.softmax(logits, 1)[:, [1, 3, 4, 5]] == 0).all()
+
+
+@pytest.mark.parametrize("grid", [False, True])
+def test_widened_model_computes_what_the_narrow_one_did_and_grows(grid):
+    torch.manual_seed(0)
+    kw = dict(num_actions=8, slot_embedding=False, patch=5) if grid else dict(prior=1.0)
+    narrow = ActorCritic((10, 10, 10), hidden=8, channels=4, **kw)
+    with torch.no_grad():  # no zero or symmetric weights left that could hide a misplaced block
+        for p in narrow.parameters():
+            p.add_(0.3 * torch.randn_like(p))
+    wide = ActorCritic((10, 10, 10), hidden=24, channels=4, **kw)
+    wide.load_state_dict(widen_state(narrow.state_dict(), wide))
+    mode = dict(action_mode="grid", grid_actions=8, grid_selection="corners") if grid else {}
+    env = BinPackVectorEnv(num_envs=16, preset="pct", torch_obs=True, include_grid=False, seed=4, **mode)
+    obs, _ = env.reset(seed=4)
+    for _ in range(6):
+        args = (obs["heights"], obs["item"], obs["action_features"], obs["action_mask"], True)
+        (l0, v0), (l1, v1) = narrow(*args), wide(*args)
+        feasible = obs["action_mask"].bool()
+        assert torch.allclose(l0[feasible], l1[feasible], atol=1e-5) and torch.allclose(v0, v1, atol=1e-5)
+        obs, *_ = env.step(l0.argmax(1))
+    # the new units learn: the zero weights out of them get gradients at once
+    logits, value = wide(*args)
+    (logits.logsumexp(1).sum() + value.sum()).backward()
+    assert wide.logit.weight.grad[0, 8:].abs().sum() > 0 and wide.critic[2].weight.grad[0, 8:].abs().sum() > 0
+    with pytest.raises(ValueError, match="cannot narrow"):
+        widen_state(wide.state_dict(), narrow)
 
 
 def _rows(path):
@@ -222,6 +249,20 @@ def test_init_from_starts_from_the_checkpoints_weights(tmp_path, capsys):
     )
     p = load_checkpoint(tmp_path / "p" / "hhppo-1" / "final.pt")["model"]
     assert all(torch.equal(a[k], p[k]) for k in a) and not p["patch_in.weight"].any()
+    # ... and a wider one from a narrower one: the same greedy policy at first
+    train_mod.train(
+        tiny_args(tmp_path / "w", total_timesteps=16 * 8, learning_rate=0.0, init_from=str(final), hidden=48)
+    )
+    w = load_checkpoint(tmp_path / "w" / "hhppo-1" / "final.pt")
+    assert w["args"]["hidden"] == 48 and w["model"]["context_in.weight"].shape == (48, 48)
+    assert torch.equal(w["model"]["context_in.weight"][:32, :32], a["context_in.weight"])
+    spec = get_preset("pct").spec()
+    held_out = get_preset("pct").make_source(0).reseeded(123)
+    runs = [
+        evaluate(spec, held_out, make_policy(f"checkpoint:{path}", spec), range(12), num_bins=12)
+        for path in (final, tmp_path / "w" / "hhppo-1" / "final.pt")
+    ]
+    assert [e.placements for e in runs[0].episodes] == [e.placements for e in runs[1].episodes]
     # another width, another container: one line, exit code 2
     base = [
         "--preset",

@@ -198,3 +198,40 @@ class ActorCritic(nn.Module):
             pooled = e.mean(dim=1)
         value = self.critic(torch.cat([ctx, pooled], dim=-1)).squeeze(-1)
         return logits, value
+
+
+def widen_state(state: dict, model: ActorCritic) -> dict:
+    """The weights ``state`` of a narrower :class:`ActorCritic` (``hidden = h``) spread over
+    ``model`` (the same shape but ``hidden = H > h``), computing the same logits and value.
+
+    Net2Net-style: each layer's first ``h`` units keep their weights and the new units keep
+    ``model``'s fresh initialisation, but every weight *from* a new unit *into* an old one (and
+    into the logit and the value) is zero. So the old network is unchanged, and training grows
+    the new units from there (the zero weights get gradients at once). ``--init-from`` uses
+    this when a run asks for a larger ``--hidden`` than its checkpoint's."""
+    new = {k: v.detach().clone() for k, v in model.state_dict().items()}
+    h = state["context_in.weight"].shape[0]
+    H = new["context_in.weight"].shape[0]
+    if h > H:
+        raise ValueError(f"cannot narrow hidden {h} to {H}")
+    if set(state) != set(new):
+        raise ValueError("the two models differ in more than their hidden width")
+    for key, old in state.items():
+        w = new[key]
+        if key == "critic.0.weight":  # input: [context (hidden), pooled actions (hidden)]
+            w[:h] = 0.0
+            w[:h, :h] = old[:, :h]
+            w[:h, H : H + h] = old[:, h:]
+        elif key in ("context_in.weight", "action_mlp.1.weight"):  # hidden -> hidden
+            w[:h] = 0.0
+            w[:h, :h] = old
+        elif key in ("logit.weight", "critic.2.weight", "slot_embedding"):  # hidden -> out
+            w.zero_()
+            w[:, :h] = old
+        elif w.ndim >= 1 and w.shape[0] == H and old.shape[0] == h:  # features -> hidden
+            w[:h] = old
+        elif w.shape == old.shape:  # the logit / value biases, the prior
+            w.copy_(old)
+        else:
+            raise ValueError(f"{key}: cannot widen {tuple(old.shape)} to {tuple(w.shape)}")
+    return new
