@@ -5,6 +5,7 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from tibin.cli import main
@@ -48,6 +49,17 @@ def test_eval_compare_and_results_file(tmp_path, capsys):
             assert (a, b, c) == ((l, w, h) if p["orientation"] == 0 else (w, l, h))
     assert data["compare"]["policy"] == "random"
     assert not list(tmp_path.glob("*.tmp"))
+    # the paired difference line: recomputed from the two episode lists of the file
+    diff = [
+        100 * (a["utilization"] - b["utilization"])
+        for a, b in zip(data["episodes"], data["compare"]["episodes"])
+    ]
+    mean, se = np.mean(diff), np.std(diff, ddof=1) / np.sqrt(len(diff))
+    assert np.std(diff) > 0
+    line = next(t for t in text.splitlines() if t.startswith("difference:"))
+    assert (
+        line.startswith(f"difference: {mean:+.2f} +- {se:.2f} points") and "ep-priority minus random" in line
+    )
 
 
 @pytest.mark.skipif(not os.path.isdir(ZHAO), reason="shared/benchmarks not beside the repo")
@@ -145,3 +157,19 @@ def test_presets_lists_every_preset_aligned(capsys):
     assert names == list(PRESETS)
     assert len({line.index(" x ") for line in table[::2]}) == 1  # the dims column lines up
     assert "--preset zhao2021-cut1+zhao2021-cut2" in footer[-1]  # how to mix presets
+
+
+def test_paired_difference_of_two_evaluations():
+    from tibin.evaluate import EpisodeRecord, EvalResult, paired_difference
+
+    def result(utils, order):
+        eps = [EpisodeRecord(index=k, utilization=utils[k], num_items=1) for k in order]
+        return EvalResult(policy="p", episodes=eps, seconds=1.0, num_placements=1)
+
+    a = result([0.5, 0.7, 0.6], [2, 0, 1])  # paired by index, whatever the order
+    b = result([0.4, 0.7, 0.3], [0, 1, 2])
+    mean, se = paired_difference(a, b)
+    assert mean == pytest.approx(100 * (0.1 + 0.0 + 0.3) / 3)
+    assert se == pytest.approx(np.std([10.0, 0.0, 30.0], ddof=1) / np.sqrt(3))
+    with pytest.raises(ValueError, match="same episodes"):
+        paired_difference(a, result([0.4, 0.7], [0, 1]))

@@ -79,7 +79,7 @@ def _run_eval(args, policy_name: str, spec, source, indices):
 
 
 def _eval(args) -> int:
-    from .evaluate import format_table, results_dict, summary, write_json_atomic
+    from .evaluate import format_table, paired_difference, results_dict, summary, write_json_atomic
     from .heuristics import make_policy
 
     os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
@@ -118,6 +118,11 @@ def _eval(args) -> int:
         print(
             f"{args.compare}: {o_util['average']:.1f} +- {o_util['std']:.1f} %, "
             f"{other.ms_per_placement:.3f} ms per placement"
+        )
+        diff, se = paired_difference(result, other)
+        print(
+            f"difference: {diff:+.2f} +- {se:.2f} points (mean and standard error of the paired "
+            f"per-episode difference, {args.policy} minus {args.compare})"
         )
     if args.out:
         data = results_dict(spec, source_name, result, args.seed)

@@ -190,6 +190,20 @@ def format_table(title: str, unit: str, main: dict, main_name: str, other=None, 
     return "\n".join(lines) + f"\n({unit})"
 
 
+def paired_difference(result: EvalResult, other: EvalResult) -> tuple[float, float]:
+    """Mean and standard error of ``result``'s utilization minus ``other``'s, in percentage
+    points, paired episode by episode (both must hold the same episode indices). The standard
+    error of the paired difference is what says whether one policy beats another on these
+    episodes; it is ``nan`` for one episode."""
+    mine = {r.index: r.utilization for r in result.episodes}
+    theirs = {r.index: r.utilization for r in other.episodes}
+    if set(mine) != set(theirs) or not mine:
+        raise ValueError("paired_difference needs two evaluations of the same episodes")
+    diff = 100.0 * np.array([mine[k] - theirs[k] for k in sorted(mine)])
+    se = float(diff.std(ddof=1) / np.sqrt(len(diff))) if len(diff) > 1 else float("nan")
+    return float(diff.mean()), se
+
+
 def results_dict(spec: ContainerSpec, source_name: str, result: EvalResult, seed: int) -> dict:
     """The ``tibin eval --out`` schema (see the README)."""
     return {
