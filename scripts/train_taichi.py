@@ -235,11 +235,8 @@ def init_weights(model, args: Args, spec) -> None:
     state = data["model"]
     if add_patch:
         nn.init.zeros_(model.patch_in.weight)
-        patch_layer = {
-            f"patch_in.{k}": v[: state["action_in.bias"].shape[0]]
-            for k, v in model.patch_in.state_dict().items()
-        }
-        state = {**state, **patch_layer}
+        # the new layer at this run's width (zero), which widen_state keeps as it is
+        state = {**state, **{f"patch_in.{k}": v for k, v in model.patch_in.state_dict().items()}}
     if widen:
         state = widen_state(state, model)
     load_model_state(model, state, str(path))

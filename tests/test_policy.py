@@ -249,9 +249,16 @@ def test_init_from_starts_from_the_checkpoints_weights(tmp_path, capsys):
     )
     p = load_checkpoint(tmp_path / "p" / "hhppo-1" / "final.pt")["model"]
     assert all(torch.equal(a[k], p[k]) for k in a) and not p["patch_in.weight"].any()
-    # ... and a wider one from a narrower one: the same greedy policy at first
+    # ... and a wider one (here with the local view too) from a narrower one: the same policy
     train_mod.train(
-        tiny_args(tmp_path / "w", total_timesteps=16 * 8, learning_rate=0.0, init_from=str(final), hidden=48)
+        tiny_args(
+            tmp_path / "w",
+            total_timesteps=16 * 8,
+            learning_rate=0.0,
+            init_from=str(final),
+            hidden=48,
+            patch=4,
+        )
     )
     w = load_checkpoint(tmp_path / "w" / "hhppo-1" / "final.pt")
     assert w["args"]["hidden"] == 48 and w["model"]["context_in.weight"].shape == (48, 48)
