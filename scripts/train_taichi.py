@@ -221,8 +221,9 @@ def init_weights(model, args: Args, spec) -> None:
     # a model without the local view can start one with it: the new layer starts at zero
     add_patch = saved["patch"] == 0 and mine["patch"] > 0
     widen = saved["hidden"] < mine["hidden"]  # a narrower model can start a wider one
+    may_differ = {"patch": add_patch, "hidden": widen}
     for key in keys:
-        if saved[key] != mine[key] and not (key == "patch" and add_patch) and not (key == "hidden" and widen):
+        if saved[key] != mine[key] and not may_differ.get(key, False):
             flag = "--" + key.replace("_", "-")
             raise CheckpointError(
                 f"{path} has {flag} {saved[key]}, this run {mine[key]}: --init-from needs the same"

@@ -558,15 +558,18 @@ class MixedGenerator(SeededGenerator):
     def reseeded(self, seed: int) -> MixedGenerator:
         return MixedGenerator(self.parts, seed=seed, name=self.name)
 
-    def sequence(self, index: int) -> np.ndarray:
+    def _part(self, index: int) -> tuple[SeededGenerator, int]:
+        """The part that holds sequence ``index`` of the mix, and its index there."""
         index = _check_index(index, self.name)
-        k = len(self.parts)
-        return self.parts[index % k].sequence(index // k)
+        return self.parts[index % len(self.parts)], index // len(self.parts)
+
+    def sequence(self, index: int) -> np.ndarray:
+        part, i = self._part(index)
+        return part.sequence(i)
 
     def prefix(self, index: int, n: int) -> np.ndarray:
-        index = _check_index(index, self.name)
-        k = len(self.parts)
-        return self.parts[index % k].prefix(index // k, n)
+        part, i = self._part(index)
+        return part.prefix(i, n)
 
 
 class FileItemSource(ItemSource):
