@@ -52,7 +52,7 @@ from tibin.policy.agent import (  # noqa: E402
     setting_of,
 )
 from tibin.policy.model import heuristic_order, widen_state  # noqa: E402
-from tibin.policy.ppo import RewardNormalizer, compute_gae, ppo_loss  # noqa: E402
+from tibin.policy.ppo import RewardNormalizer, compute_gae, ppo_loss, rng_state, set_rng_state  # noqa: E402
 from tibin.reward import REWARDS  # noqa: E402
 from tibin.types import SpecError  # noqa: E402
 
@@ -285,7 +285,7 @@ def train(args: Args) -> dict:
         load_model_state(model, resume["model"], args.resume)
         optimizer.load_state_dict(resume["optimizer"])
         normalizer.load_state_dict(resume["normalizer"])
-        torch.set_rng_state(resume["torch_rng"])
+        set_rng_state(resume, device)
         envs.load_state_dict(resume["env"])
         next_obs = envs.observation()
         next_done = resume["next_done"].to(device)
@@ -480,7 +480,7 @@ def train(args: Args) -> dict:
                 **agent(update + 1),
                 "optimizer": optimizer.state_dict(),
                 "normalizer": normalizer.state_dict(),
-                "torch_rng": torch.get_rng_state(),
+                **rng_state(device),
                 "env": envs.state_dict(),
                 "next_done": next_done.cpu(),
                 "best_eval": best_eval,

@@ -22,7 +22,7 @@ from tibin.policy.agent import (
     save_checkpoint,
 )
 from tibin.policy.model import ActorCritic, heuristic_order, widen_state
-from tibin.policy.ppo import RewardNormalizer, compute_gae, ppo_loss
+from tibin.policy.ppo import RewardNormalizer, compute_gae, ppo_loss, rng_state, set_rng_state
 from tibin.reward import REWARDS
 from tibin.types import ContainerSpec
 
@@ -127,6 +127,26 @@ def test_widened_model_computes_what_the_narrow_one_did_and_grows(grid):
 def _rows(path):
     with open(path) as f:
         return list(csv.DictReader(f))
+
+
+def test_rng_state_round_trips_and_holds_the_cuda_generator_on_cuda(monkeypatch):
+    state = rng_state("cpu")
+    assert set(state) == {"torch_rng"}
+    first = torch.rand(3)
+    set_rng_state(state, "cpu")
+    assert torch.equal(torch.rand(3), first)
+    # on --device cuda the samples and shuffles come from the CUDA generator: it must be saved too
+    # (no GPU here: torch.cuda's two state functions are stood in for by a dict)
+    cuda = {"state": torch.tensor([1, 2, 3], dtype=torch.uint8)}
+    monkeypatch.setattr(torch.cuda, "get_rng_state", lambda device: cuda["state"].clone())
+    monkeypatch.setattr(torch.cuda, "set_rng_state", lambda s, device: cuda.update(state=s.clone()))
+    saved = rng_state("cuda")
+    assert torch.equal(saved["cuda_rng"], torch.tensor([1, 2, 3], dtype=torch.uint8))
+    cuda["state"] = torch.tensor([9, 9, 9], dtype=torch.uint8)  # the run goes on, the state moves
+    set_rng_state(saved, "cuda:0")
+    assert torch.equal(cuda["state"], torch.tensor([1, 2, 3], dtype=torch.uint8))
+    with pytest.raises(ValueError, match="no CUDA random state"):
+        set_rng_state(state, "cuda")
 
 
 def test_resume_continues_exactly_like_an_uninterrupted_run(tmp_path):

@@ -1,4 +1,4 @@
-"""PPO pieces, small and separately tested: GAE, the clipped losses, reward normalisation."""
+"""PPO pieces, small and separately tested: GAE, the clipped losses, reward normalisation, RNG state."""
 
 from __future__ import annotations
 
@@ -110,3 +110,26 @@ class RewardNormalizer:
     def load_state_dict(self, sd):
         for k, v in sd.items():
             setattr(self, k, v.to(self.returns.device).clone())
+
+
+def rng_state(device: str | torch.device) -> dict:
+    """torch's random state for a checkpoint: the CPU generator's and, on a CUDA device, that
+    device's generator too (``--device cuda`` draws its action samples and minibatch shuffles
+    from the CUDA generator, so a resumed run needs both to repeat an uninterrupted one)."""
+    state = {"torch_rng": torch.get_rng_state()}
+    dev = torch.device(device)
+    if dev.type == "cuda":
+        state["cuda_rng"] = torch.cuda.get_rng_state(dev)
+    return state
+
+
+def set_rng_state(state: dict, device: str | torch.device) -> None:
+    """Restore :func:`rng_state`'s ``state`` (a checkpoint holding it among other keys will do)."""
+    torch.set_rng_state(state["torch_rng"])
+    dev = torch.device(device)
+    if dev.type == "cuda":
+        if "cuda_rng" not in state:
+            raise ValueError(
+                "the checkpoint holds no CUDA random state: it was not saved by a --device cuda run"
+            )
+        torch.cuda.set_rng_state(state["cuda_rng"], dev)
