@@ -1,16 +1,25 @@
-"""Facts about the machine a benchmark ran on, shared by the benchmark scripts (they write them
-into their JSON results next to the numbers)."""
+"""What the benchmark scripts share: importing this module (beside them) sets
+``TI_SKIP_VERSION_CHECK`` and puts the checkout on ``sys.path`` (they run from a checkout
+without installing), and :func:`machine_info` gives the facts about the machine a benchmark ran
+on, which they write into their JSON results next to the numbers."""
 
 from __future__ import annotations
 
 import datetime as _dt
 import os
 import platform
+import sys
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
+
+os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
+REPO_ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_SHARED = REPO_ROOT.parent / "shared"  # CI puts shared/ beside the repository
+if str(REPO_ROOT) not in sys.path:
+    sys.path.insert(0, str(REPO_ROOT))
 
 
 def machine_info(taichi_arch: str = "cpu", device: str = "cpu") -> dict[str, Any]:

@@ -28,26 +28,17 @@ The JSON goes to ``--out`` (atomically), the table to stdout.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 from pathlib import Path
 
-os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
+import numpy as np
+from _machine import DEFAULT_SHARED, machine_info  # beside this script; sets up the checkout
 
-import numpy as np  # noqa: E402
+from tibin.evaluate import evaluate, write_json_atomic
+from tibin.heuristics import GridFlat
+from tibin.items import CUT_ORDERS, CutItemGenerator, FileItemSource, get_preset
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
-if str(REPO_ROOT) not in sys.path:  # run as a script from a checkout without installing
-    sys.path.insert(0, str(REPO_ROOT))
-
-from _machine import machine_info  # noqa: E402  (benchmarks/, beside this script)
-
-from tibin.evaluate import evaluate, write_json_atomic  # noqa: E402
-from tibin.heuristics import GridFlat  # noqa: E402
-from tibin.items import CUT_ORDERS, CutItemGenerator, FileItemSource, get_preset  # noqa: E402
-
-DEFAULT_SHARED = REPO_ROOT.parent / "shared"  # CI puts shared/ beside the repository
 DEFAULT_OUT = Path("benchmarks/results/cut_orders.json")
 LAGS = (1, 2, 3)
 CUBE = (10, 10, 10)  # the item that ends every CUT-2 sequence of the file (it never fits)

@@ -47,21 +47,14 @@ import time
 from pathlib import Path
 from typing import Any
 
-os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
+import numpy as np
+import torch
+from _machine import load_average, machine_info  # beside this script; sets up the checkout
 
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
-
-REPO_ROOT = Path(__file__).resolve().parents[1]
-if str(REPO_ROOT) not in sys.path:  # run as a script from a checkout without installing
-    sys.path.insert(0, str(REPO_ROOT))
-
-from _machine import load_average, machine_info  # noqa: E402  (benchmarks/, beside this script)
-
-from tibin.engine import TAICHI_ARCHS, init_taichi  # noqa: E402
-from tibin.items import PRESETS, get_preset  # noqa: E402
-from tibin.reference import ReferenceBin  # noqa: E402
-from tibin.types import NUM_ACTIONS  # noqa: E402
+from tibin.engine import TAICHI_ARCHS, init_taichi
+from tibin.items import PRESETS, get_preset
+from tibin.reference import ReferenceBin
+from tibin.types import NUM_ACTIONS
 
 DEFAULT_OUT = Path("benchmarks/results/env_throughput.json")
 TARGET_PRESET = "paper-m1"

@@ -38,22 +38,14 @@ import time
 from pathlib import Path
 from typing import Any
 
-os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
+import numpy as np
+from _machine import DEFAULT_SHARED, load_average, machine_info  # beside this script; sets up the checkout
 
-import numpy as np  # noqa: E402
+from tibin.evaluate import evaluate, summary, write_json_atomic
+from tibin.heuristics import HEURISTICS, make_policy
+from tibin.items import FileItemSource, get_preset
+from tibin.types import ContainerSpec
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
-if str(REPO_ROOT) not in sys.path:  # run as a script from a checkout without installing
-    sys.path.insert(0, str(REPO_ROOT))
-
-from _machine import load_average, machine_info  # noqa: E402  (benchmarks/, beside this script)
-
-from tibin.evaluate import evaluate, summary, write_json_atomic  # noqa: E402
-from tibin.heuristics import HEURISTICS, make_policy  # noqa: E402
-from tibin.items import FileItemSource, get_preset  # noqa: E402
-from tibin.types import ContainerSpec  # noqa: E402
-
-DEFAULT_SHARED = REPO_ROOT.parent / "shared"  # CI puts shared/ beside the repository
 DEFAULT_OUT = Path("benchmarks/results/heuristics.json")
 DEFAULT_MARKDOWN = Path("benchmarks/results/heuristics.md")
 

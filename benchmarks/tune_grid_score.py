@@ -31,23 +31,17 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 from dataclasses import replace
 from pathlib import Path
 
-os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
+import _machine  # noqa: F401  (beside this script: sets up the checkout)
+import numpy as np
 
-import numpy as np  # noqa: E402
-
-REPO_ROOT = Path(__file__).resolve().parents[1]
-if str(REPO_ROOT) not in sys.path:  # run as a script from a checkout without installing
-    sys.path.insert(0, str(REPO_ROOT))
-
-from tibin.evaluate import evaluate, summary, write_json_atomic  # noqa: E402
-from tibin.heuristics import GridScore  # noqa: E402
-from tibin.items import CUT_ORDERS, get_preset  # noqa: E402
+from tibin.evaluate import evaluate, summary, write_json_atomic
+from tibin.heuristics import GridScore
+from tibin.items import CUT_ORDERS, get_preset
 
 #: the features searched over (the others weigh 0: feasible is 1 for every candidate taken,
 #: the item sizes are the same for every candidate without rotation)

@@ -178,14 +178,15 @@ def test_summary_rows():
         make_policy("nope")
 
 
-def test_tune_grid_score_search_is_deterministic(tmp_path):
+def test_tune_grid_score_search_is_deterministic(tmp_path, monkeypatch):
     """benchmarks/tune_grid_score.py --quick: the same weights twice, a JSON written atomically."""
     import importlib.util
     import json
     from pathlib import Path
 
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "tune_grid_score.py"
-    spec = importlib.util.spec_from_file_location("tune_grid_score", path)
+    bench = Path(__file__).resolve().parents[1] / "benchmarks"
+    monkeypatch.syspath_prepend(str(bench))  # it imports _machine from beside itself
+    spec = importlib.util.spec_from_file_location("tune_grid_score", bench / "tune_grid_score.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     runs = []
