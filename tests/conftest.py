@@ -1,4 +1,9 @@
-"""Shared pytest fixtures: Taichi is initialised once per session, on the CPU."""
+"""Shared pytest fixtures: Taichi is initialised once per session, on the CPU.
+
+``TIBIN_TEST_TAICHI_ARCH=cuda`` (or ``vulkan``) runs the same tests on that Taichi backend, the
+torch tensors staying on the CPU (Taichi copies them to the device and back around each launch):
+``benchmarks/gpu_check.sh`` does this on a GPU machine. CI never sets it.
+"""
 
 from __future__ import annotations
 
@@ -8,10 +13,13 @@ import pytest
 
 os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
 
+#: the Taichi backend of the test session
+TEST_TAICHI_ARCH = os.environ.get("TIBIN_TEST_TAICHI_ARCH", "cpu")
+
 
 @pytest.fixture(scope="session", autouse=True)
-def _taichi_cpu():
-    """Initialise Taichi on the CPU once (a no-op when something already initialised it)."""
+def _taichi():
+    """Initialise Taichi once on ``TEST_TAICHI_ARCH`` (a no-op when something already did)."""
     from tibin.engine import init_taichi
 
-    init_taichi("cpu")
+    init_taichi(TEST_TAICHI_ARCH)

@@ -85,6 +85,23 @@ I32_3 = ti.types.ndarray(dtype=ti.i32, ndim=3)
 I32_4 = ti.types.ndarray(dtype=ti.i32, ndim=4)
 
 
+@ti.func
+def _keep(arr: ti.template()):
+    """Read one element of ``arr`` and write it back: marks ``arr`` as read by the kernel.
+
+    Every kernel calls this first on each array it writes. Taichi's Vulkan backend copies a
+    host (torch CPU) array to the device only when the kernel reads it, and copies back every
+    array it writes: an array a kernel only writes, and only in part (the masked bins), would
+    come back with zeros everywhere else (``tests/test_backends.py`` shows it). The CPU and CUDA
+    backends never lose data this way; for them this is one load and store per array.
+    """
+    n = 1
+    for d in ti.static(range(ti.static(len(arr.shape)))):
+        n *= arr.shape[d]
+    if n > 0:
+        arr[ti.static((0,) * len(arr.shape))] = arr[ti.static((0,) * len(arr.shape))]
+
+
 @ti.kernel
 def reset_bins(
     idx: I32_1,
@@ -102,6 +119,17 @@ def reset_bins(
 ):
     """Empty the bins listed in ``idx`` (bin indices): floor supported, one EP at the origin.
     The arrays come in the engine's ``_commit_arrays`` order, then ``min_h``."""
+    _keep(grid)
+    _keep(heights)
+    _keep(score)
+    _keep(colsum)
+    _keep(ep_pos)
+    _keep(ep_valid)
+    _keep(ep_birth)
+    _keep(last_slots)
+    _keep(last_pos)
+    _keep(stats)
+    _keep(min_h)
     L = grid.shape[1]
     W = grid.shape[2]
     H = grid.shape[3]
@@ -155,6 +183,7 @@ def _see_one(min_h: ti.template(), b, l, w, h):
 @ti.kernel
 def see_items(mask: U8_1, items: I32_2, min_h: I32_3, allow_rotation: ti.i32):
     """``min_h[b, p, q] = min(min_h, h)`` for every footprint ``p x q`` the item fits."""
+    _keep(min_h)
     for b in range(mask.shape[0]):
         if mask[b]:
             _see_one(min_h, b, items[b, 0], items[b, 1], items[b, 2])
@@ -306,6 +335,7 @@ def evaluate_candidates(
     container_height: ti.i32,
 ):
     """Fill ``cand[b, e, o, :]`` = (feasible, z, waste, key, score) for every EP and orientation."""
+    _keep(cand)
     L = heights.shape[1]
     W = heights.shape[2]
     # parallel over bins (a masked-out bin costs one read), serial over its candidates
@@ -362,6 +392,11 @@ def select_actions(
     ascending): rank 0 is ep-priority's choice. It is the number of feasible candidates when
     the action is infeasible. ``num_feasible[b]`` counts the feasible ones.
     """
+    _keep(action_slot)
+    _keep(action_feasible)
+    _keep(action_rank)
+    _keep(any_feasible)
+    _keep(num_feasible)
     for b in range(cand.shape[0]):
         if mask[b]:
             E = cand.shape[1]
@@ -623,6 +658,17 @@ def place_items(
     Bins with ``mask`` 1 must have a feasible candidate (``any_feasible``); ``placed[b]`` gets
     the placement record (``PL_*`` fields).
     """
+    _keep(grid)
+    _keep(heights)
+    _keep(score)
+    _keep(colsum)
+    _keep(ep_pos)
+    _keep(ep_valid)
+    _keep(ep_birth)
+    _keep(last_slots)
+    _keep(last_pos)
+    _keep(stats)
+    _keep(placed)
     for b in range(mask.shape[0]):
         if mask[b]:
             E = cand.shape[1]
@@ -790,6 +836,18 @@ def place_at(
     or -1, its kind -1). If any masked target is infeasible, ``num_bad[0]`` counts them, their
     ``placed[b, PL_SLOT]`` is -2 and no bin is changed.
     """
+    _keep(grid)
+    _keep(heights)
+    _keep(score)
+    _keep(colsum)
+    _keep(ep_pos)
+    _keep(ep_valid)
+    _keep(ep_birth)
+    _keep(last_slots)
+    _keep(last_pos)
+    _keep(stats)
+    _keep(placed)
+    _keep(num_bad)
     H = grid.shape[3]
     num_bad[0] = 0
     for b in range(mask.shape[0]):
@@ -852,6 +910,7 @@ def footprint_heights(
     """``zmap[b, o, x, y]`` (``(B, 2, L, W)``): the resting height of the current item's
     footprint at ``(x, y)`` in orientation ``o`` where it is feasible (inside, under the lid,
     supported by ``rule``), else -1. The grid actions and deepest-bottom-left read it."""
+    _keep(zmap)
     L = heights.shape[1]
     W = heights.shape[2]
     for b, o, x, y in ti.ndrange(mask.shape[0], 2, L, W):
@@ -872,6 +931,7 @@ def best_grid_positions(mask: U8_1, zmap: I32_4, target: I32_2):
     """Deepest-bottom-left over :func:`footprint_heights`' ``zmap``: the feasible ``(x, y,
     orientation)`` with the lowest resting ``z``, then lowest ``x``, then ``y``, then
     orientation; ``(-1, -1, -1)`` if none."""
+    _keep(target)
     L = zmap.shape[2]
     W = zmap.shape[3]
     for b in range(mask.shape[0]):
@@ -940,6 +1000,8 @@ def surface_change(
     side_b`` (``(n, K)``) of bin ``bins[r]`` to height ``top`` changes the gap volume and the
     bumpiness of that bin's height map (definitions: :func:`tibin.reference.surface_measures`).
     Only the footprint and a ring of one cell around it can change, so only they are visited."""
+    _keep(gap)
+    _keep(bump)
     L = heights.shape[1]
     W = heights.shape[2]
     H = container_height
@@ -1008,6 +1070,11 @@ def grid_candidates(
     ``rank[b, k]`` = candidates ranked before by ``(key, -score, k)`` (``count[b]`` past it);
     ``total[b]`` counts the selected positions before the cut at ``K``.
     """
+    _keep(pos)
+    _keep(cand)
+    _keep(rank)
+    _keep(count)
+    _keep(total)
     L = heights.shape[1]
     W = heights.shape[2]
     K = pos.shape[1]
