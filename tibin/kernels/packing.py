@@ -85,21 +85,29 @@ I32_3 = ti.types.ndarray(dtype=ti.i32, ndim=3)
 I32_4 = ti.types.ndarray(dtype=ti.i32, ndim=4)
 
 
+def _copies_in_read_arrays_only() -> bool:
+    """True on the Taichi backend running now if it copies a host (torch CPU) array to the
+    device only when a kernel reads it: Vulkan (and Taichi's other graphics-API backends). The
+    CPU reads host memory in place, and CUDA copies every host array both ways."""
+    return ti.lang.impl.current_cfg().arch not in (ti.x64, ti.arm64, ti.cuda)
+
+
 @ti.func
 def _keep(arr: ti.template()):
     """Read one element of ``arr`` and write it back: marks ``arr`` as read by the kernel.
 
     Every kernel calls this first on each array it writes. Taichi's Vulkan backend copies a
-    host (torch CPU) array to the device only when the kernel reads it, and copies back every
-    array it writes: an array a kernel only writes, and only in part (the masked bins), would
-    come back with zeros everywhere else (``tests/test_backends.py`` shows it). The CPU and CUDA
-    backends never lose data this way; for them this is one load and store per array.
+    host array to the device only when the kernel reads it, and copies back every array it
+    writes: an array a kernel only writes, and only in part (the masked bins), would come back
+    with zeros everywhere else (``tests/test_backends.py`` shows it). On the CPU and CUDA,
+    which never lose data this way, it compiles to nothing (decided when a kernel compiles).
     """
-    n = 1
-    for d in ti.static(range(ti.static(len(arr.shape)))):
-        n *= arr.shape[d]
-    if n > 0:
-        arr[ti.static((0,) * len(arr.shape))] = arr[ti.static((0,) * len(arr.shape))]
+    if ti.static(_copies_in_read_arrays_only()):
+        n = 1
+        for d in ti.static(range(ti.static(len(arr.shape)))):
+            n *= arr.shape[d]
+        if n > 0:
+            arr[ti.static((0,) * len(arr.shape))] = arr[ti.static((0,) * len(arr.shape))]
 
 
 @ti.kernel
