@@ -110,6 +110,32 @@ def _keep(arr: ti.template()):
             arr[ti.static((0,) * len(arr.shape))] = arr[ti.static((0,) * len(arr.shape))]
 
 
+@ti.func
+def _keep_bin_state(
+    grid: ti.template(),
+    heights: ti.template(),
+    score: ti.template(),
+    colsum: ti.template(),
+    ep_pos: ti.template(),
+    ep_valid: ti.template(),
+    ep_birth: ti.template(),
+    last_slots: ti.template(),
+    last_pos: ti.template(),
+    stats: ti.template(),
+):
+    """:func:`_keep` on the bin-state arrays that a reset and a placement write."""
+    _keep(grid)
+    _keep(heights)
+    _keep(score)
+    _keep(colsum)
+    _keep(ep_pos)
+    _keep(ep_valid)
+    _keep(ep_birth)
+    _keep(last_slots)
+    _keep(last_pos)
+    _keep(stats)
+
+
 @ti.kernel
 def reset_bins(
     idx: I32_1,
@@ -127,16 +153,7 @@ def reset_bins(
 ):
     """Empty the bins listed in ``idx`` (bin indices): floor supported, one EP at the origin.
     The arrays come in the engine's ``_commit_arrays`` order, then ``min_h``."""
-    _keep(grid)
-    _keep(heights)
-    _keep(score)
-    _keep(colsum)
-    _keep(ep_pos)
-    _keep(ep_valid)
-    _keep(ep_birth)
-    _keep(last_slots)
-    _keep(last_pos)
-    _keep(stats)
+    _keep_bin_state(grid, heights, score, colsum, ep_pos, ep_valid, ep_birth, last_slots, last_pos, stats)
     _keep(min_h)
     L = grid.shape[1]
     W = grid.shape[2]
@@ -666,16 +683,7 @@ def place_items(
     Bins with ``mask`` 1 must have a feasible candidate (``any_feasible``); ``placed[b]`` gets
     the placement record (``PL_*`` fields).
     """
-    _keep(grid)
-    _keep(heights)
-    _keep(score)
-    _keep(colsum)
-    _keep(ep_pos)
-    _keep(ep_valid)
-    _keep(ep_birth)
-    _keep(last_slots)
-    _keep(last_pos)
-    _keep(stats)
+    _keep_bin_state(grid, heights, score, colsum, ep_pos, ep_valid, ep_birth, last_slots, last_pos, stats)
     _keep(placed)
     for b in range(mask.shape[0]):
         if mask[b]:
@@ -844,16 +852,7 @@ def place_at(
     or -1, its kind -1). If any masked target is infeasible, ``num_bad[0]`` counts them, their
     ``placed[b, PL_SLOT]`` is -2 and no bin is changed.
     """
-    _keep(grid)
-    _keep(heights)
-    _keep(score)
-    _keep(colsum)
-    _keep(ep_pos)
-    _keep(ep_valid)
-    _keep(ep_birth)
-    _keep(last_slots)
-    _keep(last_pos)
-    _keep(stats)
+    _keep_bin_state(grid, heights, score, colsum, ep_pos, ep_valid, ep_birth, last_slots, last_pos, stats)
     _keep(placed)
     _keep(num_bad)
     H = grid.shape[3]
