@@ -446,10 +446,10 @@ def test_pt_round_trips(tmp_path):
     assert FileItemSource(tmp_path / "float.pt", SPEC).sequence(0).tolist() == [[1, 2, 3], [2, 2, 2]]
 
 
-def test_pt_falls_back_to_full_unpickling(tmp_path):
+def test_pt_numpy_arrays_load_with_weights_only(tmp_path):
     import torch
 
-    # numpy arrays are not allowed by weights_only=True: the loader falls back
+    # numpy arrays of numbers are allowed through weights_only=True (no unsafe fallback)
     torch.save([np.array([[1, 2, 3]]), np.array([[2, 2, 2], [3, 3, 3]])], tmp_path / "np.pt")
     src = FileItemSource(tmp_path / "np.pt", SPEC)
     assert src.sequence(1).tolist() == [[2, 2, 2], [3, 3, 3]]

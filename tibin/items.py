@@ -48,9 +48,9 @@ row (a first row none of whose fields is a number). Blank rows are skipped::
 
 ``.pt``: the torch pickles of Zhao et al. 2021 (``Online-3D-BPP-DRL/dataset/*.pt``) and PCT:
 a list of sequences (each a list of ``[x, y, z]`` or an ``(n, 3)`` tensor), or one tensor of
-shape ``(N, n, 3)``. Read with ``torch.load(path, weights_only=True)``; only if that raises an
-``UnpicklingError`` (e.g. the file holds numpy arrays) is it re-read with
-``weights_only=False``, which runs the pickle's code: load only files you trust. Errors name
+shape ``(N, n, 3)``; numpy arrays of numbers are accepted in place of tensors. Read with
+``torch.load(path, weights_only=True)`` only (numpy's array classes allowed), so loading a file
+never runs code from it: a pickle of anything else is refused with one line. Errors name
 ``sequence K, item J`` (both 0-based).
 
 ``FileItemSource(path, spec, first, last)`` keeps sequences ``first..last`` (0-based,
@@ -736,6 +736,20 @@ def _load_csv(path: Path, label: str, spec: ContainerSpec) -> list[np.ndarray]:
     return [np.array(rows, dtype=np.int32).reshape(len(rows), 3)]
 
 
+def _numpy_safe_globals() -> list:
+    """What ``weights_only=True`` may rebuild besides tensors: numpy arrays and scalars of
+    numeric dtypes (their pickles name these functions and classes; none runs code from the
+    file). Files written with numpy 1.x name ``numpy.core``, numpy 2 names ``numpy._core``."""
+    core = np._core if hasattr(np, "_core") else np.core
+    allowed: list = [np.ndarray, np.dtype]
+    for name in ("_reconstruct", "scalar"):
+        fn = getattr(core.multiarray, name)
+        allowed += [fn, (fn, f"numpy.core.multiarray.{name}"), (fn, f"numpy._core.multiarray.{name}")]
+    for code in "?bBhHiIlLqQefdg":  # bool, integer and float dtypes (never object)
+        allowed.append(type(np.dtype(code)))
+    return allowed
+
+
 def _load_pt(path: Path, label: str, spec: ContainerSpec) -> list[np.ndarray]:
     try:
         import torch
@@ -747,13 +761,14 @@ def _load_pt(path: Path, label: str, spec: ContainerSpec) -> list[np.ndarray]:
         return ItemError(f"{label}: cannot read torch file: {type(exc).__name__}: {first_line}")
 
     try:
-        data = torch.load(path, map_location="cpu", weights_only=True)
+        with torch.serialization.safe_globals(_numpy_safe_globals()):
+            data = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError:
-        try:
-            data = torch.load(path, map_location="cpu", weights_only=False)
-        except Exception as exc:  # any failure of a pickle means a bad file
-            raise failure(exc) from None
-    except Exception as exc:
+        raise ItemError(
+            f"{label}: holds objects other than tensors, numpy arrays and plain lists: refused "
+            "(loading it could run code from the file)"
+        ) from None
+    except Exception as exc:  # any failure of a pickle means a bad file
         raise failure(exc) from None
     if hasattr(data, "shape"):
         if len(data.shape) != 3 or data.shape[-1] != 3:
