@@ -6,7 +6,7 @@ digests must be equal. ``vulkan`` runs on Mesa's lavapipe, the software Vulkan d
 ``make bootstrap`` installs for SAPIEN (so it runs in CI); ``cuda`` only where torch sees a GPU
 (``benchmarks/gpu_check.sh`` runs this file there).
 
-Without ``kernels.packing._keep``, Taichi's Vulkan backend loses the entries that a kernel does
+Without ``kernels.layout._keep``, Taichi's Vulkan backend loses the entries that a kernel does
 not write of an array it only writes (it copies to the device only the arrays a kernel reads):
 the vulkan run then fails or differs.
 """

@@ -1,4 +1,43 @@
-"""Taichi kernels (no ``ti.init``, no fields): see :mod:`tibin.kernels.packing`."""
+"""Taichi kernels over many bins at once (the semantics are defined in :mod:`tibin.reference`).
 
-from .packing import *  # noqa: F403
-from .packing import __all__  # noqa: F401
+Every kernel takes ``ti.types.ndarray`` arguments: the engine passes torch tensors, which Taichi
+reads and writes in place (zero-copy on CPU and CUDA). There is no ``ti.init`` and no field here:
+the caller initialises Taichi with the arch of its choice (see :func:`tibin.engine.init_taichi`).
+
+Shapes use ``B`` bins, ``E`` extreme point slots, ``L x W x H`` cells. Masks are uint8 ``(B,)``;
+a bin whose mask is 0 is not touched. Taichi's ``and`` does not short-circuit by default, so
+bounds are checked with nested ``if`` before every neighbour read.
+
+One concept per module:
+
+- :mod:`.layout`: cell states, record field indices (``CAND_*``, ``PL_*``, ``ST_*``), array types,
+  the Vulkan read marks (``_keep``);
+- :mod:`.state`: ``reset_bins``, ``see_items``;
+- :mod:`.support`: the support rules of a footprint;
+- :mod:`.candidates`: ``evaluate_candidates`` (the extreme points' candidates), ``select_actions``;
+- :mod:`.placement`: ``place_items`` (HHPPO actions), ``place_at`` (target positions);
+- :mod:`.grid`: ``footprint_heights``, ``best_grid_positions``, ``grid_candidates``;
+- :mod:`.surface`: ``surface_change``.
+"""
+
+from .candidates import evaluate_candidates, select_actions
+from .grid import best_grid_positions, footprint_heights, grid_candidates
+from .layout import *  # noqa: F403  (the public constants)
+from .layout import __all__ as _layout_all
+from .placement import place_at, place_items
+from .state import reset_bins, see_items
+from .surface import surface_change
+
+__all__ = [
+    *_layout_all,
+    "reset_bins",
+    "see_items",
+    "evaluate_candidates",
+    "select_actions",
+    "place_items",
+    "place_at",
+    "best_grid_positions",
+    "footprint_heights",
+    "surface_change",
+    "grid_candidates",
+]
