@@ -85,7 +85,17 @@ from mani_skill.utils.registration import register_env
 from mani_skill.utils.structs.types import DefaultMaterialsConfig, SceneConfig, SimConfig
 
 from .agents import PandaSuction  # noqa: F401  (registers the agent)
-from .motion import CartesianMotion, MotionConfig, Suction, SuctionError, UnreachableError, yaw_of
+from .motion import (
+    CartesianMotion,
+    MotionConfig,
+    Suction,
+    SuctionError,
+    UnreachableError,
+    pick_place_waypoints,
+    place_yaws,
+    reachable_waypoints,
+    yaw_of,
+)
 from .perception import PerceptionError, estimate_box
 
 __all__ = ["BinPackSuctionEnv", "UnreachableError", "SuctionError", "PerceptionError"]
@@ -675,34 +685,15 @@ class BinPackSuctionEnv(BaseEnv):
         near_top = o[2] + float(hs.max()) * cell
         slow_z = min(travel, max(place_z, near_top + h + self.motion_config.final_margin_m))
 
-        def waypoints_for(place_yaw):
-            return [
-                ("above the box", (top[0], top[1], max(travel, top[2] + APPROACH_M)), pick_yaw),
-                ("on the box", (top[0], top[1], top[2]), pick_yaw),
-                ("lift", (top[0], top[1], travel), pick_yaw),
-                ("above the target", (target_xy[0], target_xy[1], travel), place_yaw),
-                ("into the bin", (target_xy[0], target_xy[1], slow_z), place_yaw),
-                ("release", (target_xy[0], target_xy[1], place_z), place_yaw),
-                ("retreat", (target_xy[0], target_xy[1], travel), place_yaw),
-            ]
-
         label = f"box {cur['index']} at cells ({x}, {y}, {z}) orientation {ori}"
-        # a box looks the same turned by 180 degrees: when the arm cannot reach the target with
-        # the nearer yaw (0 or +-90 deg) it turns the box the other way
-        if ori == 0:
-            yaws = [0.0, math.pi if pick_yaw >= 0 else -math.pi]
-        else:
-            yaws = [math.pi / 2, -math.pi / 2] if pick_yaw >= 0 else [-math.pi / 2, math.pi / 2]
-        first_err = None
-        for place_yaw in yaws:
-            waypoints = waypoints_for(place_yaw)
-            try:
-                self.motion.check_reachable(waypoints)
-                break
-            except UnreachableError as err:
-                first_err = first_err or err
-        else:
-            raise UnreachableError(f"{label}: {first_err} (either way round)") from None
+        waypoints = reachable_waypoints(
+            self.motion,
+            label,
+            place_yaws(ori, pick_yaw),
+            lambda place_yaw: pick_place_waypoints(
+                top, pick_yaw, target_xy, place_yaw, travel, slow_z, place_z, APPROACH_M
+            ),
+        )
         rec = {
             "index": cur["index"],
             "true_cells": cur["true_cells"].tolist(),

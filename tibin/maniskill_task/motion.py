@@ -35,7 +35,20 @@ import torch
 from mani_skill.utils.geometry.rotation_conversions import matrix_to_euler_angles
 from mani_skill.utils.structs.pose import Pose
 
-__all__ = ["UnreachableError", "SuctionError", "MotionConfig", "CartesianMotion", "Suction", "tool_down_quat"]
+__all__ = [
+    "UnreachableError",
+    "SuctionError",
+    "MotionConfig",
+    "CartesianMotion",
+    "Suction",
+    "tool_down_quat",
+    "pick_place_waypoints",
+    "place_yaws",
+    "reachable_waypoints",
+]
+
+#: a named TCP waypoint: (label, (x, y, z) metres, yaw radians)
+Waypoint = tuple[str, tuple[float, float, float], float]
 
 
 class UnreachableError(ValueError):
@@ -285,3 +298,57 @@ class Suction:
         if entity is not None:
             entity.remove_component(self.drive)
         self.drive, self.box = None, None
+
+
+# ---------------------------------------------------------------------------- waypoint planning
+def pick_place_waypoints(
+    top_m: Sequence[float],
+    pick_yaw: float,
+    target_xy_m: Sequence[float],
+    place_yaw: float,
+    travel_z: float,
+    slow_z: float,
+    place_z: float,
+    approach_m: float,
+) -> list[Waypoint]:
+    """The seven TCP waypoints of one pick and place, in order: above the box (``approach_m``
+    over its top face, at least ``travel_z``), on its top face, lift to ``travel_z``, above the
+    target, down to ``slow_z`` (where the slow final descent starts), the release pose
+    ``place_z``, and back up to ``travel_z``."""
+    tx, ty, tz = (float(v) for v in top_m)
+    gx, gy = (float(v) for v in target_xy_m)
+    return [
+        ("above the box", (tx, ty, max(travel_z, tz + approach_m)), pick_yaw),
+        ("on the box", (tx, ty, tz), pick_yaw),
+        ("lift", (tx, ty, travel_z), pick_yaw),
+        ("above the target", (gx, gy, travel_z), place_yaw),
+        ("into the bin", (gx, gy, slow_z), place_yaw),
+        ("release", (gx, gy, place_z), place_yaw),
+        ("retreat", (gx, gy, travel_z), place_yaw),
+    ]
+
+
+def place_yaws(orientation: int, pick_yaw: float) -> list[float]:
+    """The tool yaws that place a box in ``orientation`` (0: as seen, 1: turned 90 deg), the one
+    nearer ``pick_yaw`` first: a box looks the same turned by 180 deg, so when the arm cannot
+    reach the target one way round it turns the box the other way."""
+    if orientation == 0:
+        return [0.0, math.pi if pick_yaw >= 0 else -math.pi]
+    return [math.pi / 2, -math.pi / 2] if pick_yaw >= 0 else [-math.pi / 2, math.pi / 2]
+
+
+def reachable_waypoints(
+    motion: CartesianMotion, label: str, yaws: Sequence[float], make: Callable[[float], list[Waypoint]]
+) -> list[Waypoint]:
+    """``make(yaw)`` for the first of ``yaws`` whose waypoints the arm reaches
+    (:meth:`CartesianMotion.check_reachable`); :class:`UnreachableError` naming ``label`` when
+    none does."""
+    first_err = None
+    for yaw in yaws:
+        waypoints = make(yaw)
+        try:
+            motion.check_reachable(waypoints)
+            return waypoints
+        except UnreachableError as err:
+            first_err = first_err or err
+    raise UnreachableError(f"{label}: {first_err} (either way round)") from None
