@@ -19,7 +19,7 @@ from _train_script import ROOT, tiny_args, train_mod
 
 from tibin.cli import main as cli_main
 from tibin.items import FileItemSource, ItemError
-from tibin.policy.agent import (
+from tibin.policy.checkpoint import (
     DIGEST_KEY,
     PRETRAINED_DIR,
     CheckpointError,

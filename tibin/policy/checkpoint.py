@@ -1,0 +1,243 @@
+"""Checkpoint files of the trained agent: payload, save and load, setting checks, the model they
+describe.
+
+A checkpoint (``torch.save`` of a dict, written atomically) holds the model, the training
+arguments, the step counter and the *setting* it was trained for (container, support rule,
+rotation, item source); ``latest.pt`` adds the optimizer, the reward normaliser, the RNG states
+and the env state for an exact resume. Loading it for another setting is a clear error.
+
+Loading never runs code from the file: ``torch.load(..., weights_only=True)`` only, which
+unpickles tensors and plain Python data and refuses everything else. A file is also refused
+(one :class:`CheckpointError` line) when its zip records fail their CRC-32 check, when the
+SHA-256 of its content (``sha256``, written by :func:`save_checkpoint` over every key, tensor
+dtype, shape and byte) does not match, when a key or type that tibin reads is missing or wrong,
+or when a model weight is NaN or infinite.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+import pickle
+import zipfile
+from pathlib import Path
+
+import torch
+
+from .._io import atomic_write
+from ..types import GRID_SELECTIONS, NUM_ACTIONS, SUPPORT_RULES
+from .model import ENCODERS, PRIOR_RULES, ActorCritic
+
+CHECKPOINT_FORMAT = "tibin-hhppo/1"
+PRETRAINED_DIR = Path(__file__).with_name("pretrained")
+"""The shipped agents (``pretrained:NAME``; package data)."""
+#: the payload key of the content hash (:func:`content_digest` of every other key)
+DIGEST_KEY = "sha256"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that is missing, unreadable, or for another setting (one clear line)."""
+
+
+def setting_of(spec, source_name: str) -> dict:
+    return {
+        "container_dims": list(spec.container_dims),
+        "support_rule": spec.support_rule,
+        "allow_rotation": bool(spec.allow_rotation),
+        "max_eps": int(spec.max_eps),
+        "items": source_name,
+    }
+
+
+def _feed(h, obj) -> None:
+    """Update the hash ``h`` with ``obj``'s type, structure and values (a canonical encoding:
+    dict keys in sorted order, tensors by dtype, shape and bytes)."""
+    if isinstance(obj, torch.Tensor):
+        t = obj.detach().cpu().contiguous()
+        h.update(f"T{t.dtype}{tuple(t.shape)}:".encode())
+        h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes())
+    elif isinstance(obj, dict):
+        h.update(f"D{len(obj)}:".encode())
+        for key in sorted(obj, key=repr):
+            _feed(h, key)
+            _feed(h, obj[key])
+    elif isinstance(obj, (list, tuple)):
+        h.update(f"{'L' if isinstance(obj, list) else 'U'}{len(obj)}:".encode())
+        for v in obj:
+            _feed(h, v)
+    elif isinstance(obj, str):
+        b = obj.encode()
+        h.update(f"S{len(b)}:".encode() + b)
+    elif obj is None or isinstance(obj, (bool, int, float)):
+        h.update(f"{type(obj).__name__}:{obj!r};".encode())
+    else:
+        raise TypeError(f"a checkpoint cannot hold a {type(obj).__name__}")
+
+
+def content_digest(payload: dict) -> str:
+    """SHA-256 of the payload's content, :data:`DIGEST_KEY` left out."""
+    h = hashlib.sha256()
+    _feed(h, {k: v for k, v in payload.items() if k != DIGEST_KEY})
+    return h.hexdigest()
+
+
+def save_checkpoint(path: str | os.PathLike, payload: dict) -> Path:
+    """``torch.save(payload)`` with its format tag and content hash, through a temporary file
+    and a rename (never a torn file)."""
+    payload = {"format": CHECKPOINT_FORMAT, **{k: v for k, v in payload.items() if k != DIGEST_KEY}}
+    payload[DIGEST_KEY] = content_digest(payload)
+    return atomic_write(path, lambda tmp: torch.save(payload, tmp))
+
+
+def _require(cond: bool, where: str, what: str) -> None:
+    if not cond:
+        raise CheckpointError(f"{where} is not a valid tibin checkpoint: {what}")
+
+
+def _is_int(v, low: int = 0) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool) and v >= low
+
+
+def _check_schema(data: dict, where: str) -> None:
+    """Every key and type that loading and using a checkpoint reads (one line if not)."""
+    for key in ("args", "setting", "model"):
+        _require(isinstance(data.get(key), dict), where, f"no {key!r} dict")
+    s, a, model = data["setting"], data["args"], data["model"]
+    dims = s.get("container_dims")
+    _require(
+        isinstance(dims, (list, tuple)) and len(dims) == 3 and all(_is_int(d, 1) for d in dims),
+        where,
+        "setting 'container_dims' must be 3 positive integers",
+    )
+    _require(
+        s.get("support_rule") in SUPPORT_RULES, where, f"setting 'support_rule' not one of {SUPPORT_RULES}"
+    )
+    _require(isinstance(s.get("allow_rotation"), bool), where, "setting 'allow_rotation' must be a bool")
+    _require(isinstance(s.get("items"), str), where, "setting 'items' must be a string")
+    for key in ("hidden", "channels"):
+        _require(_is_int(a.get(key), 1), where, f"args {key!r} must be a positive integer")
+    _require(
+        a.get("invalid_action") in ("penalty", "mask"), where, "args 'invalid_action' not penalty or mask"
+    )
+    mode = a.get("action_mode", "hhppo")
+    _require(mode in ("hhppo", "grid"), where, "args 'action_mode' not hhppo or grid")
+    if mode == "grid":
+        _require(_is_int(a.get("grid_actions"), 1), where, "args 'grid_actions' must be a positive integer")
+        _require(
+            a.get("grid_selection") in GRID_SELECTIONS,
+            where,
+            f"args 'grid_selection' not one of {GRID_SELECTIONS}",
+        )
+    _require(a.get("encoder", "pool") in ENCODERS, where, f"args 'encoder' not one of {ENCODERS}")
+    _require(
+        a.get("prior_rule", "priority") in PRIOR_RULES, where, f"args 'prior_rule' not one of {PRIOR_RULES}"
+    )
+    prior = a.get("prior", 0.0)
+    _require(
+        isinstance(prior, (int, float)) and not isinstance(prior, bool) and math.isfinite(prior),
+        where,
+        "args 'prior' must be a finite number",
+    )
+    _require(_is_int(a.get("patch", 0)), where, "args 'patch' must be an integer >= 0")
+    _require(
+        all(isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in model.items()),
+        where,
+        "'model' must map names to tensors",
+    )
+    for name, t in model.items():
+        if t.is_floating_point() and not bool(torch.isfinite(t).all()):
+            raise CheckpointError(f"{where} has NaN or infinite weights in {name!r}: refused")
+
+
+def load_checkpoint(path: str | os.PathLike) -> dict:
+    """The payload of a tibin checkpoint, checked (see the module docstring); a
+    :class:`CheckpointError` line for anything else. Never runs code from the file."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {path} does not exist")
+    try:
+        with zipfile.ZipFile(path) as z:
+            bad = z.testzip()
+    except (zipfile.BadZipFile, OSError, EOFError, ValueError, RuntimeError, NotImplementedError):
+        raise CheckpointError(
+            f"checkpoint {path} is not readable: not a torch zip file, or damaged"
+        ) from None
+    if bad is not None:
+        raise CheckpointError(f"checkpoint {path} is corrupt: record {bad!r} fails its CRC check")
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError:
+        raise CheckpointError(
+            f"checkpoint {path} holds objects other than tensors and plain data: refused "
+            "(loading it could run code from the file)"
+        ) from None
+    except Exception as exc:  # noqa: BLE001 - any unreadable file is the same error for the user
+        raise CheckpointError(f"checkpoint {path} is not readable: {type(exc).__name__}") from None
+    if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"{path} is not a tibin HHPPO checkpoint")
+    if DIGEST_KEY in data:
+        try:
+            digest = content_digest(data)
+        except TypeError as exc:
+            raise CheckpointError(f"checkpoint {path} is not valid: {exc}") from None
+        if data[DIGEST_KEY] != digest:
+            raise CheckpointError(f"checkpoint {path} is corrupt: its content does not match its sha256")
+    _check_schema(data, str(path))
+    return data
+
+
+def load_model_state(model, state: dict, where: str) -> None:
+    """``model.load_state_dict(state)``, a :class:`CheckpointError` if the shapes differ (a
+    checkpoint from a tibin with other action features or another architecture)."""
+    try:
+        model.load_state_dict(state)
+    except RuntimeError:
+        raise CheckpointError(
+            f"{where} does not fit this tibin's model (made with other action features or layer "
+            "sizes; retrain it with scripts/train_taichi.py)"
+        ) from None
+
+
+def check_setting(data: dict, spec, where: str) -> None:
+    """Raise :class:`CheckpointError` unless the checkpoint was trained for ``spec``."""
+    s = data["setting"]
+    mine = setting_of(spec, s["items"])
+    for key in ("container_dims", "support_rule", "allow_rotation"):
+        if s[key] != mine[key]:
+            raise CheckpointError(
+                f"{where} was trained for {key} {s[key]}, not {mine[key]} "
+                f"(container {s['container_dims']}, {s['support_rule']}, rotation {s['allow_rotation']})"
+            )
+
+
+def build_model(args: dict, container_dims) -> ActorCritic:
+    """The :class:`ActorCritic` described by training arguments ``args`` (a dict of
+    ``scripts/train_taichi.py``'s ``Args``; keys added later have their old defaults)."""
+    grid = args.get("action_mode", "hhppo") == "grid"
+    return ActorCritic(
+        container_dims,
+        hidden=args["hidden"],
+        channels=args["channels"],
+        encoder=args.get("encoder", "pool"),
+        prior=args.get("prior", 0.0),
+        num_actions=args["grid_actions"] if grid else NUM_ACTIONS,
+        slot_embedding=not grid,
+        prior_rule=args.get("prior_rule", "priority"),
+        patch=args.get("patch", 0),
+    )
+
+
+def resolve_checkpoint(name: str) -> Path:
+    """``checkpoint:PATH`` -> PATH; ``pretrained:NAME`` -> the file shipped in the package."""
+    if name.startswith("checkpoint:"):
+        return Path(name.split(":", 1)[1])
+    if not name.startswith("pretrained:"):
+        raise CheckpointError(f"{name!r}: name a model as checkpoint:PATH or pretrained:NAME")
+    key = name.split(":", 1)[1]
+    available = sorted(p.stem for p in PRETRAINED_DIR.glob("*.pt")) if PRETRAINED_DIR.is_dir() else []
+    path = PRETRAINED_DIR / f"{key}.pt"
+    if not path.is_file():
+        listed = ", ".join(available) if available else "none are shipped yet"
+        raise CheckpointError(f"no pretrained model {key!r} ({listed})")
+    return path
