@@ -14,7 +14,13 @@ buffers are ``(num_steps, num_bins, ...)`` torch tensors on ``--device``; the en
 tensors over without copies. Logs go to ``runs/<exp-name>-<seed>/`` (``progress.csv`` and
 TensorBoard), checkpoints to ``latest.pt`` (every ``--save-interval`` updates, written
 atomically), ``best.pt`` (the agent of the best periodic evaluation so far) and ``final.pt``.
-A resumed run continues exactly as if it had not been stopped.
+A resumed run continues exactly as if it had not been stopped, and its ``progress.csv`` keeps
+each update once (the rows logged after the checkpoint are dropped, to be logged again).
+
+A run directory holds one run: a fresh run into one with a previous run's files (logs,
+checkpoints) is refused; continue that run with ``--resume <dir>/latest.pt``, or give
+``--overwrite`` to delete its files first (only those; other files in the folder stay).
+A lock (``<dir>/.lock``) keeps a second training out of the directory while one runs.
 At the end the agent and ``--compare`` (the paper's heuristic) are evaluated on the same
 held-out episodes and printed as the paper's Tables 3 and 4.
 """
@@ -22,11 +28,16 @@ held-out episodes and printed as the paper's Tables 3 and 4.
 from __future__ import annotations
 
 import csv
+import fcntl
+import math
 import os
 import sys
 import time
+import typing
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Literal
 
 os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
 
@@ -36,10 +47,12 @@ import tyro  # noqa: E402
 from torch import nn  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
-from tibin.env import BinPackVectorEnv  # noqa: E402
+from tibin._io import atomic_write  # noqa: E402
+from tibin.env import NUM_FEATURES, BinPackVectorEnv  # noqa: E402
 from tibin.evaluate import evaluate, format_table, summary, write_json_atomic  # noqa: E402
-from tibin.heuristics import make_policy  # noqa: E402
-from tibin.items import ItemError, SeededGenerator  # noqa: E402
+from tibin.heuristics import HEURISTICS, make_policy  # noqa: E402
+from tibin.items import ItemError, SeededGenerator, get_preset  # noqa: E402
+from tibin.memory import require_memory  # noqa: E402
 from tibin.policy.agent import (  # noqa: E402
     CheckpointError,
     PPOPolicy,
@@ -54,7 +67,7 @@ from tibin.policy.agent import (  # noqa: E402
 from tibin.policy.model import heuristic_order, widen_state  # noqa: E402
 from tibin.policy.ppo import RewardNormalizer, compute_gae, ppo_loss, rng_state, set_rng_state  # noqa: E402
 from tibin.reward import REWARDS  # noqa: E402
-from tibin.types import SpecError  # noqa: E402
+from tibin.types import NUM_ACTIONS, SpecError  # noqa: E402
 
 
 @dataclass
@@ -76,16 +89,17 @@ class Args:
     """support rule: partial, full, drl2021, none (default: the preset's)"""
     no_rotation: bool = False
     """forbid orientation 1"""
-    reward: str = "hhppo"
-    """hhppo (paper Eq. 4, 6, 7) or utilization (item volume share per step)"""
-    invalid_action: str = "penalty"
+    reward: Literal["hhppo", "utilization", "space"] = "hhppo"
+    """hhppo (paper Eq. 4, 6, 7), utilization (item volume share per step) or space (the volume
+    placed minus the space it wastes)"""
+    invalid_action: Literal["penalty", "mask"] = "penalty"
     """penalty (paper Eq. 7, fallback placement) or mask (infeasible actions masked out)"""
-    action_mode: str = "hhppo"
+    action_mode: Literal["hhppo", "grid"] = "hhppo"
     """hhppo (the paper's 6 heuristic candidates) or grid (a footprint anywhere on the grid:
     the grid candidates of ``--grid-selection``, at most ``--grid-actions``)"""
     grid_actions: int = 128
     """grid mode: candidate slots per bin (the action count)"""
-    grid_selection: str = "bottom-left"
+    grid_selection: Literal["bottom-left", "corners", "all"] = "bottom-left"
     """grid mode: which footprints are candidates: bottom-left, corners or all"""
     num_bins: int = 256
     """bins packed in parallel (the vector env's num_envs)"""
@@ -123,7 +137,7 @@ class Args:
     """heuristic prior of the actor: each action's logit is lowered by this (learned) scale times
     the number of feasible actions the priority sorting ranks better, so that the untrained
     policy already prefers ep-priority's choice; 0 = no prior (the paper's agent)"""
-    prior_rule: str = "priority"
+    prior_rule: Literal["priority", "flat"] = "priority"
     """the rule of the prior and of the imitation teacher: priority (ep-priority's priority
     sorting, grid-priority's in grid mode) or flat (grid-flat's linear score)"""
     bc_coef: float = 0.0
@@ -135,7 +149,7 @@ class Args:
     """divide rewards by the running std of the discounted return"""
     hidden: int = 64
     """width of the actor-critic"""
-    encoder: str = "pool"
+    encoder: Literal["pool", "conv"] = "pool"
     """height-map encoder: pool (pooled + linear, fast on CPU) or conv (strided convolutions)"""
     channels: int = 16
     """channels of the conv encoder"""
@@ -143,8 +157,8 @@ class Args:
     """local view: each action also sees a patch x patch window of the height map at its footprint
     (0 = off; the largest item side + 2 covers every footprint and its neighbours)"""
     device: str = "cpu"
-    """torch device of the model, the buffers and the env state (cpu, cuda)"""
-    taichi_arch: str = "cpu"
+    """torch device of the model, the buffers and the env state (cpu, cuda or cuda:N)"""
+    taichi_arch: Literal["cpu", "cuda", "vulkan"] = "cpu"
     """Taichi backend: cpu, cuda (with --device cuda) or vulkan"""
     torch_threads: int = 0
     """torch intra-op threads (0: torch's default)"""
@@ -163,6 +177,10 @@ class Args:
     """write latest.pt every N updates"""
     resume: str | None = None
     """continue from this checkpoint (latest.pt of a stopped run)"""
+    overwrite: bool = False
+    """start afresh in a run directory that holds a previous run: delete that run's logs and
+    checkpoints first (progress.csv, latest.pt, best.pt, final.pt, summary.json, TensorBoard
+    events; nothing else in the folder); without it such a run is refused"""
     init_from: str | None = None
     """fine-tune: start the model's weights from this checkpoint (``checkpoint:PATH`` or
     ``pretrained:NAME``), trained for the same container, support rule, rotation and model shape
@@ -247,20 +265,254 @@ def eval_indices(source, n: int) -> list[int]:
     return list(range(n)) if source.num_sequences is None else source.indices()[:n]
 
 
+def check_args(args: Args) -> None:
+    """Raise ValueError (one line naming the option) for a value training cannot use; called
+    before anything is allocated or written, also on a resumed run's saved arguments."""
+
+    def need(ok: bool, name: str, what: str) -> None:
+        if not ok:
+            raise ValueError(f"--{name.replace('_', '-')} must be {what}, got {getattr(args, name)!r}")
+
+    def real(v) -> bool:
+        return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+    for name, hint in typing.get_type_hints(Args).items():  # tyro checks these on the command line
+        if typing.get_origin(hint) is Literal:
+            need(
+                getattr(args, name) in typing.get_args(hint),
+                name,
+                f"one of {', '.join(typing.get_args(hint))}",
+            )
+    need(args.reward in REWARDS, "reward", f"one of {', '.join(REWARDS)}")
+    for name, low in (
+        *(("num_bins", 1), ("num_steps", 1), ("num_minibatches", 1), ("update_epochs", 1)),
+        *(("total_timesteps", 1), ("save_interval", 1), ("grid_actions", 1), ("hidden", 1)),
+        *(("channels", 1), ("patch", 0), ("torch_threads", 0), ("eval_interval", 0)),
+        *(("eval_episodes", 0), ("final_eval_episodes", 0)),
+    ):
+        v = getattr(args, name)
+        need(isinstance(v, int) and not isinstance(v, bool) and v >= low, name, f"an integer >= {low}")
+    batch = args.num_bins * args.num_steps
+    need(
+        args.num_minibatches <= batch,
+        "num_minibatches",
+        f"at most the batch ({batch} = num_bins x num_steps)",
+    )
+    if args.eval_interval > 0:
+        need(
+            args.eval_episodes >= 1,
+            "eval_episodes",
+            ">= 1 with --eval-interval > 0 (--eval-interval 0 turns it off)",
+        )
+    for name in ("gamma", "gae_lambda"):
+        need(real(getattr(args, name)) and 0 <= getattr(args, name) <= 1, name, "in [0, 1]")
+    need(real(args.learning_rate) and args.learning_rate >= 0, "learning_rate", "finite and >= 0")
+    need(real(args.clip_coef) and args.clip_coef > 0, "clip_coef", "finite and > 0")
+    for name in ("ent_coef", "vf_coef", "max_grad_norm", "bc_coef"):
+        need(real(getattr(args, name)) and getattr(args, name) >= 0, name, "finite and >= 0")
+    need(real(args.bc_fraction) and 0 < args.bc_fraction <= 1, "bc_fraction", "in (0, 1]")
+    need(real(args.prior), "prior", "finite")
+    if args.target_kl is not None:
+        need(isinstance(args.target_kl, (int, float)) and args.target_kl > 0, "target_kl", "> 0")
+    if args.stop_after_updates is not None:
+        need(
+            isinstance(args.stop_after_updates, int) and args.stop_after_updates >= 0,
+            "stop_after_updates",
+            ">= 0",
+        )
+    need(
+        args.compare in HEURISTICS or args.compare.startswith(("checkpoint:", "pretrained:")),
+        "compare",
+        f"one of {', '.join(HEURISTICS)}, checkpoint:PATH or pretrained:NAME",
+    )
+    if args.resume is not None and args.overwrite:
+        raise ValueError("--resume continues a run and --overwrite deletes it: give one of them")
+    try:
+        device = torch.device(args.device)
+    except (RuntimeError, TypeError):
+        device = None
+    need(device is not None and device.type in ("cpu", "cuda"), "device", "cpu, cuda or cuda:N")
+    for flag, wants in (
+        (f"--device {args.device}", device.type == "cuda"),
+        ("--taichi-arch cuda", args.taichi_arch == "cuda"),
+    ):
+        if wants and not torch.cuda.is_available():
+            raise ValueError(f"{flag}: no CUDA device is available (torch.cuda.is_available() is False)")
+    if device.type == "cuda" and device.index is not None and device.index >= torch.cuda.device_count():
+        n = torch.cuda.device_count()
+        raise ValueError(f"--device {args.device}: this machine has {n} CUDA device{'s' * (n != 1)}")
+
+
+def rollout_bytes(args: Args, container_dims) -> int:
+    """Bytes of the rollout buffers ``(num_steps, num_bins, ...)`` and of what each update
+    computes over the whole batch (advantages and returns; the imitation teacher's pairwise
+    comparisons, ``batch x A x A`` booleans, with ``--bc-coef``)."""
+    L, W, _ = container_dims
+    A = args.grid_actions if args.action_mode == "grid" else NUM_ACTIONS
+    per_step = L * W + 3 * 4 + A * NUM_FEATURES * 4 + A  # heights (uint8), item, features, mask
+    per_step += 8 + 4 * 4 + 2 * 4  # action (int64); log-prob, reward, done, value; adv., returns
+    if args.bc_coef > 0:
+        per_step += 2 * A * A
+    return args.num_bins * args.num_steps * per_step
+
+
+def check_rollout_memory(args: Args) -> None:
+    """:func:`require_memory` for :func:`rollout_bytes`, before the env is built."""
+    if args.container is not None:
+        dims = args.container
+    elif args.items is None and args.preset is not None:
+        dims = get_preset(args.preset).container_dims
+    else:
+        return  # no container: the env says what is missing
+    A = args.grid_actions if args.action_mode == "grid" else NUM_ACTIONS
+    what = (
+        f"the rollout buffers (--num-bins {args.num_bins} x --num-steps {args.num_steps} steps of "
+        f"{dims[0]} x {dims[1]} height maps and {A} actions)"
+    )
+    require_memory(rollout_bytes(args, dims), what)
+
+
+#: what a resumable checkpoint (latest.pt) holds besides the agent
+TRAINING_STATE = ("optimizer", "normalizer", "env", "next_done", "update", "global_step", "torch_rng")
+
+
+def load_resume(path: str, args: Args) -> tuple[dict, Args]:
+    """``--resume``'s checkpoint and the run's arguments: the saved ones, but for those of
+    this process (a CheckpointError line if the file cannot continue a run)."""
+    data = load_checkpoint(path)
+    missing = [k for k in TRAINING_STATE if k not in data]
+    if "optimizer" in missing or "env" in missing:
+        raise CheckpointError(
+            f"{path} is not a resumable checkpoint (it has no optimizer/env state): resume from "
+            "latest.pt, or fine-tune with --init-from"
+        )
+    if missing:
+        raise CheckpointError(f"{path} is not a resumable checkpoint: it has no {', '.join(missing)}")
+    for key in ("update", "global_step"):
+        if not isinstance(data[key], int) or isinstance(data[key], bool) or data[key] < 0:
+            raise CheckpointError(f"{path} is not a resumable checkpoint: its {key} is {data[key]!r}")
+    for key in ("optimizer", "normalizer", "env"):
+        if not isinstance(data[key], dict):
+            raise CheckpointError(f"{path} is not a resumable checkpoint: its {key} state is not a dict")
+    lacking = sorted(set(RewardNormalizer(1, 0.0).state_dict()) - set(data["normalizer"]))
+    if lacking:  # RewardNormalizer.load_state_dict would keep its fresh values: no exact resume
+        raise CheckpointError(
+            f"{path} is not a resumable checkpoint: its normalizer has no {', '.join(lacking)}"
+        )
+    unknown = sorted(set(data["args"]) - set(Args.__dataclass_fields__))
+    if unknown:
+        raise CheckpointError(f"{path} has arguments this script does not know: {', '.join(unknown)}")
+    keep = {"resume", "stop_after_updates", "quiet", "overwrite"}
+    resumed = Args(**{**data["args"], **{k: getattr(args, k) for k in keep}})
+    try:
+        check_args(resumed)
+    except ValueError as exc:
+        raise CheckpointError(f"{path} was saved with arguments this script refuses: {exc}") from None
+    return data, resumed
+
+
+class RunDirError(ValueError):
+    """A run directory that holds a previous run or is in use by another training (one line)."""
+
+
+#: the files of a run in its directory, besides TensorBoard's ``events.out.tfevents.*``
+RUN_FILES = ("progress.csv", "latest.pt", "best.pt", "final.pt", "summary.json")
+
+
+def old_run_files(run_dir: Path) -> list[Path]:
+    """The logs and checkpoints of a previous run in ``run_dir``."""
+    if not run_dir.is_dir():
+        return []
+    old = [p for p in run_dir.iterdir() if p.is_file() and p.name in RUN_FILES]
+    return sorted(old) + sorted(p for p in run_dir.glob("events.out.tfevents.*") if p.is_file())
+
+
+def refuse_old_run(run_dir: Path, args: Args) -> None:
+    old = old_run_files(run_dir)
+    if old and args.resume is None and not args.overwrite:
+        names = ", ".join(p.name for p in old[:3]) + (", ..." if len(old) > 3 else "")
+        raise RunDirError(
+            f"{run_dir} holds a previous run ({names}): continue it with --resume "
+            f"{run_dir}/latest.pt, or start afresh with --overwrite (deletes its files)"
+        )
+
+
+@contextmanager
+def run_directory(run_dir: Path, args: Args):
+    """Hold ``run_dir`` while the run lasts: refuse a fresh run over a previous one (unless
+    ``--overwrite``), lock it against a second training (``.lock``, released however the run
+    ends) and remove the temporary files that killed writes of the run's files left behind."""
+    refuse_old_run(run_dir, args)  # before creating anything
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        fd = os.open(run_dir / ".lock", os.O_RDWR | os.O_CREAT, 0o666)
+    except OSError as exc:
+        raise RunDirError(f"{run_dir}: cannot use it as the run directory ({exc.strerror})") from None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            pid = os.pread(fd, 32, 0).decode(errors="replace").strip()
+            raise RunDirError(
+                f"{run_dir} is in use by another training{f' (pid {pid})' if pid.isdigit() else ''}: "
+                "wait for it to end, or give another --exp-name, --seed or --out-dir"
+            ) from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        refuse_old_run(run_dir, args)  # again under the lock: another run may have ended since
+        for p in run_dir.iterdir():
+            if p.name.endswith(".tmp") and p.name.startswith(tuple(f"{n}." for n in RUN_FILES)):
+                p.unlink(missing_ok=True)  # no write of this run's files is in progress: stale
+        yield
+    finally:
+        os.close(fd)  # releases the lock
+
+
+def start_logs(run_dir: Path, args: Args, resume: dict | None) -> None:
+    """Just before the run's first write: with ``--overwrite`` delete the previous run's files;
+    on a resume drop the ``progress.csv`` rows after the checkpoint's update (this run logs
+    them again) and any torn row, rewriting the file atomically."""
+    if args.overwrite:
+        for p in old_run_files(run_dir):
+            p.unlink(missing_ok=True)
+    csv_path = run_dir / "progress.csv"
+    if resume is None or not csv_path.exists():
+        return
+    with open(csv_path, newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows:
+        csv_path.unlink()  # not even a header: the run writes one
+        return
+    kept = {}
+    for row in rows[1:]:
+        if len(row) == len(rows[0]) and row[0].isdigit() and int(row[0]) <= resume["update"]:
+            kept[int(row[0])] = row  # an update logged twice (by an older tibin): its last row
+    new = [rows[0], *(kept[u] for u in sorted(kept))]
+    if new != rows:
+
+        def write(tmp: str) -> None:
+            with open(tmp, "w", newline="") as f:
+                csv.writer(f).writerows(new)
+
+        atomic_write(csv_path, write)
+
+
 def train(args: Args) -> dict:
-    if args.reward not in REWARDS:
-        raise ValueError(f"--reward must be one of {', '.join(REWARDS)}")
-    if args.num_bins < 1 or args.num_steps < 1 or args.num_minibatches < 1:
-        raise ValueError("--num-bins, --num-steps and --num-minibatches must be >= 1")
+    """Check ``args`` (and ``--resume``'s checkpoint), hold the run directory, train."""
+    check_args(args)
+    resume = None
+    if args.resume:
+        resume, args = load_resume(args.resume, args)
+    check_rollout_memory(args)
+    run_dir = Path(args.out_dir) / f"{args.exp_name}-{args.seed}"
+    with run_directory(run_dir, args):
+        return train_loop(args, resume, run_dir)
+
+
+def train_loop(args: Args, resume: dict | None, run_dir: Path) -> dict:
+    """The training of :func:`train` (its arguments checked, its run directory held)."""
     if args.torch_threads > 0:
         torch.set_num_threads(args.torch_threads)
-    resume = load_checkpoint(args.resume) if args.resume else None
-    if resume is not None:
-        saved = resume["args"]
-        keep = {"resume", "stop_after_updates", "quiet"}
-        args = Args(**{**saved, **{k: getattr(args, k) for k in keep}})
-    run_dir = Path(args.out_dir) / f"{args.exp_name}-{args.seed}"
-    run_dir.mkdir(parents=True, exist_ok=True)
     device = torch.device(args.device)
     torch.manual_seed(args.seed)  # the only RNG of training (the env seeds its item streams)
 
@@ -283,12 +535,18 @@ def train(args: Args) -> dict:
     if resume is not None:
         check_setting(resume, spec, args.resume)
         load_model_state(model, resume["model"], args.resume)
-        optimizer.load_state_dict(resume["optimizer"])
-        normalizer.load_state_dict(resume["normalizer"])
-        set_rng_state(resume, device)
-        envs.load_state_dict(resume["env"])
-        next_obs = envs.observation()
-        next_done = resume["next_done"].to(device)
+        try:
+            optimizer.load_state_dict(resume["optimizer"])
+            normalizer.load_state_dict(resume["normalizer"])
+            set_rng_state(resume, device)
+            envs.load_state_dict(resume["env"])
+            next_obs = envs.observation()
+            next_done = resume["next_done"].to(device)
+        except (KeyError, TypeError, ValueError, RuntimeError, AttributeError, IndexError) as exc:
+            why = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+            raise CheckpointError(
+                f"{args.resume}: its training state does not fit this run ({why})"
+            ) from None
         start_update, global_step = resume["update"], resume["global_step"]
         best_eval = resume.get("best_eval")
     else:
@@ -312,6 +570,7 @@ def train(args: Args) -> dict:
     fields = ["update", "global_step", "steps_per_s", "lr", "episodes", "utilization", "return"]
     fields += ["items", "policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction"]
     fields += ["eval_utilization"]
+    start_logs(run_dir, args, resume)  # --overwrite: the old run's files go; resume: its later rows
     if resume is None or not csv_path.exists():
         with open(csv_path, "w", newline="") as f:
             csv.writer(f).writerow(fields)
@@ -319,7 +578,8 @@ def train(args: Args) -> dict:
     try:
         from torch.utils.tensorboard import SummaryWriter
 
-        writer = SummaryWriter(str(run_dir))
+        # a resumed run hides the events the stopped one logged after its checkpoint
+        writer = SummaryWriter(str(run_dir), purge_step=None if resume is None else global_step + 1)
     except ImportError:  # pragma: no cover - tensorboard is a dependency; CSV logs still work
         pass
 
@@ -518,11 +778,14 @@ def train(args: Args) -> dict:
 
 
 def main(argv=None) -> int:
-    args = tyro.cli(Args, args=argv)
+    try:
+        args = tyro.cli(Args, args=argv)
+    except SystemExit as exc:  # tyro has printed its usage error (status 2) or --help (0)
+        return exc.code if isinstance(exc.code, int) else int(exc.code is not None)
     try:
         train(args)
-    except (CheckpointError, ItemError, SpecError, ValueError) as exc:
-        print(f"train_taichi: error: {exc}", file=sys.stderr)
+    except (CheckpointError, ItemError, SpecError, ValueError, OSError) as exc:
+        print(f"train_taichi: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
     return 0
 
