@@ -13,10 +13,14 @@ The semantics are those of :mod:`tibin.reference`, which the tests check bit for
 
 from __future__ import annotations
 
+import math
+import operator
 import os
 
+import numpy as np
 import torch
 
+from .memory import AVAILABLE_SHARE, MemoryBoundError, format_bytes, require_memory
 from .types import GRID_SELECTIONS, NUM_ACTIONS, BinState, ContainerSpec
 
 TAICHI_ARCHS = ("cpu", "cuda", "vulkan")
@@ -43,6 +47,146 @@ def init_taichi(arch: str = "cpu", **kwargs) -> None:
     got = ti.lang.impl.current_cfg().arch
     if arch != "cpu" and got != ti_arch:
         raise RuntimeError(f"taichi could not start on {arch} (got {got}); use --taichi-arch cpu")
+
+
+MAX_KERNEL_ELEMENTS = 2**31 - 1
+"""Most elements of a tensor the kernels read: Taichi 1.7 indexes external arrays with 32-bit
+integers ("Ndarray index might be out of int32 boundary but int64 indexing is not supported
+yet"), so a bigger tensor would be read and written at wrapped-around offsets."""
+
+
+def int_arg(value, name: str, minimum: int | None = None) -> int:
+    """``value`` as an ``int`` if it is an integer (``int``, a NumPy integer or a 0-d integer
+    tensor) of at least ``minimum``; else one-line ``ValueError``. Bools, floats (even 2.0) and
+    strings are refused: ``int()`` would silently turn ``True`` into 1 and 2.7 into 2."""
+    if not _is_bool(value):
+        try:
+            v = operator.index(value)
+        except TypeError:
+            v = None
+        if v is not None and (minimum is None or v >= minimum):
+            return int(v)
+    bound = "" if minimum is None else f" >= {minimum}"
+    raise ValueError(f"{name} must be an integer{bound}, got {value!r}")
+
+
+def _is_bool(value) -> bool:
+    return isinstance(value, (bool, np.bool_)) or (torch.is_tensor(value) and value.dtype == torch.bool)
+
+
+_TORCH_INTS = (torch.int64, torch.int32, torch.int16, torch.int8, torch.uint8)
+
+
+def index_tensor(values, name: str, shape: tuple, low: int, high: int, device, mask=None) -> torch.Tensor:
+    """``values`` as a contiguous int32 tensor on ``device``, after checking, on the values as
+    given (before any cast, so that nothing wraps around or is truncated):
+
+    * an integer dtype: torch / NumPy integer arrays, Python ints (lists of them) and NumPy
+      integer scalars; bools, floats (even integral ones), complex, strings, objects, ``None``
+      and lists that mix in anything else are refused;
+    * exactly ``shape`` (no reshape: ``(2, 2)`` is not 4 actions, a scalar is not ``(1,)``);
+    * ``low <= v < high`` where ``mask`` (``(B,)`` bool, along the first axis) is true,
+      everywhere when ``mask`` is ``None`` (``low <= 0 < high``).
+
+    Errors are one-line ``ValueError`` s naming ``name``. The usual case (an integer tensor on
+    ``device``) costs one ``aminmax`` and one cast."""
+    scalar = shape == ()
+    noun = "an integer" if scalar else "integers"
+    what = f"{name} must be {noun} in {low}..{high - 1}"
+    if torch.is_tensor(values):
+        t = values
+        if t.dtype not in _TORCH_INTS:
+            if t.dtype.is_floating_point or t.dtype.is_complex or t.dtype == torch.bool:
+                raise ValueError(f"{what}, got a {t.dtype} tensor (use an integer dtype)")
+            t = torch.from_numpy(_numpy_ints(t.detach().cpu().numpy(), what))  # uint16/32/64
+    else:
+        t = torch.from_numpy(_numpy_ints(values, what))
+    if tuple(t.shape) != tuple(shape):
+        want = "be a single integer (shape ())" if scalar else f"have shape {tuple(shape)}"
+        raise ValueError(f"{name} must {want}, got shape {tuple(t.shape)}")
+    t = t.to(device)
+    if t.numel():
+        if mask is None:
+            checked = t
+        else:
+            keep = mask.to(device=t.device, dtype=torch.bool).reshape((-1,) + (1,) * (t.ndim - 1))
+            checked = torch.where(keep, t, 0)  # 0 is in range for every caller (low <= 0 < high)
+        lo, hi = torch.aminmax(checked)
+        lo, hi = int(lo), int(hi)
+        if lo < low or hi >= high:
+            flat = checked.flatten().to(torch.int64)  # lossless for the integer dtypes above
+            i = int(torch.nonzero((flat < low) | (flat >= high))[0])
+            where = ""
+            if not scalar:
+                at = tuple(int(v) for v in np.unravel_index(i, shape))
+                where = f" at index {at[0] if len(at) == 1 else at}"
+            raise ValueError(f"{what}, got {int(flat[i])}{where}")
+    return t.to(torch.int32).contiguous()
+
+
+def _numpy_ints(values, what: str) -> np.ndarray:
+    """``values`` (anything but a tensor) as an int64 NumPy array, refusing non-integers."""
+    if values is None:
+        raise ValueError(f"{what}, got None")
+    if isinstance(values, (np.ndarray, np.generic)):
+        arr = np.asarray(values)
+        if arr.dtype.kind not in "iu":
+            got = f"{values!r}" if isinstance(values, np.generic) else f"an array of dtype {arr.dtype}"
+            raise ValueError(f"{what}, got {got} (use an integer dtype)")
+        if arr.dtype == np.uint64 and arr.size and int(arr.max()) > np.iinfo(np.int64).max:
+            raise ValueError(f"{what}, got {int(arr.max())}")
+        return arr.astype(np.int64, copy=False)
+    if _is_bool(values) or not isinstance(values, (int, list, tuple)):
+        raise ValueError(f"{what}, got {values!r}")
+    # Python ints or (nested) lists of them: checked one by one (no hot path passes lists)
+    try:
+        arr = np.asarray(values, dtype=object)
+    except ValueError:
+        raise ValueError(f"{what}, got a ragged list") from None
+    for v in arr.flat:
+        if _is_bool(v) or not isinstance(v, (int, np.integer)):
+            raise ValueError(f"{what}, got {v!r} in {_short(values)}")
+        if not -(2**63) <= int(v) < 2**63:
+            raise ValueError(f"{what}, got {int(v)}")
+    return arr.astype(np.int64)
+
+
+def _short(values) -> str:
+    text = repr(values)
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
+def describe_sizes(
+    spec: ContainerSpec, num_bins: int, grid_actions: int = 0, what: str = "the packing engine"
+) -> str:
+    """``what`` with the sizes that set its memory, for :class:`~tibin.memory.MemoryBoundError`."""
+    L, W, H = spec.container_dims
+    grid = f", grid_actions {grid_actions} (--grid-actions)" if grid_actions else ""
+    return (
+        f"{what} of {num_bins} bins (--bins / num_envs) of {L} x {W} x {H} cells (--container), "
+        f"max_eps {spec.max_eps} (--max-eps){grid}"
+    )
+
+
+def require_device_memory(nbytes: int, what: str, device) -> None:
+    """:func:`tibin.memory.require_memory` for tensors on ``device``: host memory for the CPU
+    (and whenever ``TIBIN_MEMORY_LIMIT_BYTES`` is set), the free memory of a CUDA device
+    (plus what torch's cache holds there) otherwise."""
+    device = torch.device(device)
+    if device.type != "cuda" or os.environ.get("TIBIN_MEMORY_LIMIT_BYTES"):
+        require_memory(nbytes, what)
+        return
+    try:
+        free, _ = torch.cuda.mem_get_info(device)
+        free += torch.cuda.memory_reserved(device) - torch.cuda.memory_allocated(device)
+    except Exception:  # no CUDA here: the allocation itself will say so
+        return
+    limit = int(AVAILABLE_SHARE * free)
+    if nbytes > limit:
+        raise MemoryBoundError(
+            f"{what} needs {format_bytes(nbytes)} of {device} memory, but only {format_bytes(limit)} "
+            "is available there; use fewer bins or a smaller setting"
+        )
 
 
 def _check_grid_selection(grid_selection: str) -> None:
@@ -83,18 +227,19 @@ class PackingEngine:
         grid_actions: int = 0,
         grid_selection: str = "bottom-left",
     ):
-        if int(num_bins) < 1:
-            raise ValueError(f"num_bins must be >= 1, got {num_bins}")
-        if int(grid_actions) < 0:
-            raise ValueError(f"grid_actions must be >= 0, got {grid_actions}")
+        B = int_arg(num_bins, "num_bins", 1)
+        grid_actions = int_arg(grid_actions, "grid_actions", 0)
         _check_grid_selection(grid_selection)
+        device = torch.device(device)
+        # refuse what cannot be allocated (or indexed by the kernels) before allocating anything
+        self.require_memory(spec, B, grid_actions, device)
         init_taichi(taichi_arch)
         from . import kernels
 
         self._k = kernels
         self.spec = spec
-        self.num_bins = B = int(num_bins)
-        self.device = torch.device(device)
+        self.num_bins = B
+        self.device = device
         L, W, H = spec.container_dims
         E = spec.max_eps
         i32 = dict(dtype=torch.int32, device=self.device)
@@ -126,9 +271,78 @@ class PackingEngine:
         self._zmap = None  # (B, 2, L, W) footprint heights, made by the first grid query
         self.grid_actions = 0
         self.grid_selection = grid_selection
-        if int(grid_actions):
-            self.enable_grid(int(grid_actions), grid_selection)
+        if grid_actions:
+            self.enable_grid(grid_actions, grid_selection)
         self.reset()
+
+    # ------------------------------------------------------------------ memory
+    @staticmethod
+    def tensor_sizes(spec: ContainerSpec, num_bins: int, grid_actions: int = 0) -> dict[str, tuple]:
+        """Name -> ``(shape, bytes per element)`` of every tensor an engine of ``num_bins`` bins
+        of ``spec`` with ``grid_actions`` grid actions allocates (the footprint heights of the
+        grid queries included), for :meth:`estimate_bytes`; nothing is allocated."""
+        from .kernels import NUM_CAND_FIELDS, NUM_PL_FIELDS, NUM_STATS
+
+        B, E, K = int(num_bins), int(spec.max_eps), int(grid_actions)
+        L, W, H = spec.container_dims
+        sizes = {
+            "grid": ((B, L, W, H), 1),
+            "heights": ((B, L, W), 4),
+            "score": ((B, L, W, H), 4),
+            "colsum": ((B, L, W, H + 1), 4),
+            "ep_pos": ((B, E, 3), 4),
+            "ep_valid": ((B, E), 4),
+            "ep_birth": ((B, E), 4),
+            "min_h": ((B, L + 1, W + 1), 4),
+            "last_slots": ((B, 2), 4),
+            "last_pos": ((B, 3), 4),
+            "stats": ((B, NUM_STATS), 4),
+            "items": ((B, 3), 4),
+            "cand": ((B, E, 2, NUM_CAND_FIELDS), 4),
+            "actions": ((B, 3 * NUM_ACTIONS), 4),  # action_slot, action_feasible, action_rank
+            "per_bin": ((B, 5), 4),  # any_feasible, num_feasible, shown, _arange, _all (uint8)
+            "placed": ((B, NUM_PL_FIELDS), 4),
+            "footprint_heights": ((B, 2, L, W), 4),  # made by the first grid query
+        }
+        if K:
+            sizes["grid_pos"] = ((B, K, 3), 4)
+            sizes["grid_cand"] = ((B, K, NUM_CAND_FIELDS), 4)
+            sizes["grid_rank"] = ((B, K), 4)
+            sizes["grid_count_total"] = ((B, 2), 4)
+        return sizes
+
+    @classmethod
+    def estimate_bytes(cls, spec: ContainerSpec, num_bins: int, grid_actions: int = 0) -> int:
+        """Bytes the tensors of an engine of ``num_bins`` bins of ``spec`` (and ``grid_actions``
+        grid actions) take, computed before allocating them: per bin about 13 bytes per cell
+        (grid int8, score and colsum int32), 56 per extreme-point slot and 36 per grid action."""
+        sizes = cls.tensor_sizes(spec, num_bins, grid_actions)
+        return sum(math.prod(shape) * size for shape, size in sizes.values())
+
+    @classmethod
+    def require_memory(
+        cls,
+        spec: ContainerSpec,
+        num_bins: int,
+        grid_actions: int = 0,
+        device="cpu",
+        extra_bytes: int = 0,
+        what: str | None = None,
+    ) -> None:
+        """Raise one-line ``ValueError`` s, before anything is allocated, when an engine of these
+        sizes could not be indexed by the kernels (:data:`MAX_KERNEL_ELEMENTS`) or does not fit
+        the memory of ``device`` (with ``extra_bytes`` more there, e.g. the env's buffers):
+        :class:`~tibin.memory.MemoryBoundError` names the sizes (bins, container, max_eps,
+        grid_actions; ``what`` when given)."""
+        what = describe_sizes(spec, num_bins, grid_actions) if what is None else what
+        for name, (shape, _) in cls.tensor_sizes(spec, num_bins, grid_actions).items():
+            n = math.prod(shape)
+            if n > MAX_KERNEL_ELEMENTS:
+                raise MemoryBoundError(
+                    f"{what}: its {name} tensor {shape} has {n} elements, more than the "
+                    f"{MAX_KERNEL_ELEMENTS} the Taichi kernels can index; use fewer bins or a smaller setting"
+                )
+        require_device_memory(cls.estimate_bytes(spec, num_bins, grid_actions) + extra_bytes, what, device)
 
     # ------------------------------------------------------------------ helpers
     def _mask(self, mask) -> torch.Tensor:
@@ -233,14 +447,15 @@ class PackingEngine:
     def enable_grid(self, grid_actions: int, grid_selection: str = "bottom-left") -> None:
         """Allocate the grid-action tensors for ``grid_actions`` candidates per bin selected by
         ``grid_selection`` (:data:`~tibin.types.GRID_SELECTIONS`); a no-op if already so."""
-        K = int(grid_actions)
-        if K < 1:
-            raise ValueError(f"grid_actions must be >= 1, got {grid_actions}")
+        K = int_arg(grid_actions, "grid_actions", 1)
         _check_grid_selection(grid_selection)
-        self.grid_selection = grid_selection
         if K == self.grid_actions:
+            self.grid_selection = grid_selection
             return
         B = self.num_bins
+        # the grid tensors replace those of another K: bound them alone, before allocating
+        self._require_grid_memory(K)
+        self.grid_selection = grid_selection
         i32 = dict(dtype=torch.int32, device=self.device)
         self.grid_actions = K
         self.grid_pos = torch.full((B, K, 3), -1, **i32)
@@ -248,6 +463,19 @@ class PackingEngine:
         self.grid_rank = torch.zeros((B, K), **i32)
         self.grid_count = torch.zeros((B,), **i32)
         self.grid_total = torch.zeros((B,), **i32)
+
+    def _require_grid_memory(self, K: int) -> None:
+        sizes = {
+            k: v for k, v in self.tensor_sizes(self.spec, self.num_bins, K).items() if k.startswith("grid_")
+        }
+        what = describe_sizes(self.spec, self.num_bins, K, what="the grid actions")
+        for name, (shape, _) in sizes.items():
+            if math.prod(shape) > MAX_KERNEL_ELEMENTS:
+                raise MemoryBoundError(
+                    f"{what}: its {name} tensor {shape} has more elements than the "
+                    f"{MAX_KERNEL_ELEMENTS} the Taichi kernels can index; use fewer grid actions"
+                )
+        require_device_memory(sum(math.prod(s) * n for s, n in sizes.values()), what, self.device)
 
     def show_grid(self, mask=None) -> torch.Tensor:
         """Evaluate the grid actions of the current items (after :meth:`show`, which records
@@ -300,12 +528,9 @@ class PackingEngine:
         :attr:`placed` (``(B, 12)``, fields ``tibin.kernels.PL_*``).
         """
         m = self._mask(mask)
-        actions = torch.as_tensor(actions, device=self.device).to(torch.int32).contiguous()
-        if actions.shape != (self.num_bins,):
-            raise ValueError(f"actions must have shape ({self.num_bins},), got {tuple(actions.shape)}")
-        bad = (m.bool() & ((actions < 0) | (actions >= NUM_ACTIONS))).any()
-        if bool(bad):
-            raise ValueError(f"actions must be in 0..{NUM_ACTIONS - 1}")
+        # checked on the values as given (before the int32 cast), in the masked bins
+        some = None if m is self._all else m
+        actions = index_tensor(actions, "actions", (self.num_bins,), 0, NUM_ACTIONS, self.device, some)
         if bool((m.bool() & (self.any_feasible == 0)).any()):
             raise ValueError("place() on a bin whose current item fits nowhere (the bin is closed)")
         self._k.place_items(
@@ -329,9 +554,13 @@ class PackingEngine:
         raised and no bin is changed. Returns :attr:`placed` (kind -1, penalty 0).
         """
         m = self._mask(mask)
-        target = torch.as_tensor(target, device=self.device).to(torch.int32).contiguous()
-        if target.shape != (self.num_bins, 3):
-            raise ValueError(f"target must have shape ({self.num_bins}, 3), got {tuple(target.shape)}")
+        if torch.is_tensor(target) and target.dtype == torch.int32:  # the usual case: nothing can wrap
+            target = target.to(self.device).contiguous()
+            if target.shape != (self.num_bins, 3):
+                raise ValueError(f"target must have shape ({self.num_bins}, 3), got {tuple(target.shape)}")
+        else:  # any integer dtype: its values must fit int32 (the kernel checks the container)
+            some = None if m is self._all else m
+            target = index_tensor(target, "target", (self.num_bins, 3), -(2**31), 2**31, self.device, some)
         if bool((m.bool() & (self.shown == 0)).any()):
             raise ValueError("place_at() on a bin that was reset and shown no item since")
         spec = self.spec

@@ -27,8 +27,9 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from . import kernels as K
-from .engine import PackingEngine
+from .engine import PackingEngine, describe_sizes, index_tensor, int_arg
 from .items import FileItemSource, ItemSource, SeededGenerator, get_preset, load_source
+from .memory import require_memory
 from .reference import PENALTY_OTHER_POINT
 from .reward import RewardFn
 from .types import GRID_SELECTIONS, NUM_ACTIONS, OCCUPIED, ContainerSpec
@@ -154,7 +155,10 @@ class BinPackVectorEnv(VectorEnv):
         ``action_features`` ``(B, A, 14)`` float32: per action, :data:`FEATURE_NAMES`.
         ``action_mask``     ``(B, A)`` int8: 1 where the action is feasible.
 
-    Action (``A`` = :attr:`num_actions` per bin): ``MultiDiscrete([A] * B)``.
+    Action (``A`` = :attr:`num_actions` per bin): ``MultiDiscrete([A] * B)``. ``step`` takes a
+    torch tensor (any device), a NumPy array or a list of exactly ``(B,)`` integers (any integer
+    dtype) in ``0..A-1``, checked before any cast; anything else (floats, even 2.0, bools,
+    strings, objects, another shape) is refused with one ``ValueError`` line, never converted.
 
     * ``action_mode="hhppo"`` (the paper, ``A = 6``): ``action = kind * 2 + orientation`` with
       kind 0 = front point of the last placed item, 1 = its right point, 2 = best other point by
@@ -217,12 +221,29 @@ class BinPackVectorEnv(VectorEnv):
             raise ValueError(f"action_mode must be one of {ACTION_MODES}, got {action_mode!r}")
         if grid_selection not in GRID_SELECTIONS:
             raise ValueError(f"grid_selection must be one of {GRID_SELECTIONS}, got {grid_selection!r}")
-        if action_mode == "grid" and int(grid_actions) < 1:
-            raise ValueError(f"grid_actions must be >= 1, got {grid_actions}")
+        # integers are integers: int(True) == 1 and int(2.7) == 2 would pass silently
+        B = int_arg(num_envs, "num_envs", 1)
+        grid_actions = int_arg(grid_actions, "grid_actions", 1 if action_mode == "grid" else 0)
+        max_eps = int_arg(max_eps, "max_eps", 4)
+        seed = None if seed is None else int_arg(seed, "seed")
         self.container, self.source = _resolve_setting(
             preset, items, container_dims, support_rule, allow_rotation, max_eps, seed
         )
-        self.num_envs = B = int(num_envs)
+        grid = action_mode == "grid"
+        # everything below is sized by these arguments: refuse, with one line, what does not fit
+        # before allocating any of it (engine tensors, item buffers, spaces, observations)
+        self.require_memory(
+            self.container,
+            B,
+            action_mode=action_mode,
+            grid_actions=grid_actions,
+            include_grid=include_grid,
+            max_len=self.source.max_len,
+            torch_obs=torch_obs,
+            final_obs=final_obs,
+            device=device,
+        )
+        self.num_envs = B
         self.invalid_action = invalid_action
         self.reward_fn = reward_fn if reward_fn is not None else RewardFn()
         self.include_grid = include_grid
@@ -230,8 +251,8 @@ class BinPackVectorEnv(VectorEnv):
         self.autoreset = autoreset
         self.final_obs = bool(final_obs)
         self.action_mode = action_mode
-        self.grid = action_mode == "grid"
-        self.num_actions = int(grid_actions) if self.grid else NUM_ACTIONS
+        self.grid = grid
+        self.num_actions = grid_actions if self.grid else NUM_ACTIONS
         self.engine = PackingEngine(
             self.container,
             B,
@@ -247,7 +268,7 @@ class BinPackVectorEnv(VectorEnv):
         self.single_action_space = spaces.Discrete(self.num_actions)
         self.action_space = spaces.MultiDiscrete(np.full(B, self.num_actions))
         dev = self.device
-        self._buf_len = max(self.source.max_len, PREFETCH) + 1
+        self._buf_len = _buffer_length(self.source.max_len)
         self._sentinel = max(L, W, H) + 1  # an item that fits nowhere ends a finite sequence
         self._buf = torch.full((B, self._buf_len, 3), self._sentinel, dtype=torch.int32, device=dev)
         self._ptr = torch.zeros(B, dtype=torch.int64, device=dev)
@@ -265,6 +286,67 @@ class BinPackVectorEnv(VectorEnv):
         self._file_indices = None if self.source.num_sequences is None else self.source.indices()
         self._done = torch.zeros(B, dtype=torch.bool, device=dev)
         self._started = False
+
+    # ------------------------------------------------------------------ memory
+    @staticmethod
+    def estimate_bytes(
+        spec: ContainerSpec,
+        num_envs: int,
+        *,
+        action_mode: str = "hhppo",
+        grid_actions: int = DEFAULT_GRID_ACTIONS,
+        include_grid: bool = True,
+        max_len: int = PREFETCH,
+        torch_obs: bool = False,
+        final_obs: bool = True,
+    ) -> tuple[int, int]:
+        """``(device_bytes, host_bytes)`` an env of these arguments allocates, computed before
+        allocating any of it: on the engine's device the engine's tensors
+        (:meth:`PackingEngine.estimate_bytes`), the item and history buffers (``max_len`` items
+        per sequence) and one step's action features; on the host the observation and action
+        spaces (gymnasium keeps low / high / bounded arrays of every Box, once per bin and once
+        unbatched) and the NumPy observations a step returns (unless ``torch_obs``)."""
+        B = int(num_envs)
+        grid = action_mode == "grid"
+        K = int(grid_actions) if grid else 0
+        A = K if grid else NUM_ACTIONS
+        L, W, H = spec.container_dims
+        cells = L * W * H if include_grid else 0
+        buf_len = _buffer_length(max_len)
+        per_bin = (
+            buf_len * 3 * (4 + 2)  # _buf int32, _history int16
+            + 64  # (B,) pointers, indices, flags and float64 sums
+            + A * (NUM_FEATURES * 4 * 4 + 40 * 4 + 2)  # one step's features and their temporaries
+        )
+        if torch_obs and final_obs:  # the closing observations are copies on the device
+            per_bin += cells + 4 * L * W + A * (NUM_FEATURES * 4 + 1)
+        device_bytes = PackingEngine.estimate_bytes(spec, B, K) + B * per_bin
+        # a Box keeps low, high (its dtype) and bounded_below / above (bool) arrays
+        space = cells * 4 + L * W * 10 + 3 * 10 + A * NUM_FEATURES * 10 + A * 4
+        host_bytes = (B + 1) * space + B * 16  # batched and single spaces, MultiDiscrete
+        host_bytes += B * PREFETCH * 3 * 4  # the item block of a reset
+        if not torch_obs:  # the returned observation, the caller's previous one, a final one
+            obs = cells + 4 * L * W + 12 + A * (NUM_FEATURES * 4 + 1)
+            host_bytes += (3 if final_obs else 2) * B * obs
+        return device_bytes, host_bytes
+
+    @classmethod
+    def require_memory(cls, spec: ContainerSpec, num_envs: int, *, device="cpu", **kwargs) -> None:
+        """Raise :class:`~tibin.memory.MemoryBoundError` (one line naming the sizes: bins,
+        container, max_eps, grid_actions, item buffers) when an env of these arguments (those of
+        :meth:`estimate_bytes`) does not fit the memory available; nothing is allocated."""
+        device = torch.device(device)
+        device_bytes, host_bytes = cls.estimate_bytes(spec, num_envs, **kwargs)
+        grid = kwargs.get("action_mode", "hhppo") == "grid"
+        K = int(kwargs.get("grid_actions", DEFAULT_GRID_ACTIONS)) if grid else 0
+        buf_len = _buffer_length(kwargs.get("max_len", PREFETCH))
+        what = describe_sizes(spec, num_envs, K, what="the env") + f", {buf_len} items per item buffer"
+        engine_bytes = PackingEngine.estimate_bytes(spec, num_envs, K)
+        on_host = device.type == "cpu"
+        extra = device_bytes - engine_bytes + (host_bytes if on_host else 0)
+        PackingEngine.require_memory(spec, num_envs, K, device, extra_bytes=extra, what=what)
+        if not on_host:
+            require_memory(host_bytes, what + " (its spaces and observations on the host)")
 
     # ------------------------------------------------------------------ episodes
     def _episode_source_index(self, k: int) -> int:
@@ -323,13 +405,17 @@ class BinPackVectorEnv(VectorEnv):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         """Reset every bin. ``seed`` reseeds a generator source and restarts the episode count;
         ``options={"episode": k}`` starts the count at ``k``."""
+        seed = None if seed is None else int_arg(seed, "seed")
+        episode = None
+        if options and "episode" in options:
+            episode = int_arg(options["episode"], "options['episode']", 0)
         super().reset(seed=seed)
         if seed is not None:
             if isinstance(self.source, SeededGenerator):
-                self.source = self.source.reseeded(int(seed))
+                self.source = self.source.reseeded(seed)
             self._next_episode = 0
-        if options and "episode" in options:
-            self._next_episode = int(options["episode"])
+        if episode is not None:
+            self._next_episode = episode
         self._start_episodes(self._ar)
         self._started = True
         return self._observation(), self._base_info()
@@ -338,11 +424,9 @@ class BinPackVectorEnv(VectorEnv):
     def step(self, actions):
         if not self._started:
             raise RuntimeError("call reset() before step()")
-        actions = torch.as_tensor(np.asarray(actions) if not torch.is_tensor(actions) else actions)
-        actions = actions.to(self.device).reshape(self.num_envs).to(torch.int32)
-        A = self.num_actions
-        if bool(((actions < 0) | (actions >= A)).any()):
-            raise ValueError(f"actions must be integers in 0..{A - 1}, got {actions.tolist()}")
+        # exactly (num_envs,) integers in range, checked before the int32 cast (no wrap-around,
+        # truncation or reshape): the action executed is the one given
+        actions = index_tensor(actions, "actions", (self.num_envs,), 0, self.num_actions, self.device)
         live = ~self._done
         if not bool(live.any()):
             raise RuntimeError("every bin has terminated; call reset()")
@@ -572,6 +656,7 @@ class BinPackEnv(gym.Env):
         self._terminated = True
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        seed = None if seed is None else int_arg(seed, "seed")
         super().reset(seed=seed)
         obs, info = self._vec.reset(seed=seed, options=options)
         self._terminated = False
@@ -580,10 +665,9 @@ class BinPackEnv(gym.Env):
     def step(self, action):
         if self._terminated:
             raise RuntimeError("the episode has terminated; call reset()")
-        A = self._vec.num_actions
-        if not (np.ndim(action) == 0 and float(action) == int(action) and 0 <= int(action) < A):
-            raise ValueError(f"action must be an integer in 0..{A - 1}, got {action!r}")
-        obs, reward, terminated, truncated, info = self._vec.step(np.asarray([action]))
+        # one integer (as Discrete.contains: an int or a 0-d integer array / tensor, not 2.0)
+        action = index_tensor(action, "action", (), 0, self._vec.num_actions, self._vec.device)
+        obs, reward, terminated, truncated, info = self._vec.step(action.reshape(1))
         self._terminated = bool(terminated[0])
         if self._terminated:
             obs = info.pop("final_obs")  # (1, ...): the closing observation, not a reset one
@@ -594,6 +678,11 @@ class BinPackEnv(gym.Env):
     @property
     def engine(self) -> PackingEngine:
         return self._vec.engine
+
+
+def _buffer_length(max_len: int) -> int:
+    """Items per bin of the env's item buffer (a sequence, its sentinel, at least PREFETCH)."""
+    return max(int(max_len), PREFETCH) + 1
 
 
 def _unbatch(tree):

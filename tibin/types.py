@@ -41,6 +41,9 @@ GRID_SELECTIONS = ("bottom-left", "corners", "all")
 ``-x`` nor to ``-y`` at the same resting height; ``corners`` = blocked on one side along x and
 on one side along y (corners of all four kinds); ``all`` = every feasible footprint."""
 
+DEFAULT_MAX_EPS = 256
+"""Extreme-point slots per bin by default (:attr:`ContainerSpec.max_eps`)."""
+
 MAX_CONTAINER_SIDE = 1024
 """Largest container side accepted (cells); bigger grids do not fit memory with many bins."""
 
@@ -63,7 +66,7 @@ class ContainerSpec:
     container_dims: tuple[int, int, int] = (40, 30, 20)
     support_rule: str = "partial"
     allow_rotation: bool = True
-    max_eps: int = 256
+    max_eps: int = DEFAULT_MAX_EPS
 
     def __post_init__(self) -> None:
         dims = tuple(self.container_dims)
@@ -89,6 +92,13 @@ class ContainerSpec:
             raise SpecError(f"unknown support rule {self.support_rule!r}; choose one of {choices}")
         if not _is_integral(self.max_eps) or int(self.max_eps) < 4:
             raise SpecError(f"max_eps must be an integer >= 4, got {self.max_eps!r}")
+        if int(self.max_eps) > max_useful_eps(L, W):
+            # a live extreme point sits on top of its column (z == heights[x, y]) and points of
+            # the same column merge: at most L * W are live at once, further slots are never used
+            raise SpecError(
+                f"max_eps {self.max_eps} is more than a {L} x {W} floor can use (at most one live "
+                f"extreme point per column): use at most {max_useful_eps(L, W)}"
+            )
         object.__setattr__(self, "max_eps", int(self.max_eps))
         object.__setattr__(self, "allow_rotation", bool(self.allow_rotation))
 
@@ -125,7 +135,15 @@ class ContainerSpec:
         return (l <= L and w <= W) or (self.allow_rotation and w <= L and l <= W)
 
 
+def max_useful_eps(x_len: int, y_len: int) -> int:
+    """The largest ``max_eps`` accepted for an ``x_len x y_len`` floor: one slot per column
+    (``L * W``; more are never used), or :data:`DEFAULT_MAX_EPS` if that is larger."""
+    return max(DEFAULT_MAX_EPS, int(x_len) * int(y_len))
+
+
 def _is_integral(value) -> bool:
+    if isinstance(value, (bool, str, bytes)) or type(value).__name__ in ("bool", "bool_"):
+        return False  # float("7") and float(True) would pass
     try:
         f = float(value)
     except (TypeError, ValueError):
