@@ -503,6 +503,17 @@ class PackingEngine:
         )
         return self.grid_count
 
+    def grid_targets(self, actions: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(targets, chosen)`` of grid actions after :meth:`show_grid`: ``targets`` ``(B, 3)``
+        int32 ``(x, y, orientation)`` for :meth:`place_at` and ``chosen`` ``(B,)`` int64, the
+        candidate index taken. ``actions`` ``(B,)`` picks candidates; an action past a bin's
+        :attr:`grid_count` (an invalid one), or every bin when ``actions`` is None, falls back
+        to rank 0, the priority sorting's choice (the ``grid-priority`` heuristic)."""
+        best = self.grid_rank.argmin(dim=1)
+        chosen = best if actions is None else torch.where(actions < self.grid_count, actions.long(), best)
+        rows = torch.arange(self.num_bins, device=self.device)
+        return self.grid_pos[rows, chosen].contiguous(), chosen
+
     def _footprint_heights(self, m: torch.Tensor) -> torch.Tensor:
         """``(B, 2, L, W)`` resting height of each feasible footprint of the current items
         (``-1`` where infeasible), for the masked bins (``kernels.footprint_heights``)."""

@@ -434,9 +434,7 @@ class BinPackVectorEnv(VectorEnv):
         all_live = bool(live.all())
         if self.grid:
             invalid = actions >= eng.grid_count
-            best = eng.grid_rank.argmin(dim=1).to(torch.int32)  # rank 0: priority sorting's choice
-            chosen = torch.where(invalid, best, actions).long()
-            targets = eng.grid_pos[self._ar, chosen]
+            targets, chosen = eng.grid_targets(actions)  # invalid: rank 0, priority sorting's choice
             placed = eng.place_at(targets, None if all_live else live).clone()
             penalty = torch.where(invalid & live, float(PENALTY_OTHER_POINT), 0.0).to(torch.float64)
             placed[:, K.PL_PENALTY] = penalty.to(torch.int32)

@@ -155,9 +155,8 @@ class GridPriority(Policy):
     def act(self, engine, mask):
         engine.enable_grid(self.grid_actions, self.grid_selection)
         count = engine.show_grid(mask)
-        best = engine.grid_rank.argmin(dim=1)
-        targets = engine.grid_pos[torch.arange(engine.num_bins, device=engine.device), best]
-        return Decision(closed=count == 0, targets=targets.contiguous())
+        targets, _ = engine.grid_targets()
+        return Decision(closed=count == 0, targets=targets)
 
 
 #: ``grid-flat``'s weights over :data:`tibin.env.FEATURE_NAMES` (the score of a grid candidate
@@ -235,17 +234,6 @@ class GridFlat(GridScore):
 
     def __init__(self, grid_actions: int = 128, grid_selection: str = "bottom-left"):
         super().__init__(FLAT_WEIGHTS, grid_actions, grid_selection)
-
-
-class HHPPOActions(Policy):
-    """Wraps a function ``obs-like engine -> (B,) actions`` as a policy of HHPPO actions."""
-
-    def __init__(self, name: str, choose):
-        self.name = name
-        self._choose = choose
-
-    def act(self, engine, mask):
-        return Decision(closed=engine.any_feasible == 0, actions=self._choose(engine))
 
 
 HEURISTICS = {

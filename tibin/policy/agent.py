@@ -92,6 +92,5 @@ class PPOPolicy(Policy):
         if self.grid is None:
             return Decision(closed=engine.any_feasible == 0, actions=actions.to(torch.int32))
         # an infeasible grid action falls back to the best by priority sorting (as the env does)
-        actions = torch.where(actions < count, actions, engine.grid_rank.argmin(dim=1))
-        targets = engine.grid_pos[torch.arange(engine.num_bins, device=engine.device), actions]
-        return Decision(closed=count == 0, targets=targets.contiguous())
+        targets, _ = engine.grid_targets(actions)
+        return Decision(closed=count == 0, targets=targets)
