@@ -1,7 +1,7 @@
 """Cross-entropy search of a linear grid rule: how ``grid-flat``'s weights were found.
 
 The rule (:class:`tibin.heuristics.GridScore`) places each item on the feasible grid candidate
-with the lowest weighted sum of its action features (:data:`tibin.env.FEATURE_NAMES`). This
+with the lowest weighted sum of its action features (:data:`tibin.features.FEATURE_NAMES`). This
 script searches the weights of ten of them (:data:`NAMES`) with the cross-entropy method:
 
 - start: the mean :data:`START_MEAN` (a hand-made "flat surface, little waste, low" rule) and

@@ -48,8 +48,9 @@ from torch import nn  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 from tibin._io import atomic_write  # noqa: E402
-from tibin.env import NUM_FEATURES, BinPackVectorEnv  # noqa: E402
+from tibin.env import BinPackVectorEnv  # noqa: E402
 from tibin.evaluate import evaluate, format_table, summary, write_json_atomic  # noqa: E402
+from tibin.features import NUM_FEATURES  # noqa: E402
 from tibin.heuristics import HEURISTICS, make_policy  # noqa: E402
 from tibin.items import ItemError, SeededGenerator, get_preset  # noqa: E402
 from tibin.memory import require_memory  # noqa: E402

@@ -10,7 +10,8 @@ from gymnasium.utils.env_checker import check_env
 
 import tibin.env  # noqa: F401  (registers tibin/BinPack-v0)
 from tibin import kernels as K
-from tibin.env import FEATURE_NAMES, BinPackEnv, BinPackVectorEnv
+from tibin.env import BinPackEnv, BinPackVectorEnv
+from tibin.features import FEATURE_NAMES
 from tibin.items import ItemError
 from tibin.reference import ReferenceBin
 from tibin.reward import RewardFn

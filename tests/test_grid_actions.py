@@ -8,8 +8,9 @@ from _train_script import tiny_args, train_mod
 
 from tibin import kernels as K
 from tibin.engine import PackingEngine
-from tibin.env import BinPackVectorEnv, grid_action_features
+from tibin.env import BinPackVectorEnv
 from tibin.evaluate import evaluate, summary
+from tibin.features import grid_action_features
 from tibin.heuristics import make_policy
 from tibin.items import UniformItemGenerator, get_preset
 from tibin.policy.agent import PPOPolicy, build_model, load_checkpoint

@@ -5,7 +5,8 @@ import pytest
 import torch
 
 from tibin.evaluate import evaluate, summary
-from tibin.heuristics import FLAT_WEIGHTS, HEURISTICS, GridScore, make_policy
+from tibin.features import FLAT_WEIGHTS
+from tibin.heuristics import HEURISTICS, GridScore, make_policy
 from tibin.items import UniformItemGenerator
 from tibin.reference import ReferenceBin, oriented_size
 from tibin.types import ContainerSpec
@@ -106,7 +107,7 @@ def test_grid_score_with_lexicographic_weights_is_dbl_grid():
 
 def test_grid_flat_picks_the_lowest_weighted_feature_sum():
     from tibin.engine import PackingEngine
-    from tibin.env import FEATURE_NAMES, grid_action_features
+    from tibin.features import FEATURE_NAMES, grid_action_features
 
     assert set(FLAT_WEIGHTS) <= set(FEATURE_NAMES)
     w = np.array([FLAT_WEIGHTS.get(n, 0.0) for n in FEATURE_NAMES])

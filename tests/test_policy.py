@@ -10,8 +10,9 @@ from _train_script import tiny_args, train_mod
 
 from tibin import kernels as K
 from tibin.cli import main as cli_main
-from tibin.env import FEATURE_NAMES, NUM_FEATURES, BinPackVectorEnv
+from tibin.env import BinPackVectorEnv
 from tibin.evaluate import evaluate
+from tibin.features import FEATURE_NAMES, NUM_FEATURES
 from tibin.heuristics import make_policy
 from tibin.items import get_preset
 from tibin.policy.agent import (

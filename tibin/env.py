@@ -28,6 +28,7 @@ from gymnasium.vector.utils import batch_space
 
 from . import kernels as K
 from .engine import PackingEngine, describe_sizes, index_tensor, int_arg
+from .features import FEATURE_NAMES, NUM_FEATURES, action_features, grid_action_features
 from .items import FileItemSource, ItemSource, SeededGenerator, get_preset, load_source
 from .memory import require_memory
 from .reference import PENALTY_OTHER_POINT
@@ -42,102 +43,6 @@ selects at most 75 footprints on paper-m1 (mean 43), 33 on paper-m2, 10 on zhao2
 ``corners`` up to 181 on paper-m1 (mean 99) and 22 on zhao2021."""
 PREFETCH = 64
 """Items of a new episode loaded at reset; the rest of the sequence is loaded when reached."""
-
-FEATURE_NAMES = (
-    "feasible",
-    "x",  # / L
-    "y",  # / W
-    "z",  # / H (resting height)
-    "size_x",  # oriented size a / L
-    "size_y",  # b / W
-    "size_z",  # c / H
-    "waste",  # wasted cells under the item / item volume
-    "residual_class",  # 0 = no residual, 0.5 = available, 1 = wasted (priority sorting)
-    "residual_waste",  # wasted residual volume / container volume
-    "score",  # S_score / (item volume * (L + W + H + 3))
-    "rank",  # feasible candidates ranked before / feasible candidates (0 = ep-priority choice)
-    "gap_change",  # change of the 1-cell-wide gap volume next to the item / item volume
-    "bump_change",  # change of the height map's bumpiness around the item / (side sum * H)
-)
-NUM_FEATURES = len(FEATURE_NAMES)
-
-
-def action_features(engine: PackingEngine, idx: torch.Tensor | None = None) -> torch.Tensor:
-    """``(B, 6, NUM_FEATURES)`` float32 features of the 6 HHPPO actions after ``engine.show``
-    (see :data:`FEATURE_NAMES`), for the bins ``idx`` only when given. The env's observation
-    and the trained policy (:mod:`tibin.policy`) both use it."""
-    eng = engine
-    rows = torch.arange(engine.num_bins, device=engine.device) if idx is None else idx
-    slot = eng.action_slot[rows].long().clamp(min=0)  # (n, 6)
-    ori = (torch.arange(NUM_ACTIONS, device=engine.device) % 2).expand(len(rows), NUM_ACTIONS)
-    cand = eng.cand[rows[:, None], slot, ori]  # (n, 6, 5)
-    feas = eng.action_feasible[rows].bool()
-    pos = eng.state.ep_pos[rows[:, None], slot][..., :2]  # (n, 6, 2)
-    return _candidate_features(eng, rows, feas, pos, ori, cand, eng.action_rank[rows], eng.num_feasible[rows])
-
-
-def grid_action_features(engine: PackingEngine, idx: torch.Tensor | None = None) -> torch.Tensor:
-    """``(B, K, NUM_FEATURES)`` float32 features of the ``K`` grid actions after
-    ``engine.show`` and ``engine.show_grid`` (the same :data:`FEATURE_NAMES`; ``rank`` is the
-    priority sorting over the grid candidates), for the bins ``idx`` only when given."""
-    eng = engine
-    rows = torch.arange(engine.num_bins, device=engine.device) if idx is None else idx
-    pos = eng.grid_pos[rows]
-    cand = eng.grid_cand[rows]
-    feas = cand[..., K.CAND_FEASIBLE].bool()
-    ori = pos[..., 2].long().clamp(min=0)
-    return _candidate_features(
-        eng,
-        rows,
-        feas,
-        pos[..., :2].clamp(min=0),
-        ori,
-        cand,
-        eng.grid_rank[rows],
-        eng.grid_count[rows],
-    )
-
-
-def _candidate_features(eng, rows, feas, pos, ori, cand, rank, num_feasible) -> torch.Tensor:
-    """:data:`FEATURE_NAMES` of ``A`` candidates per bin of ``rows``: ``feas`` ``(n, A)``,
-    ``pos`` ``(n, A, 2)`` footprint corners, ``ori`` ``(n, A)``, ``cand`` ``(n, A, 5)`` records
-    (``kernels.CAND_*``), ``rank`` ``(n, A)``, ``num_feasible`` ``(n,)``."""
-    spec = eng.spec
-    L, W, H = spec.container_dims
-    pos = pos.to(torch.float32)
-    items = eng.items[rows].to(torch.float32)
-    l, w, h = items[:, 0:1], items[:, 1:2], items[:, 2:3]
-    a = torch.where(ori == 0, l, w)
-    b = torch.where(ori == 0, w, l)
-    c = h.expand_as(a)
-    vol = (a * b * c).clamp(min=1.0)
-    key = cand[..., K.CAND_KEY].to(torch.float32)
-    num_feasible = num_feasible.clamp(min=1).to(torch.float32)
-    f = torch.stack(
-        [
-            feas.to(torch.float32),
-            pos[..., 0] / L,
-            pos[..., 1] / W,
-            cand[..., K.CAND_Z].to(torch.float32) / H,
-            a / L,
-            b / W,
-            c / H,
-            cand[..., K.CAND_WASTE].to(torch.float32) / vol,
-            torch.where(key > 1, 1.0, key * 0.5),
-            (key - 1).clamp(min=0) / spec.volume,
-            cand[..., K.CAND_SCORE].to(torch.float32) / (vol * (L + W + H + 3)),
-            rank.to(torch.float32) / num_feasible[:, None],
-        ],
-        dim=-1,
-    )
-    gap, bump = eng.surface_change(pos[..., 0], pos[..., 1], a, b, cand[..., K.CAND_Z] + c, rows)
-    gap, bump = gap.to(torch.float32), bump.to(torch.float32)
-    f = torch.cat([f, (gap / vol)[..., None], (bump / ((a + b) * H))[..., None]], dim=-1)
-    mask = feas[..., None]
-    f = torch.where(mask, f, 0.0)
-    r = FEATURE_NAMES.index("rank")
-    f[..., r] = torch.where(feas, f[..., r], 1.0)
-    return f
 
 
 class BinPackVectorEnv(VectorEnv):

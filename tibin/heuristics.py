@@ -40,6 +40,7 @@ from dataclasses import dataclass
 import torch
 
 from . import kernels as K
+from .features import FLAT_WEIGHTS, grid_action_features, linear_score, weight_vector
 
 _INF = torch.iinfo(torch.int64).max
 
@@ -159,48 +160,6 @@ class GridPriority(Policy):
         return Decision(closed=count == 0, targets=targets)
 
 
-#: ``grid-flat``'s weights over :data:`tibin.env.FEATURE_NAMES` (the score of a grid candidate
-#: is the weighted sum of its features; the lowest wins; features not named weigh 0). Found by
-#: a cross-entropy search over these ten weights (24 samples x 12 rounds, the mean
-#: utilization of 300 sequences of the ``zhao2021-cut1`` generator with random ties, seed 0,
-#: ``corners`` selection), rounded to 2 decimals: ``python benchmarks/tune_grid_score.py
-#: --cut-order height``. They keep the
-#: surface flat (``bump_change``, ``gap_change``) and waste little; they carry over to
-#: ``paper-m1`` and ``paper-m2`` (README, "Heuristics"), less to ``pct`` and RS.
-FLAT_WEIGHTS = {
-    "x": 0.05,
-    "y": -3.02,
-    "z": 30.31,
-    "waste": 51.29,
-    "residual_class": 10.55,
-    "residual_waste": -16.64,
-    "score": -18.99,
-    "rank": 8.08,
-    "gap_change": 71.2,
-    "bump_change": 164.76,
-}
-
-
-def weight_vector(weights: dict[str, float]) -> torch.Tensor:
-    """``(NUM_FEATURES,)`` float32 vector of named feature weights (ValueError on a bad name)."""
-    from .env import FEATURE_NAMES
-
-    unknown = sorted(set(weights) - set(FEATURE_NAMES))
-    if unknown:
-        raise ValueError(f"unknown feature(s) {', '.join(unknown)}; features: {', '.join(FEATURE_NAMES)}")
-    return torch.tensor([float(weights.get(n, 0.0)) for n in FEATURE_NAMES], dtype=torch.float32)
-
-
-def linear_score(features: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
-    """``(..., F) -> (...)``: the features' weighted sum, taken term by term in feature order
-    (float32), so that the heuristic, the agent's prior and the weight search all compute the
-    same numbers (a matrix product may round differently and break near-ties otherwise)."""
-    score = torch.zeros(features.shape[:-1], dtype=features.dtype, device=features.device)
-    for i in range(features.shape[-1]):
-        score = score + weights[i] * features[..., i]
-    return score
-
-
 class GridScore(Policy):
     """The feasible grid candidate with the lowest :func:`linear_score` of its features (ties:
     the first in the candidates' x, y, orientation order)."""
@@ -215,8 +174,6 @@ class GridScore(Policy):
         self.grid_selection = grid_selection
 
     def act(self, engine, mask):
-        from .env import grid_action_features
-
         engine.enable_grid(self.grid_actions, self.grid_selection)
         count = engine.show_grid(mask)
         features = grid_action_features(engine)

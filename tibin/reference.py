@@ -627,7 +627,7 @@ def surface_measures(heights: np.ndarray, H: int) -> tuple[int, int]:
 def surface_change(heights: np.ndarray, x: int, y: int, a: int, b: int, top: int, H: int) -> tuple[int, int]:
     """Change of :func:`surface_measures` when the footprint ``[x, x+a) x [y, y+b)`` is set to
     ``top`` (what an item placed there would leave): the action features ``gap_change`` and
-    ``bump_change`` before their scaling (:func:`tibin.env.action_features`)."""
+    ``bump_change`` before their scaling (:func:`tibin.features.action_features`)."""
     after = np.array(heights, dtype=np.int64)
     after[x : x + a, y : y + b] = top
     g0, b0 = surface_measures(heights, H)

@@ -65,7 +65,7 @@ class PPOPolicy(Policy):
     @torch.no_grad()
     def act(self, engine, mask) -> Decision:
         from .. import kernels as K
-        from ..env import action_features, grid_action_features
+        from ..features import action_features, grid_action_features
 
         if self.grid is not None:
             engine.enable_grid(*self.grid)

@@ -3,7 +3,7 @@
 Inputs (batched, ``B`` bins):
     heights          ``(B, L, W)``: the height map (divided by ``H`` inside)
     item             ``(B, 3)``: the current item (divided by the container sides inside)
-    action_features  ``(B, A, F)``: :data:`tibin.env.FEATURE_NAMES` of each action (``A = 6``
+    action_features  ``(B, A, F)``: :data:`tibin.features.FEATURE_NAMES` of each action (``A = 6``
                      heuristic candidates, or ``A`` grid candidates in grid mode)
     action_mask      ``(B, A)``: 1 where feasible (used only when ``masked`` is true)
 
@@ -31,8 +31,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from ..env import FEATURE_NAMES, NUM_FEATURES
-from ..heuristics import FLAT_WEIGHTS, linear_score, weight_vector
+from ..features import FEATURE_NAMES, FLAT_WEIGHTS, NUM_FEATURES, linear_score, weight_vector
 from ..types import NUM_ACTIONS
 
 

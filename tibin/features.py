@@ -1,0 +1,152 @@
+"""Action features: what every candidate placement looks like to a policy.
+
+One ``(B, A, NUM_FEATURES)`` float32 tensor per step, for the 6 HHPPO actions
+(:func:`action_features`) or the ``K`` grid actions (:func:`grid_action_features`), from the
+engine's candidate records and the surface kernel. The env's observation, the heuristics that
+score candidates (``grid-flat``), the agent's model and prior, and the robot all use these, so
+they all see the same numbers. :func:`linear_score` is the weighted sum the ``grid-flat``
+heuristic and the agent's prior take; :data:`FLAT_WEIGHTS` are ``grid-flat``'s tuned weights.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from . import kernels as K
+from .types import NUM_ACTIONS
+
+FEATURE_NAMES = (
+    "feasible",
+    "x",  # / L
+    "y",  # / W
+    "z",  # / H (resting height)
+    "size_x",  # oriented size a / L
+    "size_y",  # b / W
+    "size_z",  # c / H
+    "waste",  # wasted cells under the item / item volume
+    "residual_class",  # 0 = no residual, 0.5 = available, 1 = wasted (priority sorting)
+    "residual_waste",  # wasted residual volume / container volume
+    "score",  # S_score / (item volume * (L + W + H + 3))
+    "rank",  # feasible candidates ranked before / feasible candidates (0 = ep-priority choice)
+    "gap_change",  # change of the 1-cell-wide gap volume next to the item / item volume
+    "bump_change",  # change of the height map's bumpiness around the item / (side sum * H)
+)
+NUM_FEATURES = len(FEATURE_NAMES)
+
+
+def action_features(engine, idx: torch.Tensor | None = None) -> torch.Tensor:
+    """``(B, 6, NUM_FEATURES)`` float32 features of the 6 HHPPO actions after ``engine.show``
+    (see :data:`FEATURE_NAMES`), for the bins ``idx`` only when given. The env's observation
+    and the trained policy (:mod:`tibin.policy`) both use it."""
+    eng = engine
+    rows = torch.arange(engine.num_bins, device=engine.device) if idx is None else idx
+    slot = eng.action_slot[rows].long().clamp(min=0)  # (n, 6)
+    ori = (torch.arange(NUM_ACTIONS, device=engine.device) % 2).expand(len(rows), NUM_ACTIONS)
+    cand = eng.cand[rows[:, None], slot, ori]  # (n, 6, 5)
+    feas = eng.action_feasible[rows].bool()
+    pos = eng.state.ep_pos[rows[:, None], slot][..., :2]  # (n, 6, 2)
+    return _candidate_features(eng, rows, feas, pos, ori, cand, eng.action_rank[rows], eng.num_feasible[rows])
+
+
+def grid_action_features(engine, idx: torch.Tensor | None = None) -> torch.Tensor:
+    """``(B, K, NUM_FEATURES)`` float32 features of the ``K`` grid actions after
+    ``engine.show`` and ``engine.show_grid`` (the same :data:`FEATURE_NAMES`; ``rank`` is the
+    priority sorting over the grid candidates), for the bins ``idx`` only when given."""
+    eng = engine
+    rows = torch.arange(engine.num_bins, device=engine.device) if idx is None else idx
+    pos = eng.grid_pos[rows]
+    cand = eng.grid_cand[rows]
+    feas = cand[..., K.CAND_FEASIBLE].bool()
+    ori = pos[..., 2].long().clamp(min=0)
+    return _candidate_features(
+        eng,
+        rows,
+        feas,
+        pos[..., :2].clamp(min=0),
+        ori,
+        cand,
+        eng.grid_rank[rows],
+        eng.grid_count[rows],
+    )
+
+
+def _candidate_features(eng, rows, feas, pos, ori, cand, rank, num_feasible) -> torch.Tensor:
+    """:data:`FEATURE_NAMES` of ``A`` candidates per bin of ``rows``: ``feas`` ``(n, A)``,
+    ``pos`` ``(n, A, 2)`` footprint corners, ``ori`` ``(n, A)``, ``cand`` ``(n, A, 5)`` records
+    (``kernels.CAND_*``), ``rank`` ``(n, A)``, ``num_feasible`` ``(n,)``."""
+    spec = eng.spec
+    L, W, H = spec.container_dims
+    pos = pos.to(torch.float32)
+    items = eng.items[rows].to(torch.float32)
+    l, w, h = items[:, 0:1], items[:, 1:2], items[:, 2:3]
+    a = torch.where(ori == 0, l, w)
+    b = torch.where(ori == 0, w, l)
+    c = h.expand_as(a)
+    vol = (a * b * c).clamp(min=1.0)
+    key = cand[..., K.CAND_KEY].to(torch.float32)
+    num_feasible = num_feasible.clamp(min=1).to(torch.float32)
+    f = torch.stack(
+        [
+            feas.to(torch.float32),
+            pos[..., 0] / L,
+            pos[..., 1] / W,
+            cand[..., K.CAND_Z].to(torch.float32) / H,
+            a / L,
+            b / W,
+            c / H,
+            cand[..., K.CAND_WASTE].to(torch.float32) / vol,
+            torch.where(key > 1, 1.0, key * 0.5),
+            (key - 1).clamp(min=0) / spec.volume,
+            cand[..., K.CAND_SCORE].to(torch.float32) / (vol * (L + W + H + 3)),
+            rank.to(torch.float32) / num_feasible[:, None],
+        ],
+        dim=-1,
+    )
+    gap, bump = eng.surface_change(pos[..., 0], pos[..., 1], a, b, cand[..., K.CAND_Z] + c, rows)
+    gap, bump = gap.to(torch.float32), bump.to(torch.float32)
+    f = torch.cat([f, (gap / vol)[..., None], (bump / ((a + b) * H))[..., None]], dim=-1)
+    mask = feas[..., None]
+    f = torch.where(mask, f, 0.0)
+    r = FEATURE_NAMES.index("rank")
+    f[..., r] = torch.where(feas, f[..., r], 1.0)
+    return f
+
+
+#: ``grid-flat``'s weights over :data:`FEATURE_NAMES` (the score of a grid candidate
+#: is the weighted sum of its features; the lowest wins; features not named weigh 0). Found by
+#: a cross-entropy search over these ten weights (24 samples x 12 rounds, the mean
+#: utilization of 300 sequences of the ``zhao2021-cut1`` generator with random ties, seed 0,
+#: ``corners`` selection), rounded to 2 decimals: ``python benchmarks/tune_grid_score.py
+#: --cut-order height``. They keep the
+#: surface flat (``bump_change``, ``gap_change``) and waste little; they carry over to
+#: ``paper-m1`` and ``paper-m2`` (README, "Heuristics"), less to ``pct`` and RS.
+FLAT_WEIGHTS = {
+    "x": 0.05,
+    "y": -3.02,
+    "z": 30.31,
+    "waste": 51.29,
+    "residual_class": 10.55,
+    "residual_waste": -16.64,
+    "score": -18.99,
+    "rank": 8.08,
+    "gap_change": 71.2,
+    "bump_change": 164.76,
+}
+
+
+def weight_vector(weights: dict[str, float]) -> torch.Tensor:
+    """``(NUM_FEATURES,)`` float32 vector of named feature weights (ValueError on a bad name)."""
+    unknown = sorted(set(weights) - set(FEATURE_NAMES))
+    if unknown:
+        raise ValueError(f"unknown feature(s) {', '.join(unknown)}; features: {', '.join(FEATURE_NAMES)}")
+    return torch.tensor([float(weights.get(n, 0.0)) for n in FEATURE_NAMES], dtype=torch.float32)
+
+
+def linear_score(features: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """``(..., F) -> (...)``: the features' weighted sum, taken term by term in feature order
+    (float32), so that the heuristic, the agent's prior and the weight search all compute the
+    same numbers (a matrix product may round differently and break near-ties otherwise)."""
+    score = torch.zeros(features.shape[:-1], dtype=features.dtype, device=features.device)
+    for i in range(features.shape[-1]):
+        score = score + weights[i] * features[..., i]
+    return score
