@@ -43,8 +43,7 @@ from _machine import DEFAULT_SHARED, load_average, machine_info  # beside this s
 
 from tibin.evaluate import evaluate, summary, write_json_atomic
 from tibin.heuristics import HEURISTICS, make_policy
-from tibin.items import FileItemSource, get_preset
-from tibin.types import ContainerSpec
+from tibin.setting import resolve_setting
 
 DEFAULT_OUT = Path("benchmarks/results/heuristics.json")
 DEFAULT_MARKDOWN = Path("benchmarks/results/heuristics.md")
@@ -65,7 +64,7 @@ PRESET_EPISODES, PRESET_EPISODES_QUICK = 100, 10
 ZHAO_FIRST, ZHAO_LAST, ZHAO_LAST_QUICK = 1, 2000, 50
 PRESET_BINS, ZHAO_BINS = 100, 250
 SEED = 0
-ZHAO_SPEC = ContainerSpec(container_dims=(10, 10, 10), support_rule="drl2021", allow_rotation=False)
+ZHAO_BIN = (10, 10, 10)  # Zhao et al. 2021: bin 10 x 10 x 10, their rule (drl2021), no rotation
 
 # Published figures, copied from /work/shared/benchmarks/README.md (shared/benchmarks/README.md
 # beside the repository): (who / what, utilization %, items per bin or None).
@@ -117,12 +116,11 @@ PUBLISHED_NOTES = (
 def build_setting(name: str, quick: bool, shared: Path) -> dict[str, Any]:
     """spec, source, indices, num_bins and a description of one setting."""
     if name in PRESET_SETTINGS:
-        preset = get_preset(name)
-        spec = preset.spec()
+        setting = resolve_setting(preset=name, seed=SEED)
         n = PRESET_EPISODES_QUICK if quick else PRESET_EPISODES
         return {
-            "spec": spec,
-            "source": preset.make_source(SEED),
+            "spec": setting.spec,
+            "source": setting.source,
             "indices": list(range(n)),
             "num_bins": PRESET_BINS,
             "items": f"preset {name}, seed {SEED}",
@@ -133,9 +131,17 @@ def build_setting(name: str, quick: bool, shared: Path) -> dict[str, Any]:
             f"heuristics.py: {path} not found; pass --shared DIR (the folder holding benchmarks/)"
         )
     last = ZHAO_LAST_QUICK if quick else ZHAO_LAST
-    source = FileItemSource(path, ZHAO_SPEC, first=ZHAO_FIRST, last=last)
+    setting = resolve_setting(
+        items=path,
+        container_dims=ZHAO_BIN,
+        support_rule="drl2021",
+        allow_rotation=False,
+        first=ZHAO_FIRST,
+        last=last,
+    )
+    source = setting.source
     return {
-        "spec": ZHAO_SPEC,
+        "spec": setting.spec,
         "source": source,
         "indices": source.indices(),
         "num_bins": ZHAO_BINS,

@@ -28,13 +28,11 @@ held-out episodes and printed as the paper's Tables 3 and 4.
 from __future__ import annotations
 
 import csv
-import fcntl
 import math
 import os
 import sys
 import time
 import typing
-from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Literal
@@ -44,30 +42,30 @@ os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 import tyro  # noqa: E402
-from torch import nn  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
-from tibin._io import atomic_write  # noqa: E402
 from tibin.env import BinPackVectorEnv  # noqa: E402
 from tibin.evaluate import evaluate, format_table, summary, write_json_atomic  # noqa: E402
 from tibin.features import NUM_FEATURES  # noqa: E402
 from tibin.heuristics import HEURISTICS, make_policy  # noqa: E402
 from tibin.items import ItemError, SeededGenerator, get_preset  # noqa: E402
 from tibin.memory import require_memory  # noqa: E402
-from tibin.policy.agent import (  # noqa: E402
+from tibin.policy.agent import PPOPolicy  # noqa: E402
+from tibin.policy.checkpoint import (  # noqa: E402
     CheckpointError,
-    PPOPolicy,
     build_model,
+    check_resumable,
     check_setting,
+    init_model_from,
     load_checkpoint,
     load_model_state,
-    resolve_checkpoint,
     save_checkpoint,
     setting_of,
 )
-from tibin.policy.model import heuristic_order, widen_state  # noqa: E402
+from tibin.policy.model import heuristic_order  # noqa: E402
 from tibin.policy.ppo import RewardNormalizer, compute_gae, ppo_loss, rng_state, set_rng_state  # noqa: E402
 from tibin.reward import REWARDS  # noqa: E402
+from tibin.run_dir import run_directory, start_logs  # noqa: E402
 from tibin.types import NUM_ACTIONS, SpecError  # noqa: E402
 
 
@@ -221,45 +219,12 @@ def held_out_source(env: BinPackVectorEnv, seed: int):
     return src.reseeded(seed) if isinstance(src, SeededGenerator) else src
 
 
-#: training arguments that fix the model's shape and what its inputs mean (``--init-from``)
-MODEL_SHAPE_ARGS = ("action_mode", "grid_actions", "hidden", "channels", "encoder", "prior_rule", "patch")
-
-
 def init_weights(model, args: Args, spec) -> None:
-    """Load ``--init-from``'s weights into ``model`` (CheckpointError if it does not fit). A
-    checkpoint without ``--patch`` may start a run with it: the patch layer starts at zero; a
-    checkpoint with a smaller ``--hidden`` too: its layers are widened (:func:`widen_state`).
-    Either way the first policy is the checkpoint's."""
+    """Load ``--init-from``'s weights into ``model`` (:func:`init_model_from`: a narrower or
+    patch-less checkpoint is widened; CheckpointError if it does not fit)."""
     name = args.init_from if ":" in args.init_from else f"checkpoint:{args.init_from}"
-    path = resolve_checkpoint(name)
-    data = load_checkpoint(path)
-    check_setting(data, spec, str(path))
-    saved, mine = data["args"], asdict(args)
-    keys = [k for k in MODEL_SHAPE_ARGS if k != "grid_actions" or mine["action_mode"] == "grid"]
-    saved = {**{k: Args.__dataclass_fields__[k].default for k in keys}, **saved}
-    # a model without the local view can start one with it: the new layer starts at zero
-    add_patch = saved["patch"] == 0 and mine["patch"] > 0
-    widen = saved["hidden"] < mine["hidden"]  # a narrower model can start a wider one
-    may_differ = {"patch": add_patch, "hidden": widen}
-    for key in keys:
-        if saved[key] != mine[key] and not may_differ.get(key, False):
-            flag = "--" + key.replace("_", "-")
-            raise CheckpointError(
-                f"{path} has {flag} {saved[key]}, this run {mine[key]}: --init-from needs the same"
-            )
-    if (saved.get("prior", 0.0) != 0.0) != (mine["prior"] != 0.0):
-        raise CheckpointError(
-            f"{path} has --prior {saved.get('prior', 0.0)}, this run {mine['prior']}: "
-            "--init-from needs the prior on in both or off in both"
-        )
-    state = data["model"]
-    if add_patch:
-        nn.init.zeros_(model.patch_in.weight)
-        # the new layer at this run's width (zero), which widen_state keeps as it is
-        state = {**state, **{f"patch_in.{k}": v for k, v in model.patch_in.state_dict().items()}}
-    if widen:
-        state = widen_state(state, model)
-    load_model_state(model, state, str(path))
+    defaults = {k: f.default for k, f in Args.__dataclass_fields__.items()}
+    init_model_from(model, name, spec, asdict(args), defaults)
 
 
 def eval_indices(source, n: int) -> list[int]:
@@ -373,36 +338,11 @@ def check_rollout_memory(args: Args) -> None:
     require_memory(rollout_bytes(args, dims), what)
 
 
-#: what a resumable checkpoint (latest.pt) holds besides the agent
-TRAINING_STATE = ("optimizer", "normalizer", "env", "next_done", "update", "global_step", "torch_rng")
-
-
 def load_resume(path: str, args: Args) -> tuple[dict, Args]:
     """``--resume``'s checkpoint and the run's arguments: the saved ones, but for those of
     this process (a CheckpointError line if the file cannot continue a run)."""
     data = load_checkpoint(path)
-    missing = [k for k in TRAINING_STATE if k not in data]
-    if "optimizer" in missing or "env" in missing:
-        raise CheckpointError(
-            f"{path} is not a resumable checkpoint (it has no optimizer/env state): resume from "
-            "latest.pt, or fine-tune with --init-from"
-        )
-    if missing:
-        raise CheckpointError(f"{path} is not a resumable checkpoint: it has no {', '.join(missing)}")
-    for key in ("update", "global_step"):
-        if not isinstance(data[key], int) or isinstance(data[key], bool) or data[key] < 0:
-            raise CheckpointError(f"{path} is not a resumable checkpoint: its {key} is {data[key]!r}")
-    for key in ("optimizer", "normalizer", "env"):
-        if not isinstance(data[key], dict):
-            raise CheckpointError(f"{path} is not a resumable checkpoint: its {key} state is not a dict")
-    lacking = sorted(set(RewardNormalizer(1, 0.0).state_dict()) - set(data["normalizer"]))
-    if lacking:  # RewardNormalizer.load_state_dict would keep its fresh values: no exact resume
-        raise CheckpointError(
-            f"{path} is not a resumable checkpoint: its normalizer has no {', '.join(lacking)}"
-        )
-    unknown = sorted(set(data["args"]) - set(Args.__dataclass_fields__))
-    if unknown:
-        raise CheckpointError(f"{path} has arguments this script does not know: {', '.join(unknown)}")
+    check_resumable(data, path, set(Args.__dataclass_fields__))
     keep = {"resume", "stop_after_updates", "quiet", "overwrite"}
     resumed = Args(**{**data["args"], **{k: getattr(args, k) for k in keep}})
     try:
@@ -410,92 +350,6 @@ def load_resume(path: str, args: Args) -> tuple[dict, Args]:
     except ValueError as exc:
         raise CheckpointError(f"{path} was saved with arguments this script refuses: {exc}") from None
     return data, resumed
-
-
-class RunDirError(ValueError):
-    """A run directory that holds a previous run or is in use by another training (one line)."""
-
-
-#: the files of a run in its directory, besides TensorBoard's ``events.out.tfevents.*``
-RUN_FILES = ("progress.csv", "latest.pt", "best.pt", "final.pt", "summary.json")
-
-
-def old_run_files(run_dir: Path) -> list[Path]:
-    """The logs and checkpoints of a previous run in ``run_dir``."""
-    if not run_dir.is_dir():
-        return []
-    old = [p for p in run_dir.iterdir() if p.is_file() and p.name in RUN_FILES]
-    return sorted(old) + sorted(p for p in run_dir.glob("events.out.tfevents.*") if p.is_file())
-
-
-def refuse_old_run(run_dir: Path, args: Args) -> None:
-    old = old_run_files(run_dir)
-    if old and args.resume is None and not args.overwrite:
-        names = ", ".join(p.name for p in old[:3]) + (", ..." if len(old) > 3 else "")
-        raise RunDirError(
-            f"{run_dir} holds a previous run ({names}): continue it with --resume "
-            f"{run_dir}/latest.pt, or start afresh with --overwrite (deletes its files)"
-        )
-
-
-@contextmanager
-def run_directory(run_dir: Path, args: Args):
-    """Hold ``run_dir`` while the run lasts: refuse a fresh run over a previous one (unless
-    ``--overwrite``), lock it against a second training (``.lock``, released however the run
-    ends) and remove the temporary files that killed writes of the run's files left behind."""
-    refuse_old_run(run_dir, args)  # before creating anything
-    try:
-        run_dir.mkdir(parents=True, exist_ok=True)
-        fd = os.open(run_dir / ".lock", os.O_RDWR | os.O_CREAT, 0o666)
-    except OSError as exc:
-        raise RunDirError(f"{run_dir}: cannot use it as the run directory ({exc.strerror})") from None
-    try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            pid = os.pread(fd, 32, 0).decode(errors="replace").strip()
-            raise RunDirError(
-                f"{run_dir} is in use by another training{f' (pid {pid})' if pid.isdigit() else ''}: "
-                "wait for it to end, or give another --exp-name, --seed or --out-dir"
-            ) from None
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
-        refuse_old_run(run_dir, args)  # again under the lock: another run may have ended since
-        for p in run_dir.iterdir():
-            if p.name.endswith(".tmp") and p.name.startswith(tuple(f"{n}." for n in RUN_FILES)):
-                p.unlink(missing_ok=True)  # no write of this run's files is in progress: stale
-        yield
-    finally:
-        os.close(fd)  # releases the lock
-
-
-def start_logs(run_dir: Path, args: Args, resume: dict | None) -> None:
-    """Just before the run's first write: with ``--overwrite`` delete the previous run's files;
-    on a resume drop the ``progress.csv`` rows after the checkpoint's update (this run logs
-    them again) and any torn row, rewriting the file atomically."""
-    if args.overwrite:
-        for p in old_run_files(run_dir):
-            p.unlink(missing_ok=True)
-    csv_path = run_dir / "progress.csv"
-    if resume is None or not csv_path.exists():
-        return
-    with open(csv_path, newline="") as f:
-        rows = list(csv.reader(f))
-    if not rows:
-        csv_path.unlink()  # not even a header: the run writes one
-        return
-    kept = {}
-    for row in rows[1:]:
-        if len(row) == len(rows[0]) and row[0].isdigit() and int(row[0]) <= resume["update"]:
-            kept[int(row[0])] = row  # an update logged twice (by an older tibin): its last row
-    new = [rows[0], *(kept[u] for u in sorted(kept))]
-    if new != rows:
-
-        def write(tmp: str) -> None:
-            with open(tmp, "w", newline="") as f:
-                csv.writer(f).writerows(new)
-
-        atomic_write(csv_path, write)
 
 
 def train(args: Args) -> dict:
@@ -506,7 +360,7 @@ def train(args: Args) -> dict:
         resume, args = load_resume(args.resume, args)
     check_rollout_memory(args)
     run_dir = Path(args.out_dir) / f"{args.exp_name}-{args.seed}"
-    with run_directory(run_dir, args):
+    with run_directory(run_dir, resume=args.resume is not None, overwrite=args.overwrite):
         return train_loop(args, resume, run_dir)
 
 
@@ -571,7 +425,9 @@ def train_loop(args: Args, resume: dict | None, run_dir: Path) -> dict:
     fields = ["update", "global_step", "steps_per_s", "lr", "episodes", "utilization", "return"]
     fields += ["items", "policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction"]
     fields += ["eval_utilization"]
-    start_logs(run_dir, args, resume)  # --overwrite: the old run's files go; resume: its later rows
+    start_logs(
+        run_dir, args.overwrite, None if resume is None else resume["update"]
+    )  # --overwrite: the old run's files go; resume: its later rows
     if resume is None or not csv_path.exists():
         with open(csv_path, "w", newline="") as f:
             csv.writer(f).writerow(fields)

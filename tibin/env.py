@@ -29,18 +29,15 @@ from gymnasium.vector.utils import batch_space
 from . import kernels as K
 from .engine import PackingEngine, describe_sizes, index_tensor, int_arg
 from .features import FEATURE_NAMES, NUM_FEATURES, action_features, grid_action_features
-from .items import FileItemSource, ItemSource, SeededGenerator, get_preset, load_source
+from .items import ItemSource, SeededGenerator
 from .memory import require_memory
 from .reference import PENALTY_OTHER_POINT
 from .reward import RewardFn
+from .setting import DEFAULT_GRID_ACTIONS, DEFAULT_MAX_EPS, resolve_setting
 from .types import GRID_SELECTIONS, NUM_ACTIONS, OCCUPIED, ContainerSpec
 
 INVALID_ACTION_MODES = ("penalty", "mask")
 ACTION_MODES = ("hhppo", "grid")
-DEFAULT_GRID_ACTIONS = 128
-"""Grid actions per bin by default. Measured along grid-priority packings: ``bottom-left``
-selects at most 75 footprints on paper-m1 (mean 43), 33 on paper-m2, 10 on zhao2021;
-``corners`` up to 181 on paper-m1 (mean 99) and 22 on zhao2021."""
 PREFETCH = 64
 """Items of a new episode loaded at reset; the rest of the sequence is loaded when reached."""
 
@@ -106,7 +103,7 @@ class BinPackVectorEnv(VectorEnv):
         container_dims: tuple[int, int, int] | None = None,
         support_rule: str | None = None,
         allow_rotation: bool | None = None,
-        max_eps: int = 256,
+        max_eps: int = DEFAULT_MAX_EPS,
         invalid_action: str = "penalty",
         reward_fn: RewardFn | None = None,
         include_grid: bool = True,
@@ -131,9 +128,10 @@ class BinPackVectorEnv(VectorEnv):
         grid_actions = int_arg(grid_actions, "grid_actions", 1 if action_mode == "grid" else 0)
         max_eps = int_arg(max_eps, "max_eps", 4)
         seed = None if seed is None else int_arg(seed, "seed")
-        self.container, self.source = _resolve_setting(
-            preset, items, container_dims, support_rule, allow_rotation, max_eps, seed
+        setting = resolve_setting(
+            preset, items, container_dims, support_rule, allow_rotation, max_eps, 0 if seed is None else seed
         )
+        self.container, self.source = setting.spec, setting.source
         grid = action_mode == "grid"
         # everything below is sized by these arguments: refuse, with one line, what does not fit
         # before allocating any of it (engine tensors, item buffers, spaces, observations)
@@ -619,33 +617,6 @@ def _observation_space(
     if include_grid:
         d["grid"] = spaces.Box(0, OCCUPIED, (L, W, H), np.int8)
     return spaces.Dict(d)
-
-
-def _resolve_setting(preset, items, container_dims, support_rule, allow_rotation, max_eps, seed):
-    """The container spec and item source from a preset and/or explicit options."""
-    base = get_preset(preset) if preset is not None else None
-    if base is None and container_dims is None:
-        raise ValueError("give a preset or container_dims")
-    spec = ContainerSpec(
-        container_dims=tuple(container_dims) if container_dims is not None else base.container_dims,
-        support_rule=support_rule if support_rule is not None else (base.support_rule if base else "partial"),
-        allow_rotation=allow_rotation
-        if allow_rotation is not None
-        else (base.allow_rotation if base else True),
-        max_eps=max_eps,
-    )
-    seed = 0 if seed is None else int(seed)
-    if items is None:
-        if base is None:
-            raise ValueError("give a preset or an item source")
-        source = base.make_source(seed, spec=spec)
-    elif isinstance(items, ItemSource):
-        source = items
-    else:
-        source = load_source(items, spec, seed=seed)
-    if isinstance(source, FileItemSource) and source.num_sequences == 0:
-        raise ValueError(f"{items}: no sequences")
-    return spec, source
 
 
 def register_envs() -> None:

@@ -34,37 +34,13 @@ The trained PPO agent implements the same interface.
 
 from __future__ import annotations
 
-import abc
-from dataclasses import dataclass
-
 import torch
 
 from . import kernels as K
+from .decision import Decision, Policy
 from .features import FLAT_WEIGHTS, grid_action_features, linear_score, weight_vector
 
 _INF = torch.iinfo(torch.int64).max
-
-
-@dataclass
-class Decision:
-    """What a policy chose for each bin (rows of closed or masked-out bins are ignored)."""
-
-    closed: torch.Tensor  # (B,) bool: the current item fits nowhere for this policy
-    actions: torch.Tensor | None = None  # (B,) int32 HHPPO actions, or
-    targets: torch.Tensor | None = None  # (B, 3) int32 (x, y, orientation)
-
-
-class Policy(abc.ABC):
-    """Chooses a placement for every bin of an engine (see the module docstring)."""
-
-    name: str = "policy"
-
-    def reset(self, num_bins: int, seed: int = 0) -> None:  # noqa: B027  (optional hook)
-        """Called once before an evaluation with its number of bins and seed."""
-
-    @abc.abstractmethod
-    def act(self, engine, mask: torch.Tensor) -> Decision:
-        """Decide for the bins in ``mask`` (``(B,)`` bool) after ``engine.show``."""
 
 
 class CandidatePolicy(Policy):

@@ -12,7 +12,7 @@ executes it: above the box, descend, attach (suction: a PhysX drive, only with t
 about ``z`` for orientation 1), descend (fast until the box's bottom is 1 cm above the highest
 stack within a cell of its footprint, then at ``MotionConfig.final_speed_m_s``, 0.15 m/s: a box
 lowered fast past a tall tower knocks it over), release 2 mm above its support, retreat.
-``support_rule`` (default ``full``, :data:`ROBOT_SUPPORT_RULE`; the paper's ``partial`` topples
+``support_rule`` (default ``full``, :data:`tibin.setting.ROBOT_SUPPORT_RULE`; the paper's ``partial`` topples
 with robot clearances) is the engine's support rule; ``clearance_m`` how much
 narrower than its cells each box is. Motions are
 straight Cartesian lines on ``pd_ee_pose`` with an IK reachability check
@@ -84,6 +84,7 @@ from mani_skill.utils.building.ground import build_ground
 from mani_skill.utils.registration import register_env
 from mani_skill.utils.structs.types import DefaultMaterialsConfig, SceneConfig, SimConfig
 
+from ..decision import Decision, apply_decision
 from .agents import PandaSuction  # noqa: F401  (registers the agent)
 from .motion import (
     CartesianMotion,
@@ -147,33 +148,27 @@ def _rot_angle_deg(q) -> float:
     return math.degrees(2 * math.acos(w))
 
 
-#: The support rule the engine plans with unless ``support_rule`` is given: ``full`` (every box
-#: fully supported from below). Measured (README, "The robot"): with the clearance a robot needs
-#: between neighbours, the paper's ``partial`` stacks lean and topple (``paper-m1`` seed 0 fails
-#: at box 108), while ``full`` episodes of seeds 0-2 execute every box within tolerance.
-ROBOT_SUPPORT_RULE = "full"
-
-
 def _parse_items(items, container_dims, support_rule, allow_rotation):
-    """(spec, source or array, name) from a preset name, an item file or an (n, 3) list."""
-    from tibin.items import PRESETS, load_source, validate_items
-    from tibin.types import ContainerSpec
+    """(spec, source or array, name) from a preset name, an item file or an (n, 3) list: the
+    container of the preset (``paper-m1``'s for a file or a list without ``container_dims``),
+    planned with :data:`tibin.setting.ROBOT_SUPPORT_RULE` unless ``support_rule`` is given."""
+    from tibin.items import is_preset, validate_items
+    from tibin.setting import DEFAULT_PRESET, ROBOT_SUPPORT_RULE, resolve_setting, resolve_spec
 
-    if isinstance(items, str) and items in PRESETS:
-        p = PRESETS[items]
-        spec = ContainerSpec(
-            tuple(container_dims) if container_dims is not None else p.container_dims,
-            support_rule if support_rule is not None else ROBOT_SUPPORT_RULE,
-            p.allow_rotation if allow_rotation is None else bool(allow_rotation),
-        )
-        return spec, load_source(items, spec), items
-    spec = ContainerSpec(
-        tuple(container_dims) if container_dims is not None else (40, 30, 20),
-        support_rule if support_rule is not None else ROBOT_SUPPORT_RULE,
-        True if allow_rotation is None else bool(allow_rotation),
-    )
     if isinstance(items, str):
-        return spec, load_source(items, spec), items
+        s = resolve_setting(
+            items if is_preset(items) else (DEFAULT_PRESET if container_dims is None else None),
+            None if is_preset(items) else items,
+            container_dims,
+            support_rule,
+            allow_rotation,
+            default_support_rule=ROBOT_SUPPORT_RULE,
+        )
+        return s.spec, s.source, items
+    preset = DEFAULT_PRESET if container_dims is None else None
+    spec, _ = resolve_spec(
+        preset, container_dims, support_rule, allow_rotation, default_support_rule=ROBOT_SUPPORT_RULE
+    )
     return spec, validate_items(items, spec, "items"), "items"
 
 
@@ -246,6 +241,7 @@ class BinPackSuctionEnv(BaseEnv):
 
         self.engine = PackingEngine(self.container_spec, 1)
         self._mask = torch.ones(1, dtype=torch.bool)
+        self._closed_none = torch.zeros(1, dtype=torch.bool)  # a decision of the caller: not closed
         self.boxes: list = []  # actors, spawn order
         self.records: list[dict] = []
         self.frames: list[np.ndarray] = []
@@ -584,7 +580,8 @@ class BinPackSuctionEnv(BaseEnv):
     def policy_action(self, policy):
         """What ``policy`` (a :class:`tibin.heuristics.Policy`) does with the box on the pad, as
         an action for :meth:`step`: an HHPPO action int, an ``(x, y, orientation)`` list, or None
-        (the policy closes the bin). Mirrors :func:`tibin.evaluate.evaluate`."""
+        (the policy closes the bin); :meth:`step` places it with
+        :func:`tibin.decision.apply_decision`, as :func:`tibin.evaluate.evaluate` does."""
         if self._done or self._current is None:
             return None
         d = policy.act(self.engine, self._mask)
@@ -609,12 +606,13 @@ class BinPackSuctionEnv(BaseEnv):
                     f"box {self._current['cells'].tolist()} fits no extreme point: HHPPO actions "
                     "are unavailable (give an (x, y, orientation) target or close the bin)"
                 )
-            placed = self.engine.place(torch.tensor([act], dtype=torch.int32), self._mask)
+            decision = Decision(closed=self._closed_none, actions=torch.tensor([act], dtype=torch.int32))
         elif a.size == 3:
-            placed = self.engine.place_at(torch.as_tensor(a.astype(np.int32)[None]), self._mask)
+            decision = Decision(closed=self._closed_none, targets=torch.as_tensor(a.astype(np.int32)[None]))
         else:
             raise ValueError(f"action must be an HHPPO action (int) or (x, y, orientation), got {a.tolist()}")
-        r = placed[0].cpu().numpy()
+        apply_decision(self.engine, decision, self._mask)  # as tibin.evaluate.evaluate does
+        r = self.engine.placed[0].cpu().numpy()
         return np.array([r[K.PL_ORI], r[K.PL_X], r[K.PL_Y], r[K.PL_Z], r[K.PL_A], r[K.PL_B], r[K.PL_C]])
 
     # ------------------------------------------------------------------ high-level step

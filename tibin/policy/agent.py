@@ -1,11 +1,11 @@
-"""The trained agent as a :class:`~tibin.heuristics.Policy` (its checkpoint files:
+"""The trained agent as a :class:`~tibin.decision.Policy` (its checkpoint files:
 :mod:`tibin.policy.checkpoint`)."""
 
 from __future__ import annotations
 
 import torch
 
-from ..heuristics import Decision, Policy
+from ..decision import Decision, Policy
 from .checkpoint import (  # noqa: F401  (re-exported until every caller imports .checkpoint)
     CHECKPOINT_FORMAT,
     PRETRAINED_DIR,

@@ -241,3 +241,83 @@ def resolve_checkpoint(name: str) -> Path:
         listed = ", ".join(available) if available else "none are shipped yet"
         raise CheckpointError(f"no pretrained model {key!r} ({listed})")
     return path
+
+
+# ----------------------------------------------------------------------------- resume, init-from
+#: training arguments that fix the model's shape and what its inputs mean (``--init-from``)
+MODEL_SHAPE_ARGS = ("action_mode", "grid_actions", "hidden", "channels", "encoder", "prior_rule", "patch")
+
+#: what a resumable checkpoint (latest.pt) holds besides the agent
+TRAINING_STATE = ("optimizer", "normalizer", "env", "next_done", "update", "global_step", "torch_rng")
+
+
+def check_resumable(data: dict, path, known_args: set[str]) -> None:
+    """:class:`CheckpointError` (one line) unless ``data`` (a loaded checkpoint) can continue
+    a run exactly: the training state of :data:`TRAINING_STATE`, well typed, a complete reward
+    normaliser state, and only arguments in ``known_args``."""
+    from .ppo import RewardNormalizer
+
+    missing = [k for k in TRAINING_STATE if k not in data]
+    if "optimizer" in missing or "env" in missing:
+        raise CheckpointError(
+            f"{path} is not a resumable checkpoint (it has no optimizer/env state): resume from "
+            "latest.pt, or fine-tune with --init-from"
+        )
+    if missing:
+        raise CheckpointError(f"{path} is not a resumable checkpoint: it has no {', '.join(missing)}")
+    for key in ("update", "global_step"):
+        if not _is_int(data[key]):
+            raise CheckpointError(f"{path} is not a resumable checkpoint: its {key} is {data[key]!r}")
+    for key in ("optimizer", "normalizer", "env"):
+        if not isinstance(data[key], dict):
+            raise CheckpointError(f"{path} is not a resumable checkpoint: its {key} state is not a dict")
+    lacking = sorted(set(RewardNormalizer(1, 0.0).state_dict()) - set(data["normalizer"]))
+    if lacking:  # RewardNormalizer.load_state_dict would keep its fresh values: no exact resume
+        raise CheckpointError(
+            f"{path} is not a resumable checkpoint: its normalizer has no {', '.join(lacking)}"
+        )
+    unknown = sorted(set(data["args"]) - set(known_args))
+    if unknown:
+        raise CheckpointError(f"{path} has arguments this script does not know: {', '.join(unknown)}")
+
+
+def init_model_from(model: ActorCritic, name: str, spec, run_args: dict, defaults: dict) -> None:
+    """Load the weights of checkpoint ``name`` (``checkpoint:PATH`` / ``pretrained:NAME``)
+    into ``model``, a run's model with arguments ``run_args`` (``defaults``: the arguments'
+    defaults, for keys an older checkpoint lacks). The checkpoint must be for ``spec``'s
+    setting and the same :data:`MODEL_SHAPE_ARGS`, except that a checkpoint without ``patch``
+    may start a run with it (the new layer starts at zero) and one with a smaller ``hidden`` a
+    wider run (:func:`~tibin.policy.model.widen_state`): either way the first policy is the
+    checkpoint's. :class:`CheckpointError` (one line) otherwise."""
+    from torch import nn
+
+    from .model import widen_state
+
+    path = resolve_checkpoint(name)
+    data = load_checkpoint(path)
+    check_setting(data, spec, str(path))
+    mine = run_args
+    keys = [k for k in MODEL_SHAPE_ARGS if k != "grid_actions" or mine["action_mode"] == "grid"]
+    saved = {**{k: defaults[k] for k in keys}, **data["args"]}
+    add_patch = saved["patch"] == 0 and mine["patch"] > 0
+    widen = saved["hidden"] < mine["hidden"]  # a narrower model can start a wider one
+    may_differ = {"patch": add_patch, "hidden": widen}
+    for key in keys:
+        if saved[key] != mine[key] and not may_differ.get(key, False):
+            flag = "--" + key.replace("_", "-")
+            raise CheckpointError(
+                f"{path} has {flag} {saved[key]}, this run {mine[key]}: --init-from needs the same"
+            )
+    if (saved.get("prior", 0.0) != 0.0) != (mine["prior"] != 0.0):
+        raise CheckpointError(
+            f"{path} has --prior {saved.get('prior', 0.0)}, this run {mine['prior']}: "
+            "--init-from needs the prior on in both or off in both"
+        )
+    state = data["model"]
+    if add_patch:
+        nn.init.zeros_(model.patch_in.weight)
+        # the new layer at this run's width (zero), which widen_state keeps as it is
+        state = {**state, **{f"patch_in.{k}": v for k, v in model.patch_in.state_dict().items()}}
+    if widen:
+        state = widen_state(state, model)
+    load_model_state(model, state, str(path))
