@@ -16,12 +16,13 @@ storyboard are rendered on the CPU and timed separately); ``--no-video --no-stor
 the plain benchmark.
 
 Bad input (unknown policy or preset, unreadable item file, a box larger than the container or
-the pick area, bad numbers) prints one line ``run_maniskill: error: ...`` and exits with status
-2; a placement the arm cannot reach exits with status 1 after writing what was done; an episode
-that ran but failed (a box out of tolerance: moved, turned or toppled; a failed pick) exits with
-status 3, its table's first row says ``FAILED at box N`` (the placement during which the first
-box went out of tolerance) and ``results.json`` has ``summary.failed_at_box`` and
-``summary.failed_boxes``.
+the pick area, bad numbers, an ``--out`` folder that cannot be written: checked before the
+episode starts) prints one line ``run_maniskill: error: ...`` and exits with status 2
+(:func:`tibin._io.run_cli`); a placement the arm cannot reach exits with status 1 after writing
+what was done; an episode that ran but failed (a box out of tolerance: moved, turned or
+toppled; a failed pick) exits with status 3, its table's first row says ``FAILED at box N``
+(the placement during which the first box went out of tolerance) and ``results.json`` has
+``summary.failed_at_box`` and ``summary.failed_boxes``.
 
 ``--support partial|full|drl2021|none`` picks the engine's support rule (default ``full``: the
 preset's ``partial`` topples with the robot's clearances) and ``--clearance C`` how much
@@ -30,8 +31,6 @@ narrower than its cells each box is in ``x`` and ``y`` (cells, default 0.3).
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
 import sys
 import time
@@ -39,20 +38,24 @@ from pathlib import Path
 
 import numpy as np
 
+from tibin._io import (
+    OneLineParser,
+    atomic_write,
+    check_writable,
+    one_line,
+    print_error,
+    run_cli,
+    write_json_atomic,
+)
+
 PROG = "run_maniskill"
 
-
-class UsageError(Exception):
-    pass
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):
-        raise UsageError(message)
+#: the files written into ``--out``
+RESULTS_NAME, STORYBOARD_NAME, VIDEO_NAME = "results.json", "storyboard.png", "episode.mp4"
 
 
-def build_parser() -> argparse.ArgumentParser:
-    ap = _Parser(prog=PROG, description="One BinPackSuction-v1 episode with a tibin policy.")
+def build_parser() -> OneLineParser:
+    ap = OneLineParser(prog=PROG, description="One BinPackSuction-v1 episode with a tibin policy.")
     ap.add_argument(
         "--policy", default="ep-priority", help="heuristic name, checkpoint:PATH or pretrained:NAME"
     )
@@ -84,27 +87,11 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-def _one_line(msg) -> str:
-    return " ".join(str(msg).split())
-
-
-def _write_json(data: dict, path: Path) -> None:
-    from tibin._io import atomic_write
-
-    def write(tmp):
-        with open(tmp, "w") as f:
-            json.dump(data, f, indent=1)
-
-    atomic_write(path, write)
-
-
 def _write_storyboard(frames: list[tuple[str, np.ndarray]], path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from tibin._io import atomic_write
 
     n = len(frames)
     cols = min(4, n)
@@ -132,17 +119,13 @@ def _write_video(frames: list[np.ndarray], path: Path, fps: int) -> str | None:
         import imageio_ffmpeg  # noqa: F401  (the ffmpeg binary)
     except ImportError as err:
         return f"no mp4: imageio / imageio-ffmpeg missing ({err})"
-    import os
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.mp4")  # ffmpeg picks the format by suffix
-    try:
+    def write(tmp):
         with imageio.get_writer(tmp, format="FFMPEG", fps=fps, codec="libx264", macro_block_size=8) as wr:
             for f in frames:
                 wr.append_data(f)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+
+    atomic_write(path, write, suffix=".tmp.mp4")  # ffmpeg picks the format by the suffix
     return None
 
 
@@ -242,16 +225,16 @@ def _table(s: dict) -> str:
 
 
 def main(argv=None) -> int:
+    """The command: returns the exit status (see the module docstring)."""
+    return run_cli(PROG, lambda: _main(list(sys.argv[1:] if argv is None else argv)))
+
+
+def _main(argv: list[str]) -> int:
     def fail(msg, code=2) -> int:
-        print(f"{PROG}: error: {_one_line(msg)}", file=sys.stderr)
+        print_error(PROG, msg)
         return code
 
-    try:
-        args = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
-    except UsageError as err:
-        return fail(err)
-    except SystemExit as exc:  # --help
-        return int(exc.code or 0)
+    args = build_parser().parse_args(argv)
     if args.boxes < 1:
         return fail(f"--boxes must be >= 1, got {args.boxes}")
     if args.seed < 0:
@@ -260,7 +243,9 @@ def main(argv=None) -> int:
         return fail("--items needs --container L W H")
     if args.clearance is not None and not (math.isfinite(args.clearance) and 0 <= args.clearance < 1):
         return fail(f"--clearance must be in [0, 1) cells, got {args.clearance}")
-    out = Path(args.out)
+    names = [RESULTS_NAME] + [STORYBOARD_NAME] * (not args.no_storyboard) + [VIDEO_NAME] * (not args.no_video)
+    inputs = [args.items] if args.items else []
+    out = check_writable(args.out, "--out", folder=True, files=names, inputs=inputs)
     from tibin.heuristics import HEURISTICS
 
     if args.policy not in HEURISTICS and not args.policy.startswith(("checkpoint:", "pretrained:")):
@@ -273,8 +258,6 @@ def main(argv=None) -> int:
 
         import tibin.maniskill_task  # noqa: F401  (registers BinPackSuction-v1)
         from tibin.heuristics import make_policy
-        from tibin.items import ItemError
-        from tibin.types import SpecError
     except ImportError as err:
         return fail(f"needs ManiSkill 3 and SAPIEN (pip install 'tibin[robot]'): {err}")
     items = args.items if args.items is not None else (args.preset or "paper-m1")
@@ -295,9 +278,9 @@ def main(argv=None) -> int:
         )
         u = env.unwrapped
         policy = make_policy(args.policy, u.container_spec)
-    except (ItemError, SpecError, ValueError, OSError) as err:
-        return fail(err)
-    except Exception as err:  # checkpoint loading errors etc.: still one line
+    except (ValueError, OSError, MemoryError):
+        raise  # ItemError, SpecError, CheckpointError...: one line from run_cli
+    except Exception as err:  # simulator start-up errors etc.: still one line
         return fail(f"{type(err).__name__}: {err}")
     from tqdm import tqdm
 
@@ -333,10 +316,10 @@ def main(argv=None) -> int:
             if bool(terminated[0]):
                 break
     except UnreachableError as err:
-        error = _one_line(err)
+        error = one_line(err)
         code = 1
     except ValueError as err:
-        error = _one_line(err)
+        error = one_line(err)
         code = 2
     bar.close()
     wall = time.perf_counter() - t1
@@ -366,21 +349,21 @@ def main(argv=None) -> int:
     }
     notes = []
     try:
-        _write_json(data, out / "results.json")
+        write_json_atomic(out / RESULTS_NAME, data, indent=1)
         if u.storyboard:
             shown = u.storyboard[: 2 * max(1, args.storyboard_boxes)]
-            _write_storyboard(shown, out / "storyboard.png")
+            _write_storyboard(shown, out / STORYBOARD_NAME)
         if u.frames:
-            why = _write_video(u.frames, out / "episode.mp4", fps=20)
+            why = _write_video(u.frames, out / VIDEO_NAME, fps=20)
             if why:
                 notes.append(why)
     except OSError as err:
-        return fail(f"cannot write to {out}: {err}")
+        return fail(f"cannot write to {out}: {err.strerror or err}")
     print(_table(s))
     for n in notes:
         print(n)
     print(
-        f"wrote {out / 'results.json'}"
+        f"wrote {out / RESULTS_NAME}"
         + (", storyboard.png" if u.storyboard else "")
         + (", episode.mp4" if u.frames and not notes else "")
     )
@@ -389,7 +372,7 @@ def main(argv=None) -> int:
         return fail(error, code)
     if s["fail"]:
         where = "" if s["failed_at_box"] is None else f" at box {s['failed_at_box']}"
-        print(f"{PROG}: episode FAILED{where}: {_one_line(s['end_reason'])}", file=sys.stderr)
+        print(f"{PROG}: episode FAILED{where}: {one_line(s['end_reason'])}", file=sys.stderr)
         return 3
     return 0
 

@@ -143,6 +143,8 @@ def _bad(tmp_path):
     notjson.write_text("{nope")
     schema = tmp_path / "schema.json"
     schema.write_text(json.dumps({"container": [10, 10], "episodes": []}))
+    half = tmp_path / "half.json"
+    half.write_text(json.dumps(_plan((10, 10.5, 10), SUPPORTED)))
     overlap = tmp_path / "overlap.json"
     overlap.write_text(json.dumps(_plan((10, 10, 10), [((0, 0, 0), (3, 3, 3)), ((2, 2, 2), (3, 3, 3))])))
     return {
@@ -157,6 +159,11 @@ def _bad(tmp_path):
         "both selections": [str(good), "--episodes", "0", "--max-episodes", "1"],
         "unknown flag": [str(good), "--frobnicate"],
         "no file": [],
+        # --out is checked before the first simulation (it used to fail after all of them)
+        "out is a folder": [str(good), "--out", str(tmp_path)],
+        "out under a file": [str(good), "--out", str(good / "audit.json")],
+        "out empty": [str(good), "--out", ""],
+        "container 10.5": [str(half)],
     }
 
 
@@ -174,6 +181,10 @@ def _bad(tmp_path):
         "both selections",
         "unknown flag",
         "no file",
+        "out is a folder",
+        "out under a file",
+        "out empty",
+        "container 10.5",
     ],
 )
 def test_main_audit_bad_input_is_one_line_and_status_2(tmp_path, capsys, case):

@@ -173,3 +173,67 @@ def test_paired_difference_of_two_evaluations():
     assert se == pytest.approx(np.std([10.0, 0.0, 30.0], ddof=1) / np.sqrt(3))
     with pytest.raises(ValueError, match="same episodes"):
         paired_difference(a, result([0.4, 0.7], [0, 1]))
+
+
+def test_write_json_atomic_one_writer_both_argument_orders(tmp_path):
+    """``tibin._io.write_json_atomic(path, data)`` is the writer; the old
+    ``tibin.evaluate.write_json_atomic(data, path)`` still works (scripts/train_taichi.py)."""
+    from tibin._io import write_json_atomic
+    from tibin.evaluate import write_json_atomic as old_order
+
+    data = {"a": [1, 2.5, None], "b": "x"}
+    assert write_json_atomic(tmp_path / "new.json", data) == tmp_path / "new.json"
+    assert old_order(data, tmp_path / "old.json") == tmp_path / "old.json"
+    assert (tmp_path / "new.json").read_text() == (tmp_path / "old.json").read_text() == json.dumps(data)
+    write_json_atomic(tmp_path / "indented.json", data, indent=1)
+    assert (tmp_path / "indented.json").read_text() == json.dumps(data, indent=1)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["indented.json", "new.json", "old.json"]
+
+
+def test_results_memory_is_estimated_from_the_sequences_without_a_list_of_episodes(tmp_path):
+    import argparse
+
+    from tibin.cli import _setting
+    from tibin.evaluate import BYTES_PER_EPISODE, BYTES_PER_PLACEMENT, estimate_result_bytes, placements_bound
+    from tibin.items import FileItemSource, get_preset
+    from tibin.types import ContainerSpec
+
+    args = argparse.Namespace(
+        items=None,
+        preset="paper-m1",
+        container=None,
+        support=None,
+        no_rotation=False,
+        max_eps=256,
+        first=None,
+        last=None,
+        seed=0,
+        episodes=10**9,
+    )
+    spec, source, _, indices = _setting(args)
+    assert isinstance(indices, range) and len(indices) == 10**9  # not a list of a billion ints
+    # a paper-m1 bin holds at most 24000 / 42.9 ~ 560 items of the mean volume, less than 3001
+    per = placements_bound(source, 0, spec.volume)
+    assert 450 < per < 700 and per < get_preset("paper-m1").sequence_length
+    need = estimate_result_bytes(spec, source, indices)
+    assert (
+        10**9 * (450 * BYTES_PER_PLACEMENT) < need < 10**9 * (700 * BYTES_PER_PLACEMENT + BYTES_PER_EPISODE)
+    )
+    assert estimate_result_bytes(spec, source, indices, evaluations=2) == 2 * need
+    # a file: the exact prefix that fits the volume
+    path = tmp_path / "s.jsonl"
+    path.write_text("[[5, 5, 5], [5, 5, 5], [5, 5, 5], [5, 5, 5], [1, 1, 1]]\n[[1, 1, 1]]\n")
+    small = ContainerSpec((10, 10, 10))
+    src = FileItemSource(path, small)
+    assert placements_bound(src, 0, small.volume) == 5 and placements_bound(src, 1, small.volume) == 1
+    assert estimate_result_bytes(small, src, [0, 1]) == 2 * (5 * BYTES_PER_PLACEMENT + BYTES_PER_EPISODE)
+
+
+def test_eval_episodes_limit_keeps_only_those_sequences_of_a_file(tmp_path, capsys):
+    path = tmp_path / "s.jsonl"
+    path.write_text("".join("[[1, 1, 1], [2, 2, 2]]\n" for _ in range(50)))
+    out = tmp_path / "r.json"
+    args = ["eval", "--items", str(path), "--container", "10", "10", "10", "--first", "7", "--episodes", "3"]
+    assert main([*args, "--quiet", "--out", str(out)]) == 0
+    assert [e["index"] for e in json.loads(out.read_text())["episodes"]] == [7, 8, 9]
+    assert "3 episodes" in capsys.readouterr().out

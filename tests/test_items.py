@@ -495,6 +495,118 @@ def test_file_level_errors(tmp_path):
         FileItemSource(_write(tmp_path, "ok.jsonl", "[[1, 1, 1]]\n"), None)
 
 
+# --- streaming loaders ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("block", [1, 2, 3, 7, 64, 1 << 18])
+def test_text_lines_cut_like_splitlines_at_any_read_size(tmp_path, monkeypatch, block):
+    """The loaders read a file in blocks; its lines (and their numbers) are those of
+    ``text.splitlines()`` of the whole file, whatever the block size."""
+    import tibin.items as items
+
+    text = "a\r\nb\rc\n\n  \r\rd\u2028e\x0bf\x85g é €\r\n\r\nlast"
+    path = tmp_path / "t.jsonl"
+    path.write_bytes(text.encode("utf-8"))
+    monkeypatch.setattr(items, "_READ_BYTES", block)
+    assert list(items._text_lines(path, "t")) == text.splitlines()
+    data = b"[[1, 1, 1]]\n\r\n" + "é".encode() + b"\n\xe2\x82\n"
+    path.write_bytes(data)
+    with pytest.raises(UnicodeDecodeError) as whole:
+        data.decode("utf-8")
+    assert whole.value.start == 17  # the offset of the bad byte in the whole file, as before
+    _raises(lambda: list(items._text_lines(path, "t.jsonl")), "t.jsonl: not a UTF-8 text file (byte 17)")
+
+
+def test_jsonl_streams_and_keeps_only_the_selection(tmp_path, monkeypatch):
+    import tibin.items as items
+
+    monkeypatch.setattr(items, "_READ_BYTES", 5)  # many blocks
+    monkeypatch.setattr(items._Packed, "CHUNK", 3)  # many flushes into the packed array
+    rng = np.random.default_rng(0)
+    seqs = [rng.integers(1, 11, size=(int(rng.integers(1, 30)), 3)).tolist() for _ in range(40)]
+    path = _write(tmp_path, "s.jsonl", "".join(json.dumps(s) + "\n" for s in seqs))
+    full = FileItemSource(path, SPEC)
+    assert full.total_sequences == 40 and full.max_len == max(map(len, seqs))
+    assert [full.sequence(i).tolist() for i in range(40)] == seqs
+    part = FileItemSource(path, SPEC, first=10, last=19)
+    assert part._items.dtype == np.int32 and part._items.shape == (sum(map(len, seqs[10:20])), 3)
+    assert [part.sequence(i).tolist() for i in range(10, 20)] == seqs[10:20]
+    assert part.prefix(12, 2).tolist() == seqs[12][:2]
+    assert not part._items.flags.writeable
+    few = FileItemSource(path, SPEC, first=5, limit=3)  # tibin eval --episodes 3
+    assert few.indices() == [5, 6, 7] and few.last == 7 and few.total_sequences == 40
+    assert few._items.shape == (sum(map(len, seqs[5:8])), 3)
+    assert FileItemSource(path, SPEC, first=38, limit=10).indices() == [38, 39]
+    _raises(lambda: FileItemSource(path, SPEC, limit=0), "s.jsonl", "limit")
+    # a bad line after the selection still fails the file
+    bad = _write(tmp_path, "b.jsonl", "[[1, 1, 1]]\n[[1, 1, 1]]\n[[1, 0, 1]]\n")
+    _raises(lambda: FileItemSource(bad, SPEC, last=0), "b.jsonl line 3, item 0", "positive integers")
+
+
+def test_csv_streams_rows_into_the_packed_array(tmp_path, monkeypatch):
+    import tibin.items as items
+
+    monkeypatch.setattr(items, "_CSV_CHUNK", 4)
+    monkeypatch.setattr(items, "_READ_BYTES", 16)
+    rows = np.random.default_rng(1).integers(1, 11, size=(50, 3)).tolist()
+    path = _write(tmp_path, "s.csv", "l,w,h\n" + "".join(f"{a},{b},{c}\n" for a, b, c in rows))
+    src = FileItemSource(path, SPEC)
+    assert src.sequence(0).tolist() == rows and src._items.dtype == np.int32
+    _raises(lambda: FileItemSource(path, SPEC, first=1), "s.csv", "first=1")
+
+
+@pytest.mark.parametrize(
+    "bad, part",
+    [(True, "positive integers"), (2.5, "positive integers"), (0, "positive integers"), (11, "larger")],
+)
+def test_validate_items_long_sequences_take_the_numpy_path_with_the_same_errors(bad, part):
+    items = [[1, 2, 3]] * 40
+    arr = validate_items(items, SPEC, "f line 1")
+    assert arr.dtype == np.int32 and arr.shape == (40, 3) and arr.tolist() == items
+    assert validate_items([[2.0, 3, 4]] * 40, SPEC, "f").tolist() == [[2, 3, 4]] * 40  # careful path
+    assert validate_items(np.full((40, 3), 2, dtype=np.int64), SPEC, "f").tolist() == [[2, 2, 2]] * 40
+    broken = [list(r) for r in items]
+    broken[17][1] = bad
+    _raises(lambda: validate_items(broken, SPEC, "f line 1"), "f line 1, item 17", part)
+    _raises(lambda: validate_items([*items, [1, 2]], SPEC, "f"), "f, item 40", "expected 3 sizes")
+    _raises(lambda: validate_items([*items, [1, 2, 10**30]], SPEC, "f"), "f, item 40", "larger")
+
+
+def test_validate_items_numpy_path_refuses_what_only_fits_rotated():
+    items = [[1, 1, 1]] * 20 + [[7, 9, 3]]
+    assert validate_items(items, ContainerSpec((10, 8, 6), allow_rotation=True), "f").shape == (21, 3)
+    _raises(lambda: validate_items(items, SPEC_NOROT, "f"), "f, item 20", "it would fit rotated")
+
+
+def test_jsonl_loading_holds_little_more_than_the_kept_items(tmp_path):
+    """A file of many short lines used to take ~30 times its size (the whole text, its lines
+    and an array per line); now the peak is a few times the file at most."""
+    import tracemalloc
+
+    rng = np.random.default_rng(0)
+    path = tmp_path / "many.jsonl"
+    with open(path, "w") as f:
+        for _ in range(100_000):
+            f.write(json.dumps(rng.integers(1, 6, size=(1, 3)).tolist()) + "\n")
+    size = path.stat().st_size
+    tracemalloc.start()
+    try:
+        src = FileItemSource(path, SPEC)
+        kept, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert src.num_sequences == 100_000
+    assert peak < 6 * size, (peak, size)
+    assert kept < 2 * size, (kept, size)
+    tracemalloc.start()
+    try:
+        FileItemSource(path, SPEC, first=10, last=20)
+        kept, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak < 3 * size and kept < 100_000, (peak, kept, size)
+
+
 # --- the real Zhao et al. 2021 test sets ---------------------------------------------------------
 
 

@@ -191,6 +191,47 @@ BAD = {
     ),
     "unplaced type": (_set(["episodes", 0, "unplaced_item"], "none"), "unplaced_item: expected"),
     "top level list": (lambda d: None, "top level must be a JSON object"),
+    # types and ranges of every field the plots, the viewer and the audit use
+    "container 1e308": (_set(["container"], [1e308, 10, 10]), "container[0]: must be at most 1024 cells"),
+    "container 10.5": (_set(["container"], [10, 10.5, 10]), "container[1]: must be a whole number of cells"),
+    "container 0": (_set(["container"], [10, 10, 0]), "container: all 3 values must be > 0"),
+    "container negative": (_set(["container"], [-10, 10, 10]), "container: all 3 values must be > 0"),
+    "container bool": (_set(["container"], [10, True, 10]), "container: expected a list of 3 numbers"),
+    "container string": (_set(["container"], [10, 10, "10"]), "container: expected a list of 3 numbers"),
+    "container NaN": (_set(["container"], [10, float("nan"), 10]), "container: expected a list of 3 numbers"),
+    "container inf": (_set(["container"], [10, 10, float("inf")]), "container: expected a list of 3 numbers"),
+    "container huge int": (_set(["container"], [10**40, 10, 10]), "container[0]: must be at most 1024"),
+    "position huge": (
+        _set(["episodes", 0, "placements", 0, "position"], [0, 1e300, 0]),
+        "placements[0]: box at position [0, 1e+300, 0] with size [5, 10, 4] lies outside",
+    ),
+    "position huge int": (
+        _set(["episodes", 0, "placements", 0, "position"], [0, 0, 10**30]),
+        "lies outside the container",
+    ),
+    "position fraction": (
+        _set(["episodes", 0, "placements", 0, "position"], [0, 0.5, 0]),
+        "placements[0].position[1]: must be a whole number of cells, got 0.5",
+    ),
+    "size fraction": (
+        _set(["episodes", 0, "placements", 0, "size"], [5, 10, 4.5]),
+        "placements[0].size[2]: must be a whole number of cells",
+    ),
+    "item NaN": (_set(["episodes", 0, "placements", 0, "item"], [5, float("nan"), 4]), "item: expected"),
+    "utilization NaN": (_set(["episodes", 1, "utilization"], float("nan")), "utilization: must be a number"),
+    "utilization bool": (_set(["episodes", 1, "utilization"], True), "utilization: must be a number"),
+    "index bool": (_set(["episodes", 0, "index"], False), "episodes[0].index: must be an integer"),
+    "index negative": (_set(["episodes", 0, "index"], -1), "episodes[0].index: must be an integer in 0.."),
+    "index huge": (_set(["episodes", 0, "index"], 2**60), "episodes[0].index: must be an integer in 0.."),
+    "num_items mismatch": (
+        _set(["episodes", 2, "num_items"], 2),
+        "num_items: 2 is not the number of placements (3)",
+    ),
+    "unplaced fraction": (
+        _set(["episodes", 0, "unplaced_item"], [1, 2, 2.5]),
+        "unplaced_item[2]: must be a whole",
+    ),
+    "policy type": (_set(["policy"], 3), "'policy' must be str"),
 }
 
 
@@ -218,6 +259,45 @@ def test_load_results_bad_json_and_missing_file(tmp_path):
     missing = tmp_path / "nope.json"
     with pytest.raises(ValueError, match=r"nope\.json: cannot read file"):
         load_results(missing)
+
+
+def test_load_results_refuses_nested_json_huge_integers_and_folders(tmp_path):
+    deep = _write(tmp_path, "[" * 100_000 + "]" * 100_000, name="deep.json")
+    with pytest.raises(ValueError, match=r"deep\.json: not valid JSON: nested too deeply$"):
+        load_results(deep)
+    big = _write(tmp_path, '{"container": [' + "9" * 5000 + ", 1, 1]}", name="big.json")
+    with pytest.raises(ValueError, match=r"big\.json: not valid JSON: Exceeds the limit"):
+        load_results(big)
+    with pytest.raises(ValueError, match=r"is a folder, not a results file"):
+        load_results(tmp_path)
+
+
+def test_load_results_refuses_a_file_too_big_for_the_memory(tmp_path, monkeypatch):
+    path = _write(tmp_path, small_results())
+    monkeypatch.setenv("TIBIN_MEMORY_LIMIT_BYTES", str(path.stat().st_size))
+    with pytest.raises(ValueError, match=r"reading .*results\.json .* needs .* of memory"):
+        load_results(path)
+
+
+def test_results_module_is_the_one_source_and_imports_no_plotting():
+    """The validation lives in tibin.results; tibin.viewer re-exports it, and the audit uses it
+    without importing the viewer."""
+    import tibin.results
+    import tibin.viewer
+    import tibin.viewer.plots
+
+    assert tibin.viewer.validate_results is tibin.results.validate_results
+    assert tibin.viewer.load_results is tibin.results.load_results
+    assert tibin.viewer.plots.validate_results is tibin.results.validate_results
+    code = (
+        "import sys, tibin.results, tibin.maniskill_task.audit as a\n"
+        "a._validated({'container': [2, 2, 2], 'episodes': [{'index': 0, 'utilization': 0.0,"
+        " 'num_items': 0, 'placements': []}]})\n"
+        "print(sorted(m for m in ('matplotlib', 'torch', 'taichi', 'tibin.viewer') if m in sys.modules))\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "TI_SKIP_VERSION_CHECK": "ON"}
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=env)
+    assert proc.returncode == 0 and proc.stdout.strip() == "[]", (proc.stdout, proc.stderr)
 
 
 def test_validate_results_allows_overlap_null_unplaced_and_float_cells():
@@ -372,6 +452,15 @@ def test_plot_results_large_bin_is_fast(tmp_path):
     _check_png(tmp_path / "best_bin.png")
     # 2 figures x 2 panels x 400 boxes; a few seconds on a laptop, generous bound for slow CI
     assert elapsed < 30.0, f"plot_results took {elapsed:.1f} s for 400 boxes"
+
+
+def test_plot_results_refuses_a_bin_too_big_to_paint_before_writing(tmp_path, monkeypatch):
+    """The painter's order of n boxes needs about 24 n^2 bytes: refused, with one line, before
+    any file is written."""
+    monkeypatch.setenv("TIBIN_MEMORY_LIMIT_BYTES", str(2 * 10**6))
+    with pytest.raises(ValueError, match=r"the 3D figure of episode 0 \(400 boxes"):
+        plot_results(grid_results(400), tmp_path / "plots")
+    assert not (tmp_path / "plots").exists()
 
 
 def test_import_is_light_and_plotting_leaves_pyplot_alone(tmp_path):

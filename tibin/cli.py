@@ -12,7 +12,9 @@
 ``tibin presets``   the built-in item settings.
 
 Bad input (unknown preset or policy, unreadable or malformed item file, an item that fits no
-container, bad numbers) gives one line ``tibin: error: ...`` and exit status 2.
+container, bad numbers, a bad results file, an output path that cannot be written, a run too
+big for the memory) gives one line ``tibin: error: ...`` and exit status 2
+(:func:`tibin._io.run_cli`). Output paths are checked before the work starts.
 """
 
 from __future__ import annotations
@@ -20,6 +22,8 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+
+from ._io import OneLineParser, check_writable, run_cli
 
 
 def _setting(args):
@@ -38,11 +42,8 @@ def _setting(args):
             allow_rotation=not args.no_rotation,
             max_eps=args.max_eps,
         )
-        source = FileItemSource(args.items, spec, first=args.first, last=args.last)
-        indices = source.indices()
-        if args.episodes is not None:
-            indices = indices[: args.episodes]
-        return spec, source, os.path.basename(args.items), indices
+        source = FileItemSource(args.items, spec, first=args.first, last=args.last, limit=args.episodes)
+        return spec, source, os.path.basename(args.items), source.indices()
     if args.first is not None or args.last is not None:
         raise ValueError("--first / --last select sequences of an --items file")
     preset = get_preset(args.preset or "paper-m1")
@@ -54,7 +55,7 @@ def _setting(args):
     )
     source = preset.make_source(args.seed, spec=spec)
     episodes = 100 if args.episodes is None else args.episodes
-    return spec, source, preset.name, list(range(episodes))
+    return spec, source, preset.name, range(episodes)
 
 
 def _run_eval(args, policy_name: str, spec, source, indices):
@@ -78,21 +79,46 @@ def _run_eval(args, policy_name: str, spec, source, indices):
     return result
 
 
+def _check_results_memory(args, spec, source, indices) -> None:
+    """Refuse, before the run, an evaluation whose results cannot fit in memory."""
+    from .evaluate import estimate_result_bytes
+    from .memory import require_memory
+
+    evaluations = 2 if args.compare else 1
+    need = estimate_result_bytes(spec, source, indices, evaluations)
+    per_episode = need // (evaluations * len(indices))
+    require_memory(
+        need,
+        f"--episodes {len(indices)}: keeping every placement of {len(indices)} episodes"
+        f"{' for both policies' if evaluations == 2 else ''} (~{per_episode} bytes per episode)",
+    )
+
+
 def _eval(args) -> int:
-    from .evaluate import format_table, paired_difference, results_dict, summary, write_json_atomic
-    from .heuristics import make_policy
+    from ._io import write_json_atomic
+    from .viewer import PLOT_NAMES
 
     os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
     if args.bins < 1:
         raise ValueError("--bins must be >= 1")
     if args.episodes is not None and args.episodes < 1:
         raise ValueError("--episodes must be >= 1")
+    inputs = [args.items] if args.items else []
+    if args.out is not None:
+        check_writable(args.out, "--out", inputs=inputs)
+    if args.plot is not None:
+        check_writable(args.plot, "--plot", folder=True, files=PLOT_NAMES, inputs=inputs)
     spec, source, source_name, indices = _setting(args)
+
+    from .evaluate import format_table, paired_difference, results_dict, summary  # torch, taichi
+    from .heuristics import make_policy
+
     make_policy(args.policy, spec)  # fail fast on a bad name or checkpoint
     if args.compare:
         make_policy(args.compare, spec)
     if not indices:
         raise ValueError("no sequences selected")
+    _check_results_memory(args, spec, source, indices)
     print(
         f"tibin eval: {args.policy} on {source_name}, container "
         f"{' x '.join(map(str, spec.container_dims))}, support {spec.support_rule}, "
@@ -124,13 +150,13 @@ def _eval(args) -> int:
             f"difference: {diff:+.2f} +- {se:.2f} points (mean and standard error of the paired "
             f"per-episode difference, {args.policy} minus {args.compare})"
         )
-    if args.out:
+    if args.out is not None:
         data = results_dict(spec, source_name, result, args.seed)
         if other:
             data["compare"] = results_dict(spec, source_name, other, args.seed)
-        write_json_atomic(data, args.out)
+        write_json_atomic(args.out, data)
         print(f"wrote {args.out}")
-    if args.plot:
+    if args.plot is not None:
         from .viewer import plot_results, validate_results
 
         data = validate_results(results_dict(spec, source_name, result, args.seed), source_name)
@@ -140,8 +166,11 @@ def _eval(args) -> int:
 
 
 def _plot(args) -> int:
-    from .viewer import load_results, plot_results
+    from .results import load_results
+    from .viewer import PLOT_NAMES, plot_results
 
+    names = [args.prefix + name for name in PLOT_NAMES]
+    check_writable(args.out, "--out", folder=True, files=names, inputs=[args.results])
     data = load_results(args.results)
     for path in plot_results(data, args.out, prefix=args.prefix):
         print(f"wrote {path}")
@@ -149,10 +178,15 @@ def _plot(args) -> int:
 
 
 def _view(args) -> int:
-    from .viewer import load_results, write_viewer
+    from .results import load_results
+    from .viewer import write_viewer
 
+    if args.out is not None:
+        out = check_writable(args.out, "--out", inputs=[args.results])
+    else:
+        out = f"{os.path.splitext(args.results)[0]}-episode{args.episode}.html"
+        out = check_writable(out, "the default --out", inputs=[args.results])
     data = load_results(args.results)
-    out = args.out or f"{os.path.splitext(args.results)[0]}-episode{args.episode}.html"
     path = write_viewer(data, args.episode, out)
     print(f"wrote {path} (open it in a browser: drag to rotate, slider to step through placements)")
     return 0
@@ -200,7 +234,7 @@ def _add_eval_arguments(p: argparse.ArgumentParser, default_policy: str) -> None
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="tibin", description="online 3D bin packing on parallel bins")
+    parser = OneLineParser(prog="tibin", description="online 3D bin packing on parallel bins")
     sub = parser.add_subparsers(dest="command", required=True)
     _add_eval_arguments(
         sub.add_parser("eval", help="evaluate a policy and print the paper's tables"), "ep-priority"
@@ -229,23 +263,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from .items import ItemError
-    from .types import SpecError
-
+    """The ``tibin`` command: returns the exit status (2 with one line on stderr for bad input,
+    see :func:`tibin._io.run_cli`)."""
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv and argv[0] == "audit":  # its own parser (tibin.maniskill_task.audit)
         from .maniskill_task.audit import main_audit
 
         return main_audit(argv[1:])
-    args = build_parser().parse_args(argv)
-    try:
+
+    def body() -> int:
+        args = build_parser().parse_args(argv)
         return args.func(args)
-    except (ItemError, SpecError, ValueError, FileNotFoundError, IndexError) as exc:
-        print(f"tibin: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("tibin: interrupted", file=sys.stderr)
-        return 130
+
+    return run_cli("tibin", body)
 
 
 if __name__ == "__main__":

@@ -10,18 +10,17 @@ and 4 (highest, top 5 %, average, bottom 5 %, lowest); :func:`results_dict` the 
 
 from __future__ import annotations
 
-import json
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from . import _io
 from . import kernels as K
-from ._io import atomic_write
 from .types import ContainerSpec
 
 
@@ -51,7 +50,7 @@ def evaluate(
     spec: ContainerSpec,
     source,
     policy,
-    indices: list[int],
+    indices: Sequence[int],
     num_bins: int = 64,
     seed: int = 0,
     taichi_arch: str = "cpu",
@@ -62,16 +61,17 @@ def evaluate(
 
     An episode ends when the current item fits nowhere (for this policy) or the sequence ends;
     its bin then starts the next pending sequence. ``progress(n)`` is called as episodes end.
+    ``indices`` may be a ``range`` (it is not copied into a list then).
     """
     from .engine import PackingEngine
 
-    indices = list(indices)
+    indices = indices if isinstance(indices, range) else list(indices)
     if not indices:
         raise ValueError("no episodes to evaluate")
     B = max(1, min(int(num_bins), len(indices)))
     engine = PackingEngine(spec, B, device=device, taichi_arch=taichi_arch)
     policy.reset(B, seed)
-    pending = list(reversed(indices))
+    started = [0]  # episodes indices[: started[0]] have been started
     seqs: list[np.ndarray | None] = [None] * B
     ptr = [0] * B
     episode_of = [-1] * B
@@ -85,7 +85,8 @@ def evaluate(
     def start(bins: list[int]) -> None:
         engine.reset(torch.as_tensor(np.isin(np.arange(B), bins)))
         for b in bins:
-            k = pending.pop()
+            k = indices[started[0]]
+            started[0] += 1
             seqs[b] = source.sequence(k)
             ptr[b] = 0
             episode_of[b] = k
@@ -144,8 +145,9 @@ def evaluate(
                     ptr[b] += 1
                     num_placements += 1
         idle = [int(b) for b in np.flatnonzero(~live)]
+        pending = len(indices) - started[0]
         if idle and pending:
-            start(idle[: len(pending)])
+            start(idle[:pending])
     seconds = time.perf_counter() - t0
     return EvalResult(policy.name, [records[k] for k in indices], seconds, num_placements)
 
@@ -227,11 +229,46 @@ def results_dict(spec: ContainerSpec, source_name: str, result: EvalResult, seed
     }
 
 
+#: bytes of memory per recorded placement (its dict of 4 keys, 3 lists of 3 ints: measured
+#: about 520 with positions above 256, which Python does not share), and per episode (its
+#: :class:`EpisodeRecord`, its dict in :func:`results_dict`, the summaries' values)
+BYTES_PER_PLACEMENT = 560
+BYTES_PER_EPISODE = 1024
+
+#: sequences sampled by :func:`estimate_result_bytes`
+_SAMPLED_SEQUENCES = 16
+
+
+def placements_bound(source, index: int, volume: int) -> int:
+    """Most items of sequence ``index`` of ``source`` an episode can place: its longest prefix
+    whose volume fits the container's ``volume`` (placed items are a prefix of the sequence,
+    and disjoint). Draws only the prefix it needs (1024 items, then twice as many, ...)."""
+    n = 1024
+    while True:
+        items = np.asarray(source.prefix(index, n), dtype=np.int64).reshape(-1, 3)
+        fit = int(np.searchsorted(np.cumsum(np.prod(items, axis=1)), volume, side="right"))
+        if fit < len(items) or len(items) < n:  # the prefix overflows, or the sequence ended
+            return fit
+        n *= 2
+
+
+def estimate_result_bytes(spec: ContainerSpec, source, indices: Sequence[int], evaluations: int = 1) -> int:
+    """Memory that :func:`evaluate` of ``indices`` keeps for its results, ``evaluations``
+    times (``--compare``: 2), estimated without running it: the episodes times the most
+    placements of up to 16 of their sequences (:func:`placements_bound`, sampled evenly)
+    times :data:`BYTES_PER_PLACEMENT`, plus :data:`BYTES_PER_EPISODE` per episode."""
+    n = len(indices)
+    if n == 0:
+        return 0
+    picks = sorted({int(i * (n - 1) / max(1, _SAMPLED_SEQUENCES - 1)) for i in range(_SAMPLED_SEQUENCES)})
+    per_episode = 0
+    for i in picks:
+        k = indices[i]
+        per_episode = max(per_episode, placements_bound(source, k, spec.volume))
+    return evaluations * n * (per_episode * BYTES_PER_PLACEMENT + BYTES_PER_EPISODE)
+
+
 def write_json_atomic(data: dict, path: str | os.PathLike) -> Path:
-    """Write ``data`` as JSON to ``path`` through a temporary file and a rename."""
-
-    def write(tmp: str) -> None:
-        with open(tmp, "w") as f:
-            json.dump(data, f)
-
-    return atomic_write(path, write)
+    """Deprecated: :func:`tibin._io.write_json_atomic` ``(path, data)``; this old argument order
+    ``(data, path)`` is kept until its last callers move."""
+    return _io.write_json_atomic(path, data)

@@ -18,8 +18,10 @@ Sources
   Both generators are :class:`SeededGenerator` s (``reseeded(seed)``).
 - :class:`MixedGenerator`: interleaves seeded generators (sequence ``i`` from part
   ``i % k``); ``get_preset("a+b")`` mixes presets that share the container, rule and rotation.
-- :class:`FileItemSource`: sequences read from a file (formats below), loaded and validated
-  eagerly, so a bad file fails at once with the file, line and item named.
+- :class:`FileItemSource`: sequences read from a file (formats below), validated at once line
+  by line (row by row for ``.csv``) without holding the file in memory, so a bad file fails at
+  once with the file, line and item named; only the selected sequences are kept, packed in
+  one ``int32`` array.
 - :data:`PRESETS`: named settings (container, support rule, rotation, item sizes); see
   :func:`get_preset` and :func:`load_source`.
 
@@ -97,6 +99,8 @@ import json
 import math
 import numbers
 import pickle
+from array import array
+from collections.abc import Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -168,14 +172,19 @@ def _size(value: Any) -> int | None:
     return int(f)
 
 
-def _check_item(item: Any, spec: ContainerSpec, where: str) -> tuple[int, int, int]:
-    """One item as ``(l, w, h)`` ints; ``where`` names it (``file line 3, item 2``)."""
+def _at(where: str, j: int | None) -> str:
+    return where if j is None else f"{where}, item {j}"
+
+
+def _check_item(item: Any, spec: ContainerSpec, where: str, j: int | None = None) -> tuple[int, int, int]:
+    """One item as ``(l, w, h)`` ints; ``where`` names it (``file line 3``, plus ``, item J``
+    when ``j`` is given: the name is only built for an error)."""
     item = _plain(item)
     if not isinstance(item, (list, tuple)) or len(item) != 3:
-        raise ItemError(f"{where}: {_short_repr(item)}: expected 3 sizes [l, w, h]")
+        raise ItemError(f"{_at(where, j)}: {_short_repr(item)}: expected 3 sizes [l, w, h]")
     sizes = [_size(v) for v in item]
     if None in sizes:
-        raise ItemError(f"{where}: {_short_repr(item)}: {_BAD_SIZE}")
+        raise ItemError(f"{_at(where, j)}: {_short_repr(item)}: {_BAD_SIZE}")
     l, w, h = sizes
     if not spec.fits_empty((l, w, h)):
         L, W, H = spec.container_dims
@@ -183,10 +192,45 @@ def _check_item(item: Any, spec: ContainerSpec, where: str) -> tuple[int, int, i
         if not spec.allow_rotation and h <= H and w <= L and l <= W:
             hint = " (it would fit rotated, but rotation is off)"
         raise ItemError(
-            f"{where}: item [{l}, {w}, {h}] is larger than the container {L} x {W} x {H} "
+            f"{_at(where, j)}: item [{l}, {w}, {h}] is larger than the container {L} x {W} x {H} "
             f"in every allowed orientation{hint}"
         )
     return l, w, h
+
+
+#: sequences at least this long are first checked all at once with numpy (:func:`_fast_items`)
+_FAST_MIN_ITEMS = 8
+
+
+def _fast_items(items: list | tuple, spec: ContainerSpec) -> np.ndarray | None:
+    """``items`` as an ``(n, 3)`` int32 array when every value is a plain (or numpy signed)
+    integer and every item is valid, checked with numpy; None otherwise, and the item-by-item
+    check of :func:`validate_items` then finds (and names) the problem, or accepts what only it
+    accepts (integral floats)."""
+    if len(items) < _FAST_MIN_ITEMS:
+        return None
+    try:
+        obj = np.array(items, dtype=object)
+    except Exception:  # ragged or odd input: the careful path says what is wrong
+        return None
+    if obj.ndim != 2 or obj.shape[1] != 3:
+        return None
+    flat = obj.ravel()
+    for t in set(map(type, flat)):  # bool is not int here: True must not pass as 1
+        if t is not int and not (isinstance(t, type) and issubclass(t, np.signedinteger)):
+            return None
+    try:
+        a = flat.astype(np.int64).reshape(-1, 3)
+    except (OverflowError, ValueError, TypeError):
+        return None
+    L, W, H = spec.container_dims
+    l, w, h = a[:, 0], a[:, 1], a[:, 2]
+    upright = (l <= L) & (w <= W)
+    if spec.allow_rotation:
+        upright |= (w <= L) & (l <= W)
+    if not ((a > 0).all() and (upright & (h <= H)).all()):
+        return None
+    return a.astype(np.int32)
 
 
 def validate_items(items: Any, spec: ContainerSpec, where: str) -> np.ndarray:
@@ -200,8 +244,13 @@ def validate_items(items: Any, spec: ContainerSpec, where: str) -> np.ndarray:
         raise ItemError(f"{where}: expected a list of [l, w, h] items, got {_short_repr(items)}")
     if len(items) == 0:
         raise ItemError(f"{where}: empty item sequence")
-    rows = [_check_item(item, spec, f"{where}, item {j}") for j, item in enumerate(items)]
-    return np.array(rows, dtype=np.int32).reshape(len(rows), 3)
+    fast = _fast_items(items, spec)
+    if fast is not None:
+        return fast
+    out = np.empty((len(items), 3), dtype=np.int32)
+    for j, item in enumerate(items):
+        out[j] = _check_item(item, spec, where, j)
+    return out
 
 
 def _check_index(index: Any, what: str) -> int:
@@ -572,11 +621,87 @@ class MixedGenerator(SeededGenerator):
         return part.prefix(i, n)
 
 
+class _Packed:
+    """The kept sequences of an item file, one after another in one ``(N, 3)`` int32 array
+    (grown by doubling), with the end of each; sequences outside ``lo..hi`` are not kept."""
+
+    #: items gathered before they are copied into the array together
+    CHUNK = 1 << 13
+
+    def __init__(self, lo: int, hi: float) -> None:
+        self.lo, self.hi = lo, hi
+        self.items = np.empty((1024, 3), dtype=np.int32)
+        self.stored = 0  # rows of ``items`` in use
+        self.size = 0  # items added, stored or pending
+        self.pending: list[np.ndarray] = []
+        self.ends = array("q")
+
+    def wants(self, index: int) -> bool:
+        return self.lo <= index <= self.hi
+
+    def _flush(self) -> None:
+        if not self.pending:
+            return
+        rows = self.pending[0] if len(self.pending) == 1 else np.concatenate(self.pending)
+        self.pending = []
+        need = self.stored + len(rows)
+        if need > len(self.items):
+            self.items.resize((max(need, 2 * len(self.items)), 3), refcheck=False)
+        self.items[self.stored : need] = rows
+        self.stored = need
+
+    def extend(self, rows: Any) -> None:
+        """Append items (an ``(n, 3)`` array or a list of triples) to the current sequence."""
+        rows = np.asarray(rows, dtype=np.int32).reshape(-1, 3)
+        self.pending.append(rows)
+        self.size += len(rows)
+        if self.size - self.stored >= self.CHUNK:
+            self._flush()
+
+    def end_sequence(self) -> None:
+        self.ends.append(self.size)
+
+    def add(self, index: int, seq: Any) -> None:
+        """Keep sequence ``index`` if it is wanted."""
+        if self.wants(index):
+            self.extend(seq)
+            self.end_sequence()
+
+    def finish(self) -> tuple[np.ndarray, np.ndarray]:
+        """The items (trimmed, read-only) and the end of each kept sequence."""
+        self._flush()
+        self.items.resize((self.size, 3), refcheck=False)
+        self.items.setflags(write=False)
+        ends = np.frombuffer(self.ends, dtype=np.int64) if self.ends else np.zeros(0, dtype=np.int64)
+        return self.items, ends
+
+
+def _wanted(first: Any, last: Any, limit: int | None) -> tuple[int, float]:
+    """The range of sequences to keep while reading, before the file's length is known (bad
+    ``first`` / ``last`` keep nothing: :func:`_check_range` refuses them after the reading)."""
+
+    def ok(v: Any) -> bool:
+        return v is None or (
+            not isinstance(v, (bool, np.bool_)) and isinstance(v, numbers.Integral) and int(v) >= 0
+        )
+
+    if not (ok(first) and ok(last)):
+        return 1, 0
+    lo = 0 if first is None else int(first)
+    hi: float = math.inf if last is None else int(last)
+    if limit is not None:
+        hi = min(hi, lo + limit - 1)
+    return lo, hi
+
+
 class FileItemSource(ItemSource):
     """Sequences loaded from a ``.jsonl``, ``.csv`` or ``.pt`` file (see the module docstring).
 
-    All sequences are read and validated against ``spec`` at construction. ``first`` and
-    ``last`` (0-based, inclusive) keep a range; kept sequences keep their original indices.
+    Every sequence of the file is read and validated against ``spec`` at construction, one
+    line (``.csv``: one row) at a time; only the kept ones stay in memory, packed in one
+    ``(N, 3)`` int32 array. ``first`` and ``last`` (0-based, inclusive) keep a range, and
+    ``limit`` at most that many sequences of it (``tibin eval --episodes``); kept sequences keep
+    their original indices.
 
     Attributes:
         path: the file.
@@ -590,6 +715,7 @@ class FileItemSource(ItemSource):
         spec: ContainerSpec,
         first: int | None = None,
         last: int | None = None,
+        limit: int | None = None,
     ) -> None:
         if not isinstance(spec, ContainerSpec):
             raise TypeError(f"spec must be a ContainerSpec, got {type(spec).__name__}")
@@ -613,34 +739,53 @@ class FileItemSource(ItemSource):
             raise ItemError(f"{label}: cannot read: {exc.strerror or exc}") from None
         if size == 0:
             raise ItemError(f"{label}: file is empty")
+        if limit is not None and (
+            isinstance(limit, (bool, np.bool_)) or not isinstance(limit, numbers.Integral) or int(limit) < 1
+        ):
+            raise ItemError(f"{label}: limit must be an integer >= 1, got {limit!r}")
+        limit = None if limit is None else int(limit)
+        store = _Packed(*_wanted(first, last, limit))
         if suffix == ".jsonl":
-            sequences = _load_jsonl(self.path, label, spec)
+            total = _load_jsonl(self.path, label, spec, store)
         elif suffix == ".csv":
-            sequences = _load_csv(self.path, label, spec)
+            total = _load_csv(self.path, label, spec, store)
         else:
             sequences = _load_pt(self.path, label, spec)
-        self.total_sequences = len(sequences)
+            total = len(sequences)
+            for k, seq in enumerate(sequences):
+                store.add(k, seq)
+            del sequences
+        self.total_sequences = total
         self.first, self.last = _check_range(first, last, self.total_sequences, label)
-        self._sequences = {}
-        for i in range(self.first, self.last + 1):
-            arr = sequences[i]
-            arr.setflags(write=False)
-            self._sequences[i] = arr
-        self.num_sequences = len(self._sequences)
-        self.max_len = max(len(a) for a in self._sequences.values())
+        if limit is not None:
+            self.last = min(self.last, self.first + limit - 1)
+        self._items, self._ends = store.finish()
+        self.num_sequences = self.last - self.first + 1
+        if len(self._ends) != self.num_sequences:  # pragma: no cover - a bug, not bad input
+            raise AssertionError(f"{label}: kept {len(self._ends)} sequences, not {self.num_sequences}")
+        self.max_len = int(np.diff(self._ends, prepend=0).max())
 
     def indices(self) -> list[int]:
         """The kept original 0-based indices, ``first..last``."""
         return list(range(self.first, self.last + 1))
 
-    def sequence(self, index: int) -> np.ndarray:
+    def _bounds(self, index: int) -> tuple[int, int]:
         index = _check_index(index, self.name)
-        if index not in self._sequences:
+        if not self.first <= index <= self.last:
             raise IndexError(
                 f"{self.name}: sequence index {index} is out of range; this source holds "
                 f"{self.first}..{self.last} (file has {self.total_sequences})"
             )
-        return self._sequences[index].copy()
+        j = index - self.first
+        return (int(self._ends[j - 1]) if j else 0), int(self._ends[j])
+
+    def sequence(self, index: int) -> np.ndarray:
+        start, end = self._bounds(index)
+        return self._items[start:end].copy()
+
+    def prefix(self, index: int, n: int) -> np.ndarray:
+        start, end = self._bounds(index)
+        return self._items[start : min(end, start + max(0, int(n)))].copy()
 
 
 def _check_range(first: Any, last: Any, total: int, label: str) -> tuple[int, int]:
@@ -666,36 +811,79 @@ def _check_range(first: Any, last: Any, total: int, label: str) -> tuple[int, in
     return lo, hi
 
 
-def _read_text(path: Path, label: str) -> str:
+#: bytes read at a time by :func:`_text_lines`
+_READ_BYTES = 1 << 18
+
+
+def _text_lines(path: Path, label: str) -> Iterator[str]:
+    """The lines of the UTF-8 text file ``path``, one at a time, cut exactly as
+    ``text.splitlines()`` cuts the whole text (``\\n``, ``\\r\\n``, ``\\r`` and the other
+    Unicode line breaks) but without reading the whole file."""
     try:
-        return path.read_text(encoding="utf-8")
-    except UnicodeDecodeError as exc:
-        raise ItemError(f"{label}: not a UTF-8 text file (byte {exc.start})") from None
+        f = open(path, "rb")
     except OSError as exc:
         raise ItemError(f"{label}: cannot read: {exc.strerror or exc}") from None
+    with f:
+        offset = 0  # of ``block`` in the file
+        pieces: list[bytes] = []  # the start of a line longer than one read
+        while True:
+            try:
+                chunk = f.read(_READ_BYTES)
+            except OSError as exc:
+                raise ItemError(f"{label}: cannot read: {exc.strerror or exc}") from None
+            if chunk:
+                # cut after the last b"\n": no UTF-8 character and no "\r\n" spans the cut
+                cut = chunk.rfind(b"\n") + 1
+                if not cut:
+                    pieces.append(chunk)
+                    continue
+                block = b"".join([*pieces, chunk[:cut]])
+                pieces = [chunk[cut:]] if cut < len(chunk) else []
+            else:
+                block = b"".join(pieces)
+                pieces = []
+                if not block:
+                    return
+            try:
+                text = block.decode("utf-8")
+            except UnicodeDecodeError as exc:
+                raise ItemError(f"{label}: not a UTF-8 text file (byte {offset + exc.start})") from None
+            offset += len(block)
+            del block
+            yield from text.splitlines()
+            if not chunk:
+                return
 
 
-def _load_jsonl(path: Path, label: str, spec: ContainerSpec) -> list[np.ndarray]:
-    lines = _read_text(path, label).splitlines()
-    while lines and not lines[-1].strip():
-        lines.pop()
-    if not lines:
-        raise ItemError(f"{label}: no sequences (only blank lines)")
-    sequences = []
-    for number, line in enumerate(lines, start=1):
-        where = f"{label} line {number}"
+def _load_jsonl(path: Path, label: str, spec: ContainerSpec, store: _Packed) -> int:
+    """Validate every line, keep the wanted sequences in ``store``; the number of sequences."""
+    total = 0
+    blank = None  # the first blank line after the last sequence seen
+    for number, line in enumerate(_text_lines(path, label), start=1):
         if not line.strip():
+            if blank is None:
+                blank = number
+            continue
+        if blank is not None:
             raise ItemError(
-                f"{where}: blank line (each line is one sequence; blank lines are only allowed at the end)"
+                f"{label} line {blank}: blank line (each line is one sequence; blank lines are only "
+                "allowed at the end)"
             )
+        where = f"{label} line {number}"
         try:
             data = json.loads(line)
         except json.JSONDecodeError as exc:
             raise ItemError(f"{where}: malformed JSON: {exc.msg} (column {exc.colno})") from None
         except RecursionError:
             raise ItemError(f"{where}: malformed JSON: nested too deeply") from None
-        sequences.append(validate_items(data, spec, where))
-    return sequences
+        except ValueError as exc:  # e.g. an integer of more than 4300 digits
+            raise ItemError(f"{where}: malformed JSON: {exc}") from None
+        store.add(number - 1, validate_items(data, spec, where))
+        del data
+        total = number
+    if total == 0:
+        raise ItemError(f"{label}: no sequences (only blank lines)")
+    return total
 
 
 def _parse_number(text: str) -> int | float | None:
@@ -709,10 +897,18 @@ def _parse_number(text: str) -> int | float | None:
         return None
 
 
-def _load_csv(path: Path, label: str, spec: ContainerSpec) -> list[np.ndarray]:
-    rows = []
+#: CSV rows validated before they are moved into the packed array
+_CSV_CHUNK = 4096
+
+
+def _load_csv(path: Path, label: str, spec: ContainerSpec, store: _Packed) -> int:
+    """Validate every row of the one sequence of a CSV file, keep it in ``store`` if wanted;
+    returns 1 (the number of sequences)."""
+    keep = store.wants(0)
+    rows: list[tuple[int, int, int]] = []
+    count = 0
     seen_first = False
-    for number, line in enumerate(_read_text(path, label).splitlines(), start=1):
+    for number, line in enumerate(_text_lines(path, label), start=1):
         if not line.strip():
             continue
         try:
@@ -724,16 +920,27 @@ def _load_csv(path: Path, label: str, spec: ContainerSpec) -> list[np.ndarray]:
             seen_first = True
             if all(v is None for v in numbers_):
                 continue  # header row
-        where = f"{label} line {number}, item {len(rows)}"
+        where = f"{label} line {number}"
         if len(fields) != 3:
-            raise ItemError(f"{where}: expected 3 fields l,w,h, got {len(fields)}: {_short_repr(line)}")
+            raise ItemError(
+                f"{where}, item {count}: expected 3 fields l,w,h, got {len(fields)}: {_short_repr(line)}"
+            )
         for text, value in zip(fields, numbers_):
             if value is None:
-                raise ItemError(f"{where}: {text!r} is not a number")
-        rows.append(_check_item(numbers_, spec, where))
-    if not rows:
+                raise ItemError(f"{where}, item {count}: {text!r} is not a number")
+        item = _check_item(numbers_, spec, where, count)
+        count += 1
+        if keep:
+            rows.append(item)
+            if len(rows) >= _CSV_CHUNK:
+                store.extend(rows)
+                rows.clear()
+    if not count:
         raise ItemError(f"{label}: no items (a CSV file holds one sequence, one l,w,h row per item)")
-    return [np.array(rows, dtype=np.int32).reshape(len(rows), 3)]
+    if keep:
+        store.extend(rows)
+        store.end_sequence()
+    return 1
 
 
 def _numpy_safe_globals() -> list:

@@ -75,7 +75,6 @@ API: :func:`audit_episode`, :func:`audit_results`, :class:`AuditResult`; :func:`
 
 from __future__ import annotations
 
-import argparse
 import math
 import sys
 import time
@@ -84,6 +83,8 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
+
+from .._io import OneLineParser, check_writable, run_cli, write_json_atomic
 
 __all__ = ["AuditResult", "audit_episode", "audit_results", "summarize", "main_audit", "DEFAULTS"]
 
@@ -161,7 +162,7 @@ class AuditResult:
 # input checks
 # --------------------------------------------------------------------------------------------
 def _validated(results: Any) -> dict:
-    from ..viewer import validate_results
+    from ..results import validate_results
 
     return validate_results(results, "results")
 
@@ -361,7 +362,7 @@ def audit_episode(
     """Simulate the episode whose ``index`` is ``episode_index``; return its :class:`AuditResult`.
 
     ``results`` is a ``tibin eval --out`` dict (checked with
-    :func:`tibin.viewer.validate_results`; overlapping boxes are refused too). Other keyword
+    :func:`tibin.results.validate_results`; overlapping boxes are refused too). Other keyword
     arguments: see :data:`DEFAULTS` and the module docstring. Bad input raises ``ValueError``.
     """
     p = _params({**kwargs, "cell_size_m": cell_size_m, "settle_s": settle_s})
@@ -405,17 +406,8 @@ def audit_results(
 # --------------------------------------------------------------------------------------------
 # command line
 # --------------------------------------------------------------------------------------------
-class _UsageError(Exception):
-    pass
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # one line instead of usage + message + exit
-        raise _UsageError(message)
-
-
-def _build_parser() -> argparse.ArgumentParser:
-    ap = _Parser(
+def _build_parser() -> OneLineParser:
+    ap = OneLineParser(
         prog="tibin audit",
         description="Physics check of a `tibin eval --out` results file: spawn every planned box "
         "in order in a SAPIEN (PhysX) scene and report the boxes that moved or tilted.",
@@ -467,56 +459,50 @@ def summarize(audits: Sequence[AuditResult]) -> dict:
 
 
 def main_audit(argv: Sequence[str] | None = None) -> int:
-    """``tibin audit``: returns the exit status (0 done, 2 bad input with one line on stderr).
+    """``tibin audit``: returns the exit status (0 done, 2 bad input with one line on stderr,
+    :func:`tibin._io.run_cli`; ``--out`` is checked before the first simulation).
 
     The exit status does not depend on the physics verdict: collapses are results, not errors.
     """
+    return run_cli("tibin audit", lambda: _main_audit(list(sys.argv[1:] if argv is None else argv)))
 
-    def fail(msg: str) -> int:
-        print(f"tibin audit: error: {' '.join(str(msg).split())}", file=sys.stderr)
-        return 2
 
-    try:
-        args = _build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
-    except _UsageError as err:
-        return fail(err)
-    except SystemExit as exc:  # --help
-        return int(exc.code or 0)
-    try:
-        from ..viewer import load_results
+def _main_audit(argv: list[str]) -> int:
+    from ..results import load_results
 
-        results = load_results(args.results)
-        if args.max_episodes is not None:
-            if args.max_episodes < 1:
-                raise ValueError(f"--max-episodes must be >= 1, got {args.max_episodes}")
-            episodes = [ep["index"] for ep in results["episodes"][: args.max_episodes]]
-        else:
-            episodes = args.episodes
-        params = {
-            "cell_size_m": args.cell_size,
-            "settle_s": args.settle,
-            "density_kg_m3": args.density,
-            "friction": args.friction,
-            "move_tol_m": args.move_tol,
-            "tilt_tol_deg": args.tilt_tol,
-        }
-        shown = []
+    args = _build_parser().parse_args(argv)
+    if args.out is not None:
+        check_writable(args.out, "--out", inputs=[args.results])
+    results = load_results(args.results)
+    if args.max_episodes is not None:
+        if args.max_episodes < 1:
+            raise ValueError(f"--max-episodes must be >= 1, got {args.max_episodes}")
+        episodes = [ep["index"] for ep in results["episodes"][: args.max_episodes]]
+    else:
+        episodes = args.episodes
+    params = {
+        "cell_size_m": args.cell_size,
+        "settle_s": args.settle,
+        "density_kg_m3": args.density,
+        "friction": args.friction,
+        "move_tol_m": args.move_tol,
+        "tilt_tol_deg": args.tilt_tol,
+    }
+    shown = []
 
-        def show(r: AuditResult) -> None:
-            if not shown:
-                print(
-                    f"{args.results}: container {results['container']}, support rule "
-                    f"{results.get('support_rule', '?')}, policy {results.get('policy', '?')}; "
-                    f"cell {args.cell_size:g} m, moved > {1e3 * args.move_tol:g} mm, "
-                    f"rotated > {args.tilt_tol:g} deg"
-                )
-                print(_HEADER)
-            shown.append(r)
-            print(_row(r), flush=True)
+    def show(r: AuditResult) -> None:
+        if not shown:
+            print(
+                f"{args.results}: container {results['container']}, support rule "
+                f"{results.get('support_rule', '?')}, policy {results.get('policy', '?')}; "
+                f"cell {args.cell_size:g} m, moved > {1e3 * args.move_tol:g} mm, "
+                f"rotated > {args.tilt_tol:g} deg"
+            )
+            print(_HEADER)
+        shown.append(r)
+        print(_row(r), flush=True)
 
-        audits = audit_results(results, episodes, progress=show, **params)
-    except (ValueError, OSError, ImportError) as err:
-        return fail(err)
+    audits = audit_results(results, episodes, progress=show, **params)
     s = summarize(audits)
     print(
         f"audited {s['episodes']} episodes ({s['boxes']} boxes, {s['seconds']:.1f} s): "
@@ -525,23 +511,17 @@ def main_audit(argv: Sequence[str] | None = None) -> int:
         f"{s['collapsed_episodes']}/{s['episodes']} episodes with a collapse"
     )
     if args.out is not None:
-        full = _params(params)
         data = {
             "results": str(args.results),
             "container": results["container"],
             "support_rule": results.get("support_rule"),
             "policy": results.get("policy"),
             "source": results.get("source"),
-            "params": full,
+            "params": _params(params),
             "summary": s,
             "episodes": [r.to_dict() for r in audits],
         }
-        from ..evaluate import write_json_atomic  # imports torch and taichi: only when needed
-
-        try:
-            write_json_atomic(data, args.out)
-        except OSError as err:
-            return fail(f"cannot write {args.out}: {err}")
+        write_json_atomic(args.out, data)
         print(f"wrote {args.out}")
     return 0
 

@@ -24,7 +24,8 @@ import json
 import os
 from pathlib import Path
 
-from .plots import validate_results
+from .._io import atomic_write
+from ..results import validate_results
 
 __all__ = ["write_viewer", "render_viewer"]
 
@@ -81,19 +82,10 @@ def write_viewer(results: dict, episode_index: int, out_path: str | os.PathLike)
     """Write the viewer of episode ``episode_index`` (its ``index`` field) to ``out_path``.
 
     Unknown index: ``ValueError`` listing the available indices. The write is atomic
-    (``name.tmp.html`` then :func:`os.replace`). Returns ``out_path`` as a :class:`Path`.
+    (:func:`tibin._io.atomic_write`). Returns ``out_path`` as a :class:`Path`.
     """
     text = render_viewer(results, episode_index)
-    out_path = Path(out_path)
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out_path.with_name(out_path.stem + ".tmp" + (out_path.suffix or ".html"))
-    try:
-        tmp.write_text(text, encoding="utf-8")
-        os.replace(tmp, out_path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return out_path
+    return atomic_write(out_path, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
 
 
 _TEMPLATE = r"""<!DOCTYPE html>

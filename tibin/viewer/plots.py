@@ -1,6 +1,7 @@
 """Static pictures of ``tibin eval --out results.json`` files (matplotlib, Agg, no pyplot).
 
-:func:`load_results` reads and validates a results file; :func:`plot_results` writes the PNGs:
+:func:`plot_results` writes the PNGs of a results file (read and checked by
+:func:`tibin.results.load_results`, re-exported here as :func:`load_results`):
 
 * ``utilization.png``: space utilization per test episode, mean dashed (HHPPO paper, Fig. 8c),
 * ``items.png``: number of items placed per test episode, mean dashed (Fig. 8d),
@@ -16,13 +17,13 @@ matplotlib at all.
 from __future__ import annotations
 
 import heapq
-import json
 import math
-import numbers
 import os
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+
+from .._io import atomic_write
+from ..results import load_results, validate_results
 
 __all__ = ["load_results", "validate_results", "plot_results", "paint_order", "PLOT_NAMES"]
 
@@ -30,147 +31,6 @@ __all__ = ["load_results", "validate_results", "plot_results", "paint_order", "P
 PLOT_NAMES = ("utilization.png", "items.png", "histograms.png", "best_bin.png", "worst_bin.png")
 
 _CORNERS = [(i, j, k) for i in (0, 1) for j in (0, 1) for k in (0, 1)]  # corner 4x + 2y + z
-
-_META_TYPES = {"support_rule": str, "allow_rotation": bool, "policy": str, "source": str}
-
-
-# --------------------------------------------------------------------------------------------
-# loading and validation
-# --------------------------------------------------------------------------------------------
-def _is_int(v: Any) -> bool:
-    return isinstance(v, numbers.Integral) and not isinstance(v, bool)
-
-
-def _is_num(v: Any) -> bool:
-    return isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v)
-
-
-def _triple(v: Any, where: str, positive: bool) -> Sequence:
-    """``v`` must be a list of 3 finite numbers (> 0 when ``positive``, else >= 0)."""
-    if not (isinstance(v, list | tuple) and len(v) == 3 and all(_is_num(x) for x in v)):
-        raise ValueError(f"{where}: expected a list of 3 numbers, got {_short(v)}")
-    if positive and any(x <= 0 for x in v):
-        raise ValueError(f"{where}: all 3 values must be > 0, got {_fmt(v)}")
-    if not positive and any(x < 0 for x in v):
-        raise ValueError(f"{where}: all 3 values must be >= 0, got {_fmt(v)}")
-    return v
-
-
-def _fmt(v: Sequence) -> str:
-    return "[" + ", ".join(f"{x:g}" for x in v) + "]"
-
-
-def _short(v: Any, limit: int = 60) -> str:
-    s = json.dumps(v, default=repr) if not isinstance(v, str) else repr(v)
-    s = " ".join(s.split())
-    return s if len(s) <= limit else s[: limit - 3] + "..."
-
-
-def validate_results(results: Any, name: str = "results") -> dict:
-    """Check ``results`` against the ``tibin eval --out`` schema; return it unchanged.
-
-    Raises a one-line :class:`ValueError` that starts with ``name`` (the file name) and says what
-    is wrong and where. Unknown keys are ignored; overlapping boxes are *not* checked.
-    """
-
-    def fail(msg: str) -> None:
-        raise ValueError(f"{name}: {msg}")
-
-    if not isinstance(results, dict):
-        fail(f"top level must be a JSON object, got {type(results).__name__}")
-    for key in ("container", "episodes"):
-        if key not in results:
-            fail(f"missing key {key!r} at top level")
-    try:
-        cont = _triple(results["container"], "container", positive=True)
-        for key, typ in _META_TYPES.items():
-            if key in results and results[key] is not None and not isinstance(results[key], typ):
-                fail(f"{key!r} must be {typ.__name__}, got {_short(results[key])}")
-        episodes = results["episodes"]
-        if not isinstance(episodes, list):
-            fail(f"'episodes' must be a list, got {type(episodes).__name__}")
-        if not episodes:
-            fail("'episodes' is empty")
-        seen: dict[int, int] = {}
-        for e, ep in enumerate(episodes):
-            _validate_episode(ep, e, cont, seen)
-    except ValueError as err:
-        msg = str(err)
-        if not msg.startswith(f"{name}: "):
-            msg = f"{name}: {msg}"
-        raise ValueError(msg) from None
-    return results
-
-
-def _validate_episode(ep: Any, e: int, cont: Sequence, seen: dict[int, int]) -> None:
-    where = f"episodes[{e}]"
-    if not isinstance(ep, dict):
-        raise ValueError(f"{where}: must be an object, got {type(ep).__name__}")
-    for key in ("index", "utilization", "num_items", "placements"):
-        if key not in ep:
-            raise ValueError(f"{where}: missing key {key!r}")
-    if not _is_int(ep["index"]):
-        raise ValueError(f"{where}.index: must be an integer, got {_short(ep['index'])}")
-    if ep["index"] in seen:
-        raise ValueError(f"{where}.index: index {ep['index']} already used by episodes[{seen[ep['index']]}]")
-    seen[ep["index"]] = e
-    where = f"episodes[{e}] (index {ep['index']})"
-    u = ep["utilization"]
-    if not _is_num(u):
-        raise ValueError(f"{where}.utilization: must be a number, got {_short(u)}")
-    if not -1e-9 <= u <= 1 + 1e-6:
-        raise ValueError(f"{where}.utilization: must be a fraction in [0, 1], got {u}")
-    if not (_is_int(ep["num_items"]) and ep["num_items"] >= 0):
-        raise ValueError(f"{where}.num_items: must be an integer >= 0, got {_short(ep['num_items'])}")
-    if not isinstance(ep["placements"], list):
-        raise ValueError(f"{where}.placements: must be a list, got {type(ep['placements']).__name__}")
-    unplaced = ep.get("unplaced_item")
-    if unplaced is not None:
-        _triple(unplaced, f"{where}.unplaced_item", positive=True)
-    for p, pl in enumerate(ep["placements"]):
-        pw = f"{where}.placements[{p}]"
-        if not isinstance(pl, dict):
-            raise ValueError(f"{pw}: must be an object, got {type(pl).__name__}")
-        for key in ("item", "orientation", "position", "size"):
-            if key not in pl:
-                raise ValueError(f"{pw}: missing key {key!r}")
-        item = _triple(pl["item"], f"{pw}.item", positive=True)
-        pos = _triple(pl["position"], f"{pw}.position", positive=False)
-        size = _triple(pl["size"], f"{pw}.size", positive=True)
-        if not (_is_int(pl["orientation"]) and pl["orientation"] in (0, 1)):
-            raise ValueError(f"{pw}.orientation: must be 0 or 1, got {_short(pl['orientation'])}")
-        if list(size) not in ([item[0], item[1], item[2]], [item[1], item[0], item[2]]):
-            raise ValueError(
-                f"{pw}: size {_fmt(size)} is not item {_fmt(item)} rotated about the vertical axis"
-            )
-        if any(pos[i] + size[i] > cont[i] + 1e-9 for i in range(3)):
-            raise ValueError(
-                f"{pw}: box at position {_fmt(pos)} with size {_fmt(size)} "
-                f"lies outside the container {_fmt(cont)}"
-            )
-
-
-def load_results(path: str | os.PathLike) -> dict:
-    """Read a ``tibin eval --out`` JSON file and validate it (see :func:`validate_results`).
-
-    Every problem (unreadable file, bad JSON, schema violation) is a one-line ``ValueError``
-    that starts with the file name.
-    """
-    path = Path(path)
-    name = str(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as err:
-        raise ValueError(f"{name}: cannot read file: {err.strerror or err}") from None
-    except UnicodeDecodeError as err:
-        raise ValueError(f"{name}: not UTF-8 text (byte {err.start})") from None
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as err:
-        raise ValueError(
-            f"{name}: not valid JSON: {err.msg} (line {err.lineno}, column {err.colno})"
-        ) from None
-    return validate_results(data, name)
 
 
 # --------------------------------------------------------------------------------------------
@@ -347,18 +207,26 @@ def _surface_pieces(lo, hi, planes, sides) -> list[Piece]:
 # plotting
 # --------------------------------------------------------------------------------------------
 def _save(fig, path: Path, dpi: int) -> Path:
-    """Render ``fig`` with the Agg canvas to ``path`` atomically (``name.tmp.png`` + replace)."""
+    """Render ``fig`` with the Agg canvas to ``path`` atomically (:func:`tibin._io.atomic_write`)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
     FigureCanvasAgg(fig)
-    tmp = path.with_name(path.stem + ".tmp" + path.suffix)
-    try:
-        fig.savefig(tmp, format="png", dpi=dpi)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
+    return atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=dpi))
+
+
+#: bytes per pair of boxes that :func:`paint_order` may need: about 8 boolean (n, n) arrays and,
+#: for a pair that hides one another, an entry of a Python list of successors
+PAINT_BYTES_PER_PAIR = 24
+
+
+def _require_paint_memory(ep: dict) -> None:
+    from ..memory import require_memory
+
+    n = len(ep["placements"])
+    require_memory(
+        PAINT_BYTES_PER_PAIR * n * n,
+        f"the 3D figure of episode {ep['index']} ({n} boxes, painter's order of every pair)",
+    )
 
 
 def _title_bits(results: dict) -> str:
@@ -631,13 +499,17 @@ def plot_results(results: dict, out_dir: str | os.PathLike, prefix: str = "") ->
 
     validate_results(results)
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     eps = results["episodes"]
+    n = len(eps)
+    best = max(range(n), key=lambda i: (eps[i]["utilization"], -i))
+    worst = min(range(n), key=lambda i: (eps[i]["utilization"], i))
+    for e in (best, worst):
+        _require_paint_memory(eps[e])
+    out_dir.mkdir(parents=True, exist_ok=True)
     idx = [ep["index"] for ep in eps]
     util = [100.0 * ep["utilization"] for ep in eps]
     items = [ep["num_items"] for ep in eps]
     sub = _title_bits(results)
-    n = len(eps)
     count = f"{n} test episode{'s' if n != 1 else ''}"
     paths: list[Path] = []
 
@@ -669,8 +541,6 @@ def plot_results(results: dict, out_dir: str | os.PathLike, prefix: str = "") ->
     _headline(fig, f"Distribution over {count}", sub)
     paths.append(_save(fig, out_dir / f"{prefix}{PLOT_NAMES[2]}", dpi=130))
 
-    best = max(range(n), key=lambda i: (eps[i]["utilization"], -i))
-    worst = min(range(n), key=lambda i: (eps[i]["utilization"], i))
     for name, e, label in (
         (PLOT_NAMES[3], best, "Best packed bin"),
         (PLOT_NAMES[4], worst, "Worst packed bin"),
