@@ -497,3 +497,16 @@ def test_check_writable_refuses_a_read_only_folder_for_a_user(tmp_path):
             check_writable(ro / "r.json", "--out")
     finally:
         ro.chmod(0o700)
+
+
+@pytest.mark.skipif(__import__("tibin.engine").engine._cuda_driver_present(), reason="a CUDA driver is here")
+def test_taichi_cuda_without_a_driver_is_one_line_in_a_real_process(case_dir):
+    """Taichi itself would warn on stderr and fall back to the CPU, then tibin raised a
+    RuntimeError traceback: the driver is looked for before Taichi starts."""
+    env = {**os.environ, "TI_SKIP_VERSION_CHECK": "ON"}
+    cmd = [sys.executable, "-m", "tibin.cli", "eval", "--taichi-arch", "cuda", *QUICK]
+    proc = subprocess.run(cmd, cwd=case_dir, env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.strip().splitlines() == [
+        "tibin: error: taichi arch cuda: no CUDA driver (libcuda) on this machine; use --taichi-arch cpu"
+    ]

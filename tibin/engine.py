@@ -26,6 +26,23 @@ from .types import GRID_SELECTIONS, NUM_ACTIONS, BinState, ContainerSpec
 TAICHI_ARCHS = ("cpu", "cuda", "vulkan")
 
 
+class BackendError(ValueError):
+    """A Taichi backend that cannot start on this machine (one clear line)."""
+
+
+def _cuda_driver_present() -> bool:
+    """Whether the CUDA driver library loads (Taichi's CUDA backend needs it)."""
+    import ctypes
+
+    for name in ("libcuda.so.1", "libcuda.so"):
+        try:
+            ctypes.CDLL(name)
+            return True
+        except OSError:
+            continue
+    return False
+
+
 def init_taichi(arch: str = "cpu", **kwargs) -> None:
     """Initialise Taichi on ``arch`` (``cpu``, ``cuda`` or ``vulkan``) unless already initialised.
 
@@ -39,14 +56,16 @@ def init_taichi(arch: str = "cpu", **kwargs) -> None:
     if ti.lang.impl.get_runtime().prog is not None:
         return
     if arch not in TAICHI_ARCHS:
-        raise ValueError(f"unknown taichi arch {arch!r}; choose one of {', '.join(TAICHI_ARCHS)}")
+        raise BackendError(f"unknown taichi arch {arch!r}; choose one of {', '.join(TAICHI_ARCHS)}")
+    if arch == "cuda" and not _cuda_driver_present():  # else Taichi warns, then falls back to CPU
+        raise BackendError("taichi arch cuda: no CUDA driver (libcuda) on this machine; use --taichi-arch cpu")
     ti_arch = {"cpu": ti.cpu, "cuda": ti.cuda, "vulkan": ti.vulkan}[arch]
     kwargs.setdefault("offline_cache", True)
     kwargs.setdefault("log_level", ti.WARN)
     ti.init(arch=ti_arch, **kwargs)
     got = ti.lang.impl.current_cfg().arch
     if arch != "cpu" and got != ti_arch:
-        raise RuntimeError(f"taichi could not start on {arch} (got {got}); use --taichi-arch cpu")
+        raise BackendError(f"taichi could not start on {arch} (got {got}); use --taichi-arch cpu")
 
 
 MAX_KERNEL_ELEMENTS = 2**31 - 1
