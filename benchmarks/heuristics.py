@@ -42,7 +42,8 @@ import numpy as np
 from _machine import DEFAULT_SHARED, load_average, machine_info  # beside this script; sets up the checkout
 
 from tibin.evaluate import evaluate, summary, write_json_atomic
-from tibin.heuristics import HEURISTICS, make_policy
+from tibin.heuristics import HEURISTICS
+from tibin.policies import make_policy
 from tibin.setting import resolve_setting
 
 DEFAULT_OUT = Path("benchmarks/results/heuristics.json")

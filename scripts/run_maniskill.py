@@ -246,18 +246,15 @@ def _main(argv: list[str]) -> int:
     names = [RESULTS_NAME] + [STORYBOARD_NAME] * (not args.no_storyboard) + [VIDEO_NAME] * (not args.no_video)
     inputs = [args.items] if args.items else []
     out = check_writable(args.out, "--out", folder=True, files=names, inputs=inputs)
-    from tibin.heuristics import HEURISTICS
+    from tibin.policies import POLICY_HELP, is_policy_name
 
-    if args.policy not in HEURISTICS and not args.policy.startswith(("checkpoint:", "pretrained:")):
-        return fail(
-            f"unknown policy {args.policy!r}; choose one of {', '.join(HEURISTICS)}, "
-            "checkpoint:PATH, pretrained:NAME"
-        )
+    if not is_policy_name(args.policy):
+        return fail(f"unknown policy {args.policy!r}; choose one of {POLICY_HELP}")
     try:
         import gymnasium as gym
 
         import tibin.maniskill_task  # noqa: F401  (registers BinPackSuction-v1)
-        from tibin.heuristics import make_policy
+        from tibin.policies import make_policy
     except ImportError as err:
         return fail(f"needs ManiSkill 3 and SAPIEN (pip install 'tibin[robot]'): {err}")
     items = args.items if args.items is not None else (args.preset or "paper-m1")

@@ -47,9 +47,9 @@ from tqdm import tqdm  # noqa: E402
 from tibin.env import BinPackVectorEnv  # noqa: E402
 from tibin.evaluate import evaluate, format_table, summary, write_json_atomic  # noqa: E402
 from tibin.features import NUM_FEATURES  # noqa: E402
-from tibin.heuristics import HEURISTICS, make_policy  # noqa: E402
 from tibin.items import ItemError, SeededGenerator, get_preset  # noqa: E402
 from tibin.memory import require_memory  # noqa: E402
+from tibin.policies import POLICY_HELP, is_policy_name, make_policy  # noqa: E402
 from tibin.policy.agent import PPOPolicy  # noqa: E402
 from tibin.policy.checkpoint import (  # noqa: E402
     CheckpointError,
@@ -286,11 +286,7 @@ def check_args(args: Args) -> None:
             "stop_after_updates",
             ">= 0",
         )
-    need(
-        args.compare in HEURISTICS or args.compare.startswith(("checkpoint:", "pretrained:")),
-        "compare",
-        f"one of {', '.join(HEURISTICS)}, checkpoint:PATH or pretrained:NAME",
-    )
+    need(is_policy_name(args.compare), "compare", f"one of {POLICY_HELP}")
     if args.resume is not None and args.overwrite:
         raise ValueError("--resume continues a run and --overwrite deletes it: give one of them")
     try:

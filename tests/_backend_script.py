@@ -57,8 +57,8 @@ def env_digest(action_mode: str, device: str) -> str:
 
 def heuristic_utilizations(name: str, device: str) -> list[float]:
     from tibin.evaluate import evaluate
-    from tibin.heuristics import make_policy
     from tibin.items import get_preset
+    from tibin.policies import make_policy
 
     preset = get_preset("pct")
     spec = preset.spec()

@@ -103,8 +103,8 @@ def test_audit_results_selects_episodes_and_handles_empty_ones(sapien):
 def test_full_support_plans_from_evaluate_stand(sapien):
     """ep-priority plans under the `full` support rule (10^3 bin, PCT-like items) never collapse."""
     from tibin.evaluate import evaluate, results_dict
-    from tibin.heuristics import make_policy
     from tibin.items import UniformItemGenerator
+    from tibin.policies import make_policy
     from tibin.types import ContainerSpec
 
     spec = ContainerSpec((10, 10, 10), "full", True)

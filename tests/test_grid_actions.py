@@ -11,8 +11,8 @@ from tibin.engine import PackingEngine
 from tibin.env import BinPackVectorEnv
 from tibin.evaluate import evaluate, summary
 from tibin.features import grid_action_features
-from tibin.heuristics import make_policy
 from tibin.items import UniformItemGenerator, get_preset
+from tibin.policies import make_policy
 from tibin.policy.agent import PPOPolicy, build_model, load_checkpoint
 from tibin.policy.model import PATCH_CHANNELS, ActorCritic, local_patches
 from tibin.reference import PENALTY_OTHER_POINT, ReferenceBin, surface_change
@@ -65,6 +65,8 @@ def _run_both(spec, seqs, selection, max_candidates, steps, seed=0):
         eng.place_at(target, torch.tensor(live))
         for b in np.flatnonzero(live):
             assert np.array_equal(eng.state.heights[b].numpy(), refs[b].heights)
+            assert np.array_equal(eng.state.top_id[b].numpy(), refs[b].top_id)
+            assert np.array_equal(eng.state.top_safe[b].numpy(), refs[b].top_safe)
     return made
 
 
@@ -75,6 +77,8 @@ def _run_both(spec, seqs, selection, max_candidates, steps, seed=0):
         ("drl2021", False, "all", 40),
         ("full", True, "bottom-left", 16),
         ("none", True, "corners", 6),  # small K: the cut at K is exercised
+        ("stable", True, "all", 40),
+        ("stable", False, "bottom-left", 16),
     ],
 )
 def test_grid_candidates_match_the_reference(rule, rotation, selection, max_candidates):

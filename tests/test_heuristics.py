@@ -6,8 +6,9 @@ import torch
 
 from tibin.evaluate import evaluate, summary
 from tibin.features import FLAT_WEIGHTS
-from tibin.heuristics import HEURISTICS, GridScore, make_policy
+from tibin.heuristics import HEURISTICS, GridScore
 from tibin.items import UniformItemGenerator
+from tibin.policies import make_policy
 from tibin.reference import ReferenceBin, oriented_size
 from tibin.types import ContainerSpec
 

@@ -38,9 +38,9 @@ pytest.importorskip("mani_skill")
 import gymnasium as gym  # noqa: E402
 
 import tibin.maniskill_task  # noqa: E402,F401
-from tibin.heuristics import make_policy  # noqa: E402
 from tibin.items import ItemError  # noqa: E402
 from tibin.maniskill_task.motion import UnreachableError  # noqa: E402
+from tibin.policies import make_policy  # noqa: E402
 
 ITEMS = [[4, 3, 3], [3, 2, 2], [2, 2, 4], [5, 4, 2]]
 KW = dict(sim_backend="cpu", render_backend="cpu")

@@ -13,8 +13,8 @@ from tibin.cli import main as cli_main
 from tibin.env import BinPackVectorEnv
 from tibin.evaluate import evaluate
 from tibin.features import FEATURE_NAMES, NUM_FEATURES
-from tibin.heuristics import make_policy
 from tibin.items import get_preset
+from tibin.policies import make_policy
 from tibin.policy.agent import (
     CheckpointError,
     PPOPolicy,

@@ -62,7 +62,7 @@ def _run_eval(args, policy_name: str, spec, source, indices):
     from tqdm import tqdm
 
     from .evaluate import evaluate
-    from .heuristics import make_policy
+    from .policies import make_policy
 
     policy = make_policy(policy_name, spec)
     with tqdm(total=len(indices), unit="episode", desc=policy_name, disable=args.quiet, leave=False) as bar:
@@ -111,7 +111,7 @@ def _eval(args) -> int:
     spec, source, source_name, indices = _setting(args)
 
     from .evaluate import format_table, paired_difference, results_dict, summary  # torch, taichi
-    from .heuristics import make_policy
+    from .policies import make_policy
 
     make_policy(args.policy, spec)  # fail fast on a bad name or checkpoint
     if args.compare:

@@ -58,7 +58,9 @@ def init_taichi(arch: str = "cpu", **kwargs) -> None:
     if arch not in TAICHI_ARCHS:
         raise BackendError(f"unknown taichi arch {arch!r}; choose one of {', '.join(TAICHI_ARCHS)}")
     if arch == "cuda" and not _cuda_driver_present():  # else Taichi warns, then falls back to CPU
-        raise BackendError("taichi arch cuda: no CUDA driver (libcuda) on this machine; use --taichi-arch cpu")
+        raise BackendError(
+            "taichi arch cuda: no CUDA driver (libcuda) on this machine; use --taichi-arch cpu"
+        )
     ti_arch = {"cpu": ti.cpu, "cuda": ti.cuda, "vulkan": ti.vulkan}[arch]
     kwargs.setdefault("offline_cache", True)
     kwargs.setdefault("log_level", ti.WARN)

@@ -174,17 +174,3 @@ HEURISTICS = {
     for p in (EPPriority, DBLF, FirstFit, HeightmapMin, DBLGrid, GridPriority, GridFlat, RandomPolicy)
 }
 """Name -> policy class of every heuristic baseline."""
-
-
-def make_policy(name: str, spec=None) -> Policy:
-    """A policy by name: a heuristic (:data:`HEURISTICS`), ``checkpoint:PATH`` or
-    ``pretrained:NAME`` (a trained agent; checked against ``spec`` when given)."""
-    if name in HEURISTICS:
-        return HEURISTICS[name]()
-    if name.startswith(("checkpoint:", "pretrained:")):
-        from .policy.agent import PPOPolicy
-
-        return PPOPolicy.from_checkpoint(name, spec)
-    raise ValueError(
-        f"unknown policy {name!r}; choose one of {', '.join(HEURISTICS)}, checkpoint:PATH, pretrained:NAME"
-    )
