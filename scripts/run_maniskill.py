@@ -47,6 +47,7 @@ from tibin._io import (
     run_cli,
     write_json_atomic,
 )
+from tibin.types import SUPPORT_RULES
 
 PROG = "run_maniskill"
 
@@ -69,7 +70,7 @@ def build_parser() -> OneLineParser:
     ap.add_argument("--perception", choices=("camera", "ground_truth"), default="camera")
     ap.add_argument(
         "--support",
-        choices=("partial", "full", "drl2021", "none"),
+        choices=SUPPORT_RULES,
         default=None,
         help="the engine's support rule (default full; partial topples with robot clearances)",
     )

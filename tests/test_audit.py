@@ -1,4 +1,4 @@
-"""The physics audit (tibin.maniskill_task.audit): supported plans stand, unsupported ones fall.
+"""The physics audit (tibin.audit): supported plans stand, unsupported ones fall.
 
 The simulations need SAPIEN (``pip install 'tibin[robot]'``) and are skipped without it; the
 command-line error handling is checked either way.
@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from tibin.maniskill_task.audit import audit_episode, audit_results, main_audit
+from tibin.audit import audit_episode, audit_results, main_audit
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -212,7 +212,7 @@ def test_audit_api_errors():
 
 def test_import_does_not_load_sapien():
     code = (
-        "import sys, tibin.maniskill_task, tibin.maniskill_task.audit\n"
+        "import sys, tibin.maniskill_task, tibin.audit\n"
         "print(sorted(m for m in ('sapien', 'mani_skill', 'torch', 'taichi') if m in sys.modules))\n"
     )
     env = {**os.environ, "TI_SKIP_VERSION_CHECK": "ON", "PYTHONPATH": str(ROOT)}

@@ -1,4 +1,4 @@
-"""``tibin eval`` / ``tibin demo``: tables, the results file, file selection, and bad input."""
+"""``tibin eval``: tables, the results file, file selection, and bad input."""
 
 import json
 import os
@@ -20,12 +20,19 @@ def _run(*args):
     )
 
 
-def test_demo_prints_the_paper_table(capsys):
-    assert main(["demo", "--preset", "pct", "--episodes", "6", "--bins", "3", "--quiet"]) == 0
+def test_eval_prints_the_paper_table(capsys):
+    assert main(["eval", "--preset", "pct", "--episodes", "6", "--bins", "3", "--quiet"]) == 0
     out = capsys.readouterr().out
     for row in ("highest", "top 5%", "average", "bottom 5%", "lowest"):
         assert row in out
     assert "ms per placement" in out
+
+
+def test_there_is_no_demo_subcommand_beside_make_demo(capsys):
+    """``make demo`` trains; ``tibin demo`` was ``tibin eval`` with its defaults, one name for
+    two things: ``tibin eval`` alone is the heuristic's table."""
+    assert main(["demo"]) == 2
+    assert "invalid choice: 'demo'" in capsys.readouterr().err
 
 
 def test_eval_compare_and_results_file(tmp_path, capsys):

@@ -23,7 +23,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_import_is_light():
     """``import tibin.maniskill_task`` registers the id without importing SAPIEN or ManiSkill."""
     code = (
-        "import sys, tibin, tibin.maniskill_task, tibin.maniskill_task.audit\n"
+        "import sys, tibin, tibin.maniskill_task, tibin.audit\n"
         "from gymnasium.envs.registration import registry\n"
         "assert 'BinPackSuction-v1' in registry\n"
         "print(sorted(m for m in ('mani_skill', 'sapien') if m in sys.modules))\n"

@@ -290,7 +290,7 @@ def test_results_module_is_the_one_source_and_imports_no_plotting():
     assert tibin.viewer.load_results is tibin.results.load_results
     assert tibin.viewer.plots.validate_results is tibin.results.validate_results
     code = (
-        "import sys, tibin.results, tibin.maniskill_task.audit as a\n"
+        "import sys, tibin.results, tibin.audit as a\n"
         "a._validated({'container': [2, 2, 2], 'episodes': [{'index': 0, 'utilization': 0.0,"
         " 'num_items': 0, 'placements': []}]})\n"
         "print(sorted(m for m in ('matplotlib', 'torch', 'taichi', 'tibin.viewer') if m in sys.modules))\n"

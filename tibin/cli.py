@@ -2,8 +2,6 @@
 
 ``tibin eval``      pack item sequences with a policy on parallel bins, print the paper's Tables 3
                     and 4 (optionally against ``--compare``), write every placement (``--out``).
-``tibin demo``      the main job until a trained agent ships: ``tibin eval`` of the paper's
-                    heuristic (``ep-priority``) on 100 ``paper-m1`` episodes.
 ``tibin plot``      PNG figures of a results file (the paper's Fig. 8: per-episode utilization
                     and items, histograms, the best and worst bins in 3D from top and bottom).
 ``tibin view``      one self-contained interactive HTML page of an episode (rotate, step through).
@@ -24,6 +22,7 @@ import os
 import sys
 
 from ._io import OneLineParser, check_writable, run_cli
+from .types import SUPPORT_RULES
 
 
 def _setting(args):
@@ -214,7 +213,9 @@ def _add_eval_arguments(p: argparse.ArgumentParser, default_policy: str) -> None
     )
     p.add_argument("--items", default=None, help="item file (.jsonl, .csv, .pt) instead of a preset")
     p.add_argument("--container", type=int, nargs=3, metavar=("L", "W", "H"), help="container cells")
-    p.add_argument("--support", default=None, help="support rule: partial, full, drl2021, none")
+    p.add_argument(
+        "--support", default=None, choices=SUPPORT_RULES, help="support rule (default: the preset's)"
+    )
     p.add_argument("--no-rotation", action="store_true", help="forbid orientation 1")
     p.add_argument(
         "--policy", default=default_policy, help="ep-priority, dblf, first-fit, heightmap-min, ..."
@@ -238,9 +239,6 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     _add_eval_arguments(
         sub.add_parser("eval", help="evaluate a policy and print the paper's tables"), "ep-priority"
-    )
-    _add_eval_arguments(
-        sub.add_parser("demo", help="the main job: ep-priority on 100 paper-m1 episodes"), "ep-priority"
     )
     plot = sub.add_parser("plot", help="PNG figures of a results file (per-episode series, best/worst bins)")
     plot.add_argument("results", help="a results.json written by `tibin eval --out`")
@@ -266,8 +264,8 @@ def main(argv: list[str] | None = None) -> int:
     """The ``tibin`` command: returns the exit status (2 with one line on stderr for bad input,
     see :func:`tibin._io.run_cli`)."""
     argv = sys.argv[1:] if argv is None else list(argv)
-    if argv and argv[0] == "audit":  # its own parser (tibin.maniskill_task.audit)
-        from .maniskill_task.audit import main_audit
+    if argv and argv[0] == "audit":  # its own parser (tibin.audit)
+        from .audit import main_audit
 
         return main_audit(argv[1:])
 

@@ -26,7 +26,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from . import kernels as K
+from . import kernels
 from .engine import PackingEngine, describe_sizes, index_tensor, int_arg
 from .features import FEATURE_NAMES, NUM_FEATURES, action_features, grid_action_features
 from .items import ItemSource, SeededGenerator
@@ -340,35 +340,39 @@ class BinPackVectorEnv(VectorEnv):
             targets, chosen = eng.grid_targets(actions)  # invalid: rank 0, priority sorting's choice
             placed = eng.place_at(targets, None if all_live else live).clone()
             penalty = torch.where(invalid & live, float(PENALTY_OTHER_POINT), 0.0).to(torch.float64)
-            placed[:, K.PL_PENALTY] = penalty.to(torch.int32)
-            placed[:, K.PL_SLOT] = chosen.to(torch.int32)
+            placed[:, kernels.PL_PENALTY] = penalty.to(torch.int32)
+            placed[:, kernels.PL_SLOT] = chosen.to(torch.int32)
         else:
             invalid = eng.action_feasible.gather(1, actions.long().unsqueeze(1)).squeeze(1) == 0
             placed = eng.place(actions, None if all_live else live).clone()
-            penalty = placed[:, K.PL_PENALTY].to(torch.float64)
+            penalty = placed[:, kernels.PL_PENALTY].to(torch.float64)
         if self.invalid_action == "mask":
             penalty = torch.zeros_like(penalty)
         s_i = self.reward_fn.step(
-            placed[:, K.PL_SCORE].to(torch.float64),
-            placed[:, K.PL_WASTE].to(torch.float64),
-            placed[:, K.PL_KIND],
+            placed[:, kernels.PL_SCORE].to(torch.float64),
+            placed[:, kernels.PL_WASTE].to(torch.float64),
+            placed[:, kernels.PL_KIND],
             penalty,
             self._prev_s,
-            volume_fraction=(placed[:, K.PL_A] * placed[:, K.PL_B] * placed[:, K.PL_C]).to(torch.float64)
+            volume_fraction=(placed[:, kernels.PL_A] * placed[:, kernels.PL_B] * placed[:, kernels.PL_C]).to(
+                torch.float64
+            )
             / self.container.volume,
-            waste_fraction=placed[:, K.PL_WASTE].to(torch.float64) / self.container.volume,
+            waste_fraction=placed[:, kernels.PL_WASTE].to(torch.float64) / self.container.volume,
         )
         s_i = torch.where(live, s_i, torch.zeros_like(s_i))
         self._prev_s = torch.where(live, s_i, self._prev_s)
         self._sum_s += s_i
-        self._history[self._ar, self._ptr] = placed[:, [K.PL_X, K.PL_Y, K.PL_ORI]].to(torch.int16)
+        self._history[self._ar, self._ptr] = placed[:, [kernels.PL_X, kernels.PL_Y, kernels.PL_ORI]].to(
+            torch.int16
+        )
         self._ptr += live.long()
         any_feasible = self._show(self._current_items(), None if all_live else live)
         terminated = live & (any_feasible == 0)
         reward = s_i.clone()
         info = self._base_info()
         info["placement"] = self._to_out(placed)
-        info["penalty"] = self._to_out(placed[:, K.PL_PENALTY])
+        info["penalty"] = self._to_out(placed[:, kernels.PL_PENALTY])
         info["invalid_action"] = self._to_out(invalid & live)
         any_terminated = bool(terminated.any())
         if any_terminated:
@@ -485,7 +489,7 @@ class BinPackVectorEnv(VectorEnv):
     def action_mask(self) -> torch.Tensor:
         """``(B, A)`` int8: 1 where the action is feasible."""
         if self.grid:
-            return self.engine.grid_cand[..., K.CAND_FEASIBLE].to(torch.int8)
+            return self.engine.grid_cand[..., kernels.CAND_FEASIBLE].to(torch.int8)
         return self.engine.action_feasible.to(torch.int8)
 
     def _observation(self, idx: torch.Tensor | None = None, copy: bool = False):

@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from . import _io
-from . import kernels as K
+from . import _io, kernels
+from .decision import apply_decision
 from .types import ContainerSpec
 
 
@@ -124,22 +124,19 @@ def evaluate(
             closed = decision.closed.cpu().numpy() & live
             for b in np.flatnonzero(closed):
                 finish(b, items[b])
-            go = torch.as_tensor(live)
-            if bool(go.any()):
-                if decision.actions is not None:
-                    placed = engine.place(decision.actions, go)
-                else:
-                    placed = engine.place_at(decision.targets, go)
-                rows = placed.cpu().numpy()
+            live_t = torch.as_tensor(live)
+            if bool(live_t.any()):
+                apply_decision(engine, decision, live_t)
+                rows = engine.placed.cpu().numpy()
                 for b in np.flatnonzero(live):
                     r = rows[b]
-                    ori = int(r[K.PL_ORI])
+                    ori = int(r[kernels.PL_ORI])
                     records[episode_of[b]].placements.append(
                         {
                             "item": [int(v) for v in items[b]],
                             "orientation": ori,
-                            "position": [int(r[K.PL_X]), int(r[K.PL_Y]), int(r[K.PL_Z])],
-                            "size": [int(r[K.PL_A]), int(r[K.PL_B]), int(r[K.PL_C])],
+                            "position": [int(r[kernels.PL_X]), int(r[kernels.PL_Y]), int(r[kernels.PL_Z])],
+                            "size": [int(r[kernels.PL_A]), int(r[kernels.PL_B]), int(r[kernels.PL_C])],
                         }
                     )
                     ptr[b] += 1

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import torch
 
-from . import kernels as K
+from . import kernels
 from .types import NUM_ACTIONS
 
 FEATURE_NAMES = (
@@ -56,7 +56,7 @@ def grid_action_features(engine, idx: torch.Tensor | None = None) -> torch.Tenso
     rows = torch.arange(engine.num_bins, device=engine.device) if idx is None else idx
     pos = eng.grid_pos[rows]
     cand = eng.grid_cand[rows]
-    feas = cand[..., K.CAND_FEASIBLE].bool()
+    feas = cand[..., kernels.CAND_FEASIBLE].bool()
     ori = pos[..., 2].long().clamp(min=0)
     return _candidate_features(
         eng,
@@ -83,26 +83,26 @@ def _candidate_features(eng, rows, feas, pos, ori, cand, rank, num_feasible) -> 
     b = torch.where(ori == 0, w, l)
     c = h.expand_as(a)
     vol = (a * b * c).clamp(min=1.0)
-    key = cand[..., K.CAND_KEY].to(torch.float32)
+    key = cand[..., kernels.CAND_KEY].to(torch.float32)
     num_feasible = num_feasible.clamp(min=1).to(torch.float32)
     f = torch.stack(
         [
             feas.to(torch.float32),
             pos[..., 0] / L,
             pos[..., 1] / W,
-            cand[..., K.CAND_Z].to(torch.float32) / H,
+            cand[..., kernels.CAND_Z].to(torch.float32) / H,
             a / L,
             b / W,
             c / H,
-            cand[..., K.CAND_WASTE].to(torch.float32) / vol,
+            cand[..., kernels.CAND_WASTE].to(torch.float32) / vol,
             torch.where(key > 1, 1.0, key * 0.5),
             (key - 1).clamp(min=0) / spec.volume,
-            cand[..., K.CAND_SCORE].to(torch.float32) / (vol * (L + W + H + 3)),
+            cand[..., kernels.CAND_SCORE].to(torch.float32) / (vol * (L + W + H + 3)),
             rank.to(torch.float32) / num_feasible[:, None],
         ],
         dim=-1,
     )
-    gap, bump = eng.surface_change(pos[..., 0], pos[..., 1], a, b, cand[..., K.CAND_Z] + c, rows)
+    gap, bump = eng.surface_change(pos[..., 0], pos[..., 1], a, b, cand[..., kernels.CAND_Z] + c, rows)
     gap, bump = gap.to(torch.float32), bump.to(torch.float32)
     f = torch.cat([f, (gap / vol)[..., None], (bump / ((a + b) * H))[..., None]], dim=-1)
     mask = feas[..., None]

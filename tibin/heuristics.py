@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import torch
 
-from . import kernels as K
+from . import kernels
 from .decision import Decision, Policy
 from .features import FLAT_WEIGHTS, grid_action_features, linear_score, weight_vector
 
@@ -52,7 +52,7 @@ class CandidatePolicy(Policy):
 
     def act(self, engine, mask: torch.Tensor) -> Decision:
         cand = engine.cand
-        feasible = cand[..., K.CAND_FEASIBLE].bool()
+        feasible = cand[..., kernels.CAND_FEASIBLE].bool()
         r = torch.where(feasible, self.rank(engine), _INF)
         B, E, _ = r.shape
         best = torch.argmin(r.reshape(B, E * 2), dim=1)  # first minimum: lowest slot, then ori
@@ -68,8 +68,8 @@ class EPPriority(CandidatePolicy):
 
     def rank(self, engine):
         cand = engine.cand  # convert only the fields used: the whole tensor is ~10 MB
-        return (cand[..., K.CAND_KEY].to(torch.int64) << 32) + (
-            (1 << 31) - cand[..., K.CAND_SCORE].to(torch.int64)
+        return (cand[..., kernels.CAND_KEY].to(torch.int64) << 32) + (
+            (1 << 31) - cand[..., kernels.CAND_SCORE].to(torch.int64)
         )
 
 
@@ -77,7 +77,7 @@ class DBLF(CandidatePolicy):
     name = "dblf"
 
     def rank(self, engine):
-        return -engine.cand[..., K.CAND_SCORE].to(torch.int64)
+        return -engine.cand[..., kernels.CAND_SCORE].to(torch.int64)
 
 
 class FirstFit(CandidatePolicy):
@@ -95,7 +95,10 @@ class HeightmapMin(CandidatePolicy):
         cand = engine.cand.to(torch.int64)
         pos = engine.state.ep_pos.to(torch.int64)[:, :, None, :]
         return (
-            (cand[..., K.CAND_WASTE] << 30) + (cand[..., K.CAND_Z] << 20) + (pos[..., 0] << 10) + pos[..., 1]
+            (cand[..., kernels.CAND_WASTE] << 30)
+            + (cand[..., kernels.CAND_Z] << 20)
+            + (pos[..., 0] << 10)
+            + pos[..., 1]
         )
 
 
@@ -156,7 +159,7 @@ class GridScore(Policy):
         if self.weights.device != features.device:  # moved once, not every step
             self.weights = self.weights.to(features.device)
         score = linear_score(features, self.weights)
-        feasible = engine.grid_cand[..., K.CAND_FEASIBLE] > 0
+        feasible = engine.grid_cand[..., kernels.CAND_FEASIBLE] > 0
         best = torch.where(feasible, score, torch.inf).argmin(dim=1)
         targets = engine.grid_pos[torch.arange(engine.num_bins, device=engine.device), best]
         return Decision(closed=count == 0, targets=targets.contiguous())

@@ -2,7 +2,7 @@
 
 :func:`load_results` reads a results file and :func:`validate_results` checks it against the
 schema that :func:`tibin.evaluate.results_dict` writes (see the README). The plots, the HTML
-viewer and the physics audit (:mod:`tibin.viewer`, :mod:`tibin.maniskill_task.audit`) use
+viewer and the physics audit (:mod:`tibin.viewer`, :mod:`tibin.audit`) use
 them; this module imports neither matplotlib nor torch.
 
 What is checked (every problem is one ``ValueError`` line that starts with the file name and

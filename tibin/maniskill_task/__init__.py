@@ -12,9 +12,7 @@
 - :mod:`tibin.maniskill_task.agents` (the ``panda_suction`` agent),
   :mod:`~tibin.maniskill_task.perception` (box size and pose from depth + segmentation),
   :mod:`~tibin.maniskill_task.motion` (Cartesian moves, reachability, suction).
-- :mod:`tibin.maniskill_task.audit` checks packing plans with rigid-body physics (SAPIEN 3, CPU
-  PhysX): every planned box is spawned in order and the boxes that move or tilt are reported
-  (``tibin audit``).
+- The physics audit of packing plans (SAPIEN alone, no ManiSkill) is :mod:`tibin.audit`.
 
 Importing this package imports neither SAPIEN nor ManiSkill: the env id is registered with
 gymnasium under a stub entry point that imports the task module (which registers the real

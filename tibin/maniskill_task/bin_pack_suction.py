@@ -593,7 +593,7 @@ class BinPackSuctionEnv(BaseEnv):
 
     def _plan(self, action) -> np.ndarray:
         """Commit ``action`` to the engine; the placement row (``PL_*`` fields)."""
-        from tibin import kernels as K
+        from tibin import kernels
 
         a = action.cpu().numpy() if isinstance(action, torch.Tensor) else np.asarray(action)
         a = a.reshape(-1)
@@ -613,7 +613,17 @@ class BinPackSuctionEnv(BaseEnv):
             raise ValueError(f"action must be an HHPPO action (int) or (x, y, orientation), got {a.tolist()}")
         apply_decision(self.engine, decision, self._mask)  # as tibin.evaluate.evaluate does
         r = self.engine.placed[0].cpu().numpy()
-        return np.array([r[K.PL_ORI], r[K.PL_X], r[K.PL_Y], r[K.PL_Z], r[K.PL_A], r[K.PL_B], r[K.PL_C]])
+        return np.array(
+            [
+                r[kernels.PL_ORI],
+                r[kernels.PL_X],
+                r[kernels.PL_Y],
+                r[kernels.PL_Z],
+                r[kernels.PL_A],
+                r[kernels.PL_B],
+                r[kernels.PL_C],
+            ]
+        )
 
     # ------------------------------------------------------------------ high-level step
     def step(self, action):

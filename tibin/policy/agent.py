@@ -64,14 +64,14 @@ class PPOPolicy(Policy):
 
     @torch.no_grad()
     def act(self, engine, mask) -> Decision:
-        from .. import kernels as K
+        from .. import kernels
         from ..features import action_features, grid_action_features
 
         if self.grid is not None:
             engine.enable_grid(*self.grid)
             count = engine.show_grid(mask)
             features = grid_action_features(engine)
-            feasible = engine.grid_cand[..., K.CAND_FEASIBLE]
+            feasible = engine.grid_cand[..., kernels.CAND_FEASIBLE]
         else:
             features = action_features(engine)
             feasible = engine.action_feasible

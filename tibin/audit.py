@@ -84,7 +84,7 @@ from typing import Any
 
 import numpy as np
 
-from .._io import OneLineParser, check_writable, run_cli, write_json_atomic
+from ._io import OneLineParser, check_writable, run_cli, write_json_atomic
 
 __all__ = ["AuditResult", "audit_episode", "audit_results", "summarize", "main_audit", "DEFAULTS"]
 
@@ -162,7 +162,7 @@ class AuditResult:
 # input checks
 # --------------------------------------------------------------------------------------------
 def _validated(results: Any) -> dict:
-    from ..results import validate_results
+    from .results import validate_results
 
     return validate_results(results, "results")
 
@@ -468,7 +468,7 @@ def main_audit(argv: Sequence[str] | None = None) -> int:
 
 
 def _main_audit(argv: list[str]) -> int:
-    from ..results import load_results
+    from .results import load_results
 
     args = _build_parser().parse_args(argv)
     if args.out is not None:
