@@ -2,13 +2,13 @@
 
     python scripts/train_taichi.py                          # the default run (a few minutes, CPU)
     python scripts/train_taichi.py --total-timesteps 3000000 --num-bins 1024
-    python scripts/train_taichi.py --resume runs/hhppo-1/latest.pt   # continue a killed run
+    python scripts/train_taichi.py --resume runs/ppo-1/latest.pt     # continue a killed run
     python scripts/train_taichi.py --action-mode grid --grid-actions 80 --prior 1.0   # grid actions
 
 The agent picks one of the 6 heuristic candidates (front / right / best other point x 2
 orientations) of :class:`tibin.env.BinPackVectorEnv`, or with ``--action-mode grid`` one of up
 to ``--grid-actions`` footprints anywhere on the grid (tibin's addition); its reward is
-Eq. 6 / 7 / 4 of the paper (``--reward hhppo``) or the utilization gained per step
+Eq. 6 / 7 / 4 of the paper (``--reward paper``) or the utilization gained per step
 (``--reward utilization``). Rollout
 buffers are ``(num_steps, num_bins, ...)`` torch tensors on ``--device``; the env hands torch
 tensors over without copies. Logs go to ``runs/<exp-name>-<seed>/`` (``progress.csv`` and
@@ -71,7 +71,7 @@ from tibin.types import NUM_ACTIONS, SpecError  # noqa: E402
 
 @dataclass
 class Args:
-    exp_name: str = "hhppo"
+    exp_name: str = "ppo"
     """run name: logs and checkpoints go to ``<out-dir>/<exp-name>-<seed>/``"""
     out_dir: str = "runs"
     """folder of the runs"""
@@ -88,14 +88,14 @@ class Args:
     """support rule: partial, full, drl2021, none (default: the preset's)"""
     no_rotation: bool = False
     """forbid orientation 1"""
-    reward: Literal["hhppo", "utilization", "space"] = "hhppo"
-    """hhppo (paper Eq. 4, 6, 7), utilization (item volume share per step) or space (the volume
+    reward: Literal["paper", "utilization", "space"] = "paper"
+    """paper (paper Eq. 4, 6, 7), utilization (item volume share per step) or space (the volume
     placed minus the space it wastes)"""
     invalid_action: Literal["penalty", "mask"] = "penalty"
     """penalty (paper Eq. 7, fallback placement) or mask (infeasible actions masked out)"""
-    action_mode: Literal["hhppo", "grid"] = "hhppo"
-    """hhppo (the paper's 6 heuristic candidates) or grid (a footprint anywhere on the grid:
-    the grid candidates of ``--grid-selection``, at most ``--grid-actions``)"""
+    action_mode: Literal["ep", "grid"] = "ep"
+    """ep (the paper's 6 heuristic candidates at the extreme points) or grid (a footprint
+    anywhere on the grid: the grid candidates of ``--grid-selection``, at most ``--grid-actions``)"""
     grid_actions: int = 128
     """grid mode: candidate slots per bin (the action count)"""
     grid_selection: Literal["bottom-left", "corners", "all"] = "bottom-left"

@@ -5,7 +5,7 @@ On ``cuda`` the engine's state lives in torch CUDA tensors (the training path); 
 process) and compares the lines. The workload touches every kernel, with masks that leave bins
 out (autoresets of some bins, a closed bin among open ones):
 
-- ``hhppo``: the vector env with random HHPPO actions (the fallback and penalties included),
+- ``ep``: the vector env with random HHPPO actions (the fallback and penalties included),
   ``reset_bins`` / ``see_items`` / ``evaluate_candidates`` / ``select_actions`` / ``place_items``;
 - ``grid``: the vector env in grid mode (``footprint_heights``, ``grid_candidates``, ``place_at``);
 - ``dblf`` and ``grid-flat``: two heuristics through :func:`tibin.evaluate.evaluate`
@@ -72,7 +72,7 @@ def main() -> None:
     arch = sys.argv[1]
     init_taichi(arch)
     device = "cuda" if arch == "cuda" else "cpu"  # cuda: the state in torch's CUDA tensors, no copies
-    out = {mode: env_digest(mode, device) for mode in ("hhppo", "grid")}
+    out = {mode: env_digest(mode, device) for mode in ("ep", "grid")}
     out.update({name: heuristic_utilizations(name, device) for name in ("dblf", "grid-flat")})
     print(json.dumps(out, sort_keys=True))
 

@@ -58,6 +58,6 @@ def test_backend_matches_the_cpu(arch, cpu_result):
         pytest.skip("no Vulkan driver (make bootstrap installs Mesa's lavapipe)")
     if arch == "cuda" and not torch.cuda.is_available():
         pytest.skip("no CUDA device")
-    assert set(cpu_result) == {"hhppo", "grid", "dblf", "grid-flat"}
+    assert set(cpu_result) == {"ep", "grid", "dblf", "grid-flat"}
     assert len(cpu_result["dblf"]) == 6 and all(0 < u <= 1 for u in cpu_result["dblf"])
     assert _run(arch) == cpu_result

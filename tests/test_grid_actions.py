@@ -214,15 +214,15 @@ def test_grid_mode_training_checkpoint_and_eval(tmp_path):
     )
     train_mod.train(tiny_args(tmp_path / "a", **kw))
     train_mod.train(tiny_args(tmp_path / "b", stop_after_updates=3, **kw))
-    latest = tmp_path / "b" / "hhppo-1" / "latest.pt"
+    latest = tmp_path / "b" / "ppo-1" / "latest.pt"
     train_mod.train(tiny_args(tmp_path / "b", resume=str(latest), **kw))
-    fa = load_checkpoint(tmp_path / "a" / "hhppo-1" / "final.pt")
-    fb = load_checkpoint(tmp_path / "b" / "hhppo-1" / "final.pt")
+    fa = load_checkpoint(tmp_path / "a" / "ppo-1" / "final.pt")
+    fb = load_checkpoint(tmp_path / "b" / "ppo-1" / "final.pt")
     for k in fa["model"]:
         assert torch.equal(fa["model"][k], fb["model"][k]), k
     assert build_model(fa["args"], (10, 10, 10)).num_actions == 24
     spec = get_preset("zhao2021").spec()
-    policy = make_policy(f"checkpoint:{tmp_path / 'a' / 'hhppo-1' / 'final.pt'}", spec)
+    policy = make_policy(f"checkpoint:{tmp_path / 'a' / 'ppo-1' / 'final.pt'}", spec)
     assert isinstance(policy, PPOPolicy) and policy.grid == (24, "all")
     src = get_preset("zhao2021").make_source(seed=3, spec=spec)
     res = evaluate(spec, src, policy, list(range(4)), num_bins=4)

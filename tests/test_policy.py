@@ -155,14 +155,14 @@ def test_resume_continues_exactly_like_an_uninterrupted_run(tmp_path):
     run_b = tmp_path / "b"
     stopped = train_mod.train(tiny_args(run_b, stop_after_updates=3))  # dies after update 3, saved at 2
     assert stopped["stopped"]
-    resumed = train_mod.train(tiny_args(run_b, resume=str(run_b / "hhppo-1" / "latest.pt")))
-    a = load_checkpoint(tmp_path / "a" / "hhppo-1" / "final.pt")["model"]
-    b = load_checkpoint(run_b / "hhppo-1" / "final.pt")["model"]
+    resumed = train_mod.train(tiny_args(run_b, resume=str(run_b / "ppo-1" / "latest.pt")))
+    a = load_checkpoint(tmp_path / "a" / "ppo-1" / "final.pt")["model"]
+    b = load_checkpoint(run_b / "ppo-1" / "final.pt")["model"]
     for k in a:
         assert torch.equal(a[k], b[k]), k
     assert full["global_step"] == resumed["global_step"]
     # the CSV of the resumed run repeats update 3 (it was lost with the "kill") and ends the same
-    ra, rb = _rows(tmp_path / "a" / "hhppo-1" / "progress.csv"), _rows(run_b / "hhppo-1" / "progress.csv")
+    ra, rb = _rows(tmp_path / "a" / "ppo-1" / "progress.csv"), _rows(run_b / "ppo-1" / "progress.csv")
     assert ra[-1]["policy_loss"] == rb[-1]["policy_loss"]
 
 
@@ -172,20 +172,20 @@ def test_best_checkpoint_holds_the_best_evaluation_and_survives_resume(tmp_path)
     kw = dict(eval_interval=1, eval_episodes=6, learning_rate=3e-3, seed=2)  # best at update 2 of 6
     full = train_mod.train(tiny_args(tmp_path / "a", **kw))
     evals = [h["eval_utilization"] for h in full["history"]]
-    best = load_checkpoint(tmp_path / "a" / "hhppo-2" / "best.pt")
+    best = load_checkpoint(tmp_path / "a" / "ppo-2" / "best.pt")
     assert full["best_eval_utilization"] == best["eval_utilization"] == max(evals)
     assert best["update"] == evals.index(max(evals)) + 1
     assert best["update"] < len(evals), evals  # so best.pt is not simply the last agent
     spec = get_preset("pct").spec()
     held_out = get_preset("pct").make_source(0).reseeded(train_mod.Args.eval_seed)
-    policy = make_policy(f"checkpoint:{tmp_path / 'a' / 'hhppo-2' / 'best.pt'}", spec)
+    policy = make_policy(f"checkpoint:{tmp_path / 'a' / 'ppo-2' / 'best.pt'}", spec)
     res = evaluate(spec, held_out, policy, list(range(6)), num_bins=6)
     assert 100 * float(np.mean([e.utilization for e in res.episodes])) == pytest.approx(max(evals))
 
     run_b = tmp_path / "b"
     train_mod.train(tiny_args(run_b, stop_after_updates=3, **kw))
-    resumed = train_mod.train(tiny_args(run_b, resume=str(run_b / "hhppo-2" / "latest.pt"), **kw))
-    again = load_checkpoint(run_b / "hhppo-2" / "best.pt")
+    resumed = train_mod.train(tiny_args(run_b, resume=str(run_b / "ppo-2" / "latest.pt"), **kw))
+    again = load_checkpoint(run_b / "ppo-2" / "best.pt")
     assert resumed["best_eval_utilization"] == full["best_eval_utilization"]
     assert again["update"] == best["update"]
     for k in best["model"]:
@@ -223,7 +223,7 @@ def test_tiny_run_improves_over_its_first_evaluation(tmp_path):
 
 def test_checkpoints_load_in_eval_and_refuse_other_settings(tmp_path, capsys):
     train_mod.train(tiny_args(tmp_path, total_timesteps=16 * 8 * 2))
-    final = tmp_path / "hhppo-1" / "final.pt"
+    final = tmp_path / "ppo-1" / "final.pt"
     assert (
         cli_main(["eval", "--preset", "pct", "--policy", f"checkpoint:{final}", "--episodes", "4", "--quiet"])
         == 0
@@ -253,22 +253,22 @@ def test_checkpoints_load_in_eval_and_refuse_other_settings(tmp_path, capsys):
 
 def test_init_from_starts_from_the_checkpoints_weights(tmp_path, capsys):
     train_mod.train(tiny_args(tmp_path / "a", total_timesteps=16 * 8 * 2))
-    final = tmp_path / "a" / "hhppo-1" / "final.pt"
+    final = tmp_path / "a" / "ppo-1" / "final.pt"
     # learning rate 0: the fine-tuned model stays the weights it started from
     train_mod.train(
         tiny_args(tmp_path / "b", total_timesteps=16 * 8, learning_rate=0.0, init_from=str(final))
     )
     a = load_checkpoint(final)["model"]
-    b = load_checkpoint(tmp_path / "b" / "hhppo-1" / "final.pt")["model"]
+    b = load_checkpoint(tmp_path / "b" / "ppo-1" / "final.pt")["model"]
     assert all(torch.equal(a[k], b[k]) for k in a)
     fresh = train_mod.train(tiny_args(tmp_path / "c", total_timesteps=16 * 8, learning_rate=0.0))
-    c = load_checkpoint(tmp_path / "c" / "hhppo-1" / "final.pt")["model"]
+    c = load_checkpoint(tmp_path / "c" / "ppo-1" / "final.pt")["model"]
     assert not all(torch.equal(a[k], c[k]) for k in a) and not fresh.get("stopped")
     # a run with the local view may start from a model without it: same policy at first
     train_mod.train(
         tiny_args(tmp_path / "p", total_timesteps=16 * 8, learning_rate=0.0, init_from=str(final), patch=4)
     )
-    p = load_checkpoint(tmp_path / "p" / "hhppo-1" / "final.pt")["model"]
+    p = load_checkpoint(tmp_path / "p" / "ppo-1" / "final.pt")["model"]
     assert all(torch.equal(a[k], p[k]) for k in a) and not p["patch_in.weight"].any()
     # ... and a wider one (here with the local view too) from a narrower one: the same policy
     train_mod.train(
@@ -281,14 +281,14 @@ def test_init_from_starts_from_the_checkpoints_weights(tmp_path, capsys):
             patch=4,
         )
     )
-    w = load_checkpoint(tmp_path / "w" / "hhppo-1" / "final.pt")
+    w = load_checkpoint(tmp_path / "w" / "ppo-1" / "final.pt")
     assert w["args"]["hidden"] == 48 and w["model"]["context_in.weight"].shape == (48, 48)
     assert torch.equal(w["model"]["context_in.weight"][:32, :32], a["context_in.weight"])
     spec = get_preset("pct").spec()
     held_out = get_preset("pct").make_source(0).reseeded(123)
     runs = [
         evaluate(spec, held_out, make_policy(f"checkpoint:{path}", spec), range(12), num_bins=12)
-        for path in (final, tmp_path / "w" / "hhppo-1" / "final.pt")
+        for path in (final, tmp_path / "w" / "ppo-1" / "final.pt")
     ]
     assert [e.placements for e in runs[0].episodes] == [e.placements for e in runs[1].episodes]
     # another width, another container: one line, exit code 2
@@ -358,7 +358,7 @@ def test_imitation_loss_teaches_the_ranked_choice(tmp_path):
             invalid_action="mask",
         )
     )
-    data = load_checkpoint(tmp_path / "hhppo-1" / "final.pt")
+    data = load_checkpoint(tmp_path / "ppo-1" / "final.pt")
     model = ActorCritic((10, 10, 10), hidden=32, channels=4)
     model.load_state_dict(data["model"])
     env = BinPackVectorEnv(num_envs=64, preset="pct", torch_obs=True, include_grid=False, seed=123)

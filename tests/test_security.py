@@ -138,7 +138,7 @@ def test_no_unsafe_unpickling_in_the_tree():
 
 def test_every_checkpoint_tibin_writes_loads_with_weights_only_and_carries_its_hash(tmp_path):
     train_mod.train(tiny_args(tmp_path, total_timesteps=16 * 8 * 2, eval_interval=1, eval_episodes=2))
-    run = tmp_path / "hhppo-1"
+    run = tmp_path / "ppo-1"
     files = [run / "latest.pt", run / "final.pt", run / "best.pt", *sorted(PRETRAINED_DIR.glob("*.pt"))]
     for path in files:
         data = torch.load(path, map_location="cpu", weights_only=True)

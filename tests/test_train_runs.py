@@ -66,7 +66,7 @@ def tfevents(run_dir) -> set[str]:
 
 def test_a_fresh_run_over_an_old_one_is_refused_and_touches_nothing(tmp_path, capsys):
     assert train_mod.main(cli(tmp_path)) == 0
-    run_dir = tmp_path / "hhppo-1"
+    run_dir = tmp_path / "ppo-1"
     assert {"progress.csv", "latest.pt", "final.pt"} <= {p.name for p in run_dir.iterdir()}
     assert tfevents(run_dir)
     capsys.readouterr()
@@ -82,7 +82,7 @@ def test_a_fresh_run_over_an_old_one_is_refused_and_touches_nothing(tmp_path, ca
 
 def test_overwrite_clears_only_the_old_runs_own_files(tmp_path):
     assert train_mod.main(cli(tmp_path, "--total-timesteps", "768")) == 0  # 6 updates
-    run_dir = tmp_path / "hhppo-1"
+    run_dir = tmp_path / "ppo-1"
     old_events = tfevents(run_dir)
     train_mod.save_checkpoint(run_dir / "best.pt", {"args": {}, "setting": {}, "model": {}})
     (run_dir / "notes.txt").write_text("mine")
@@ -113,7 +113,7 @@ sys.stdin.read()
 
 
 def test_a_second_training_in_a_locked_run_directory_fails_at_once(tmp_path, capsys):
-    run_dir = tmp_path / "hhppo-1"
+    run_dir = tmp_path / "ppo-1"
     run_dir.mkdir()
     holder = subprocess.Popen(
         [sys.executable, "-c", LOCK_HOLDER, str(run_dir / ".lock")],
@@ -146,7 +146,7 @@ def _locked(run_dir) -> bool:
 
 
 def test_the_lock_is_held_for_the_whole_run_and_released_on_errors(tmp_path, monkeypatch):
-    run_dir = tmp_path / "hhppo-1"
+    run_dir = tmp_path / "ppo-1"
     seen = []
     save = train_mod.save_checkpoint
 
@@ -175,7 +175,7 @@ def test_the_lock_is_held_for_the_whole_run_and_released_on_errors(tmp_path, mon
 
 def test_a_resumed_run_logs_each_update_once_in_order(tmp_path):
     stopped = train_mod.train(tiny_args(tmp_path, stop_after_updates=3))  # killed after 3, saved at 2
-    run_dir = tmp_path / "hhppo-1"
+    run_dir = tmp_path / "ppo-1"
     assert stopped["stopped"] and load_checkpoint(run_dir / "latest.pt")["update"] == 2
     before = rows(run_dir / "progress.csv")
     assert [r["update"] for r in before] == ["1", "2", "3"]
@@ -200,7 +200,7 @@ def test_a_resumed_run_logs_each_update_once_in_order(tmp_path):
 
 def test_stale_temporary_files_of_the_run_are_removed_at_start(tmp_path):
     train_mod.train(tiny_args(tmp_path, stop_after_updates=3))
-    run_dir = tmp_path / "hhppo-1"
+    run_dir = tmp_path / "ppo-1"
     stale = ["latest.pt.k1x9_a.tmp", "best.pt.zz.tmp", "final.pt.q.tmp", "summary.json.a.tmp"]
     stale += ["progress.csv.b.tmp"]
     other = ["notes.tmp", "other.pt.k.tmp", "latest.pt.bak", "latest.pt"]
@@ -211,10 +211,10 @@ def test_stale_temporary_files_of_the_run_are_removed_at_start(tmp_path):
     assert not names & set(stale) and set(other) <= names
     # a fresh run's directory may hold nothing but such leftovers: it starts, and they go
     fresh = tmp_path / "fresh"
-    (fresh / "hhppo-1").mkdir(parents=True)
-    (fresh / "hhppo-1" / "latest.pt.x.tmp").write_bytes(b"partial")
+    (fresh / "ppo-1").mkdir(parents=True)
+    (fresh / "ppo-1" / "latest.pt.x.tmp").write_bytes(b"partial")
     train_mod.train(tiny_args(fresh, stop_after_updates=0))
-    assert not list((fresh / "hhppo-1").glob("*.tmp"))
+    assert not list((fresh / "ppo-1").glob("*.tmp"))
 
 
 # 5. --resume of what is not a latest.pt
@@ -222,7 +222,7 @@ def test_stale_temporary_files_of_the_run_are_removed_at_start(tmp_path):
 
 def test_resume_of_a_checkpoint_without_training_state_is_one_line(tmp_path, capsys):
     train_mod.train(tiny_args(tmp_path, total_timesteps=256))
-    run_dir = tmp_path / "hhppo-1"
+    run_dir = tmp_path / "ppo-1"
     capsys.readouterr()
     assert train_mod.main(["--resume", str(run_dir / "final.pt")]) == 2
     err = one_line_error(capsys)
@@ -260,7 +260,7 @@ def _err_of(mod, argv, capsys) -> str:
 
 def test_resume_and_overwrite_exclude_each_other(tmp_path, capsys):
     train_mod.train(tiny_args(tmp_path, stop_after_updates=3))
-    run_dir = tmp_path / "hhppo-1"
+    run_dir = tmp_path / "ppo-1"
     before = snapshot(run_dir)
     err = _err_of(train_mod, ["--resume", str(run_dir / "latest.pt"), "--overwrite"], capsys)
     assert "--overwrite" in err and "--resume" in err
@@ -392,5 +392,5 @@ def test_rollout_buffers_that_do_not_fit_are_refused(tmp_path, capsys, monkeypat
 def test_an_out_dir_that_is_a_file_is_one_line(tmp_path, capsys):
     (tmp_path / "runs").write_text("a file")
     err = _err_of(train_mod, cli(tmp_path / "runs"), capsys)
-    assert str(tmp_path / "runs" / "hhppo-1") in err
+    assert str(tmp_path / "runs" / "ppo-1") in err
     assert (tmp_path / "runs").read_text() == "a file"

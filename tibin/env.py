@@ -37,7 +37,7 @@ from .setting import DEFAULT_GRID_ACTIONS, DEFAULT_MAX_EPS, resolve_setting
 from .types import GRID_SELECTIONS, NUM_ACTIONS, OCCUPIED, ContainerSpec
 
 INVALID_ACTION_MODES = ("penalty", "mask")
-ACTION_MODES = ("hhppo", "grid")
+ACTION_MODES = ("ep", "grid")
 PREFETCH = 64
 """Items of a new episode loaded at reset; the rest of the sequence is loaded when reached."""
 
@@ -62,8 +62,8 @@ class BinPackVectorEnv(VectorEnv):
     dtype) in ``0..A-1``, checked before any cast; anything else (floats, even 2.0, bools,
     strings, objects, another shape) is refused with one ``ValueError`` line, never converted.
 
-    * ``action_mode="hhppo"`` (the paper, ``A = 6``): ``action = kind * 2 + orientation`` with
-      kind 0 = front point of the last placed item, 1 = its right point, 2 = best other point by
+    * ``action_mode="ep"`` (the paper's extreme-point actions, ``A = 6``):
+      ``action = kind * 2 + orientation`` with kind 0 = front point of the last placed item, 1 = its right point, 2 = best other point by
       priority sorting; orientation 0 = ``(l, w, h)``, 1 = ``(w, l, h)``.
     * ``action_mode="grid"`` (not in the paper, ``A = grid_actions``): action ``k`` places the
       item at the ``k``-th grid candidate, a footprint anywhere on the grid chosen by
@@ -81,7 +81,7 @@ class BinPackVectorEnv(VectorEnv):
     Reward ``(B,)`` float64: ``S_i`` of Eq. 6 (minus Eq. 7); at the step that closes a bin the
     episode reward ``R_total`` of Eq. 4 is added (see :mod:`tibin.reward`).
 
-    Termination: a bin terminates when its next item fits nowhere (no extreme point in hhppo mode,
+    Termination: a bin terminates when its next item fits nowhere (no extreme point in ep mode,
     no footprint of the grid in grid mode; or its file sequence ends);
     it is reset in the same step (``AutoresetMode.SAME_STEP``): the returned observation is the
     new episode's first, ``info["final_obs"]`` holds the closing observation of the terminated
@@ -112,7 +112,7 @@ class BinPackVectorEnv(VectorEnv):
         taichi_arch: str = "cpu",
         seed: int | None = None,
         autoreset: bool = True,
-        action_mode: str = "hhppo",
+        action_mode: str = "ep",
         grid_actions: int = DEFAULT_GRID_ACTIONS,
         grid_selection: str = "bottom-left",
         final_obs: bool = True,
@@ -196,7 +196,7 @@ class BinPackVectorEnv(VectorEnv):
         spec: ContainerSpec,
         num_envs: int,
         *,
-        action_mode: str = "hhppo",
+        action_mode: str = "ep",
         grid_actions: int = DEFAULT_GRID_ACTIONS,
         include_grid: bool = True,
         max_len: int = PREFETCH,
@@ -240,7 +240,7 @@ class BinPackVectorEnv(VectorEnv):
         :meth:`estimate_bytes`) does not fit the memory available; nothing is allocated."""
         device = torch.device(device)
         device_bytes, host_bytes = cls.estimate_bytes(spec, num_envs, **kwargs)
-        grid = kwargs.get("action_mode", "hhppo") == "grid"
+        grid = kwargs.get("action_mode", "ep") == "grid"
         K = int(kwargs.get("grid_actions", DEFAULT_GRID_ACTIONS)) if grid else 0
         buf_len = _buffer_length(kwargs.get("max_len", PREFETCH))
         what = describe_sizes(spec, num_envs, K, what="the env") + f", {buf_len} items per item buffer"

@@ -127,5 +127,5 @@ class SpaceReward(UtilizationReward):
         return 100.0 * (volume_fraction - waste_fraction) - self.penalty_scale * penalty
 
 
-REWARDS = {"hhppo": RewardFn, "utilization": UtilizationReward, "space": SpaceReward}
+REWARDS = {"paper": RewardFn, "utilization": UtilizationReward, "space": SpaceReward}
 """Reward functions by name (``--reward`` of the training script)."""

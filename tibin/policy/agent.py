@@ -30,7 +30,7 @@ class PPOPolicy(Policy):
         model: ActorCritic,
         masked: bool,
         greedy: bool = True,
-        name: str = "hhppo",
+        name: str = "ppo",
         grid: tuple[int, str] | None = None,
     ):
         self.model = model.eval()
@@ -41,10 +41,10 @@ class PPOPolicy(Policy):
         self._gen = torch.Generator()
 
     @classmethod
-    def for_args(cls, model: ActorCritic, args: dict, name: str = "hhppo") -> PPOPolicy:
+    def for_args(cls, model: ActorCritic, args: dict, name: str = "ppo") -> PPOPolicy:
         """The policy of a model trained with ``args`` (train_taichi's ``Args`` as a dict)."""
         grid = None
-        if args.get("action_mode", "hhppo") == "grid":
+        if args.get("action_mode", "ep") == "grid":
             grid = (int(args["grid_actions"]), args["grid_selection"])
         return cls(model, masked=args["invalid_action"] == "mask", name=name, grid=grid)
 

@@ -120,8 +120,8 @@ def _check_schema(data: dict, where: str) -> None:
     _require(
         a.get("invalid_action") in ("penalty", "mask"), where, "args 'invalid_action' not penalty or mask"
     )
-    mode = a.get("action_mode", "hhppo")
-    _require(mode in ("hhppo", "grid"), where, "args 'action_mode' not hhppo or grid")
+    mode = a.get("action_mode", "ep")
+    _require(mode in ("ep", "grid"), where, "args 'action_mode' not ep or grid")
     if mode == "grid":
         _require(_is_int(a.get("grid_actions"), 1), where, "args 'grid_actions' must be a positive integer")
         _require(
@@ -183,8 +183,22 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
             raise CheckpointError(f"checkpoint {path} is not valid: {exc}") from None
         if data[DIGEST_KEY] != digest:
             raise CheckpointError(f"checkpoint {path} is corrupt: its content does not match its sha256")
+    _migrate_args(data)  # after the hash check: the hash is over the file as written
     _check_schema(data, str(path))
     return data
+
+
+#: argument values renamed since: a checkpoint written before keeps loading (and resuming)
+LEGACY_ARG_VALUES = {"action_mode": {"hhppo": "ep"}, "reward": {"hhppo": "paper"}}
+
+
+def _migrate_args(data: dict) -> None:
+    """Rename the old values of :data:`LEGACY_ARG_VALUES` in ``data["args"]`` (in place)."""
+    args = data.get("args")
+    if isinstance(args, dict):
+        for key, renamed in LEGACY_ARG_VALUES.items():
+            if isinstance(args.get(key), str) and args[key] in renamed:
+                args[key] = renamed[args[key]]
 
 
 def load_model_state(model, state: dict, where: str) -> None:
@@ -214,7 +228,7 @@ def check_setting(data: dict, spec, where: str) -> None:
 def build_model(args: dict, container_dims) -> ActorCritic:
     """The :class:`ActorCritic` described by training arguments ``args`` (a dict of
     ``scripts/train_taichi.py``'s ``Args``; keys added later have their old defaults)."""
-    grid = args.get("action_mode", "hhppo") == "grid"
+    grid = args.get("action_mode", "ep") == "grid"
     return ActorCritic(
         container_dims,
         hidden=args["hidden"],
