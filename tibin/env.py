@@ -63,8 +63,9 @@ class BinPackVectorEnv(VectorEnv):
     strings, objects, another shape) is refused with one ``ValueError`` line, never converted.
 
     * ``action_mode="ep"`` (the paper's extreme-point actions, ``A = 6``):
-      ``action = kind * 2 + orientation`` with kind 0 = front point of the last placed item, 1 = its right point, 2 = best other point by
-      priority sorting; orientation 0 = ``(l, w, h)``, 1 = ``(w, l, h)``.
+      ``action = kind * 2 + orientation`` with kind 0 = front point of the last placed item,
+      1 = its right point, 2 = best other point by priority sorting; orientation 0 =
+      ``(l, w, h)``, 1 = ``(w, l, h)``.
     * ``action_mode="grid"`` (not in the paper, ``A = grid_actions``): action ``k`` places the
       item at the ``k``-th grid candidate, a footprint anywhere on the grid chosen by
       ``grid_selection`` (:data:`~tibin.types.GRID_SELECTIONS`), in ``x, y, orientation`` order
