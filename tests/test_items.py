@@ -502,7 +502,7 @@ def test_file_level_errors(tmp_path):
 def test_text_lines_cut_like_splitlines_at_any_read_size(tmp_path, monkeypatch, block):
     """The loaders read a file in blocks; its lines (and their numbers) are those of
     ``text.splitlines()`` of the whole file, whatever the block size."""
-    import tibin.items as items
+    import tibin.items.files as items
 
     text = "a\r\nb\rc\n\n  \r\rd\u2028e\x0bf\x85g é €\r\n\r\nlast"
     path = tmp_path / "t.jsonl"
@@ -518,7 +518,7 @@ def test_text_lines_cut_like_splitlines_at_any_read_size(tmp_path, monkeypatch, 
 
 
 def test_jsonl_streams_and_keeps_only_the_selection(tmp_path, monkeypatch):
-    import tibin.items as items
+    import tibin.items.files as items
 
     monkeypatch.setattr(items, "_READ_BYTES", 5)  # many blocks
     monkeypatch.setattr(items._Packed, "CHUNK", 3)  # many flushes into the packed array
@@ -544,7 +544,7 @@ def test_jsonl_streams_and_keeps_only_the_selection(tmp_path, monkeypatch):
 
 
 def test_csv_streams_rows_into_the_packed_array(tmp_path, monkeypatch):
-    import tibin.items as items
+    import tibin.items.files as items
 
     monkeypatch.setattr(items, "_CSV_CHUNK", 4)
     monkeypatch.setattr(items, "_READ_BYTES", 16)

@@ -171,3 +171,10 @@ def test_console_script_installed_matches():
 
 def test_pretrained_checkpoints_ship_as_package_data(pyproject):
     assert "pretrained/*.pt" in pyproject["tool"]["setuptools"]["package-data"]["tibin.policy"]
+
+
+def test_the_viewer_page_ships_as_package_data(pyproject):
+    from tibin.viewer import html
+
+    assert "page.html" in pyproject["tool"]["setuptools"]["package-data"]["tibin.viewer"]
+    assert "<html" in html._template().lower()
