@@ -35,7 +35,8 @@ from pathlib import Path
 import numpy as np
 from _machine import DEFAULT_SHARED, machine_info  # beside this script; sets up the checkout
 
-from tibin.evaluate import evaluate, write_json_atomic
+from tibin._io import write_json_atomic
+from tibin.evaluate import evaluate
 from tibin.heuristics import GridFlat
 from tibin.items import CUT_ORDERS, CutItemGenerator, FileItemSource, get_preset
 
@@ -135,7 +136,7 @@ def main(argv=None) -> int:
             f"{stats['grid_flat']:.1f} % +- {stats['grid_flat_sem']:.1f} |",
             flush=True,
         )
-    path = write_json_atomic({"machine": machine_info(), "sequences": n, "rows": results}, args.out)
+    path = write_json_atomic(args.out, {"machine": machine_info(), "sequences": n, "rows": results})
     print(f"wrote {path}")
     return 0
 

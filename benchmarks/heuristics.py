@@ -41,7 +41,8 @@ from typing import Any
 import numpy as np
 from _machine import DEFAULT_SHARED, load_average, machine_info  # beside this script; sets up the checkout
 
-from tibin.evaluate import evaluate, summary, write_json_atomic
+from tibin._io import write_json_atomic
+from tibin.evaluate import evaluate, summary
 from tibin.heuristics import HEURISTICS
 from tibin.policies import make_policy
 from tibin.setting import resolve_setting
@@ -342,7 +343,7 @@ def main(argv=None) -> int:
         "table_markdown": table,
         "comparison_markdown": comparison,
     }
-    write_json_atomic(data, args.out)
+    write_json_atomic(args.out, data)
     print(f"wrote {args.out} and {args.markdown}")
     return 0
 

@@ -39,7 +39,8 @@ from pathlib import Path
 import _machine  # noqa: F401  (beside this script: sets up the checkout)
 import numpy as np
 
-from tibin.evaluate import evaluate, summary, write_json_atomic
+from tibin._io import write_json_atomic
+from tibin.evaluate import evaluate, summary
 from tibin.heuristics import GridScore
 from tibin.items import CUT_ORDERS, get_preset
 
@@ -137,7 +138,7 @@ def main(argv=None) -> int:
         "seconds": time.perf_counter() - t0,
     }
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(result, args.out)
+    write_json_atomic(args.out, result)
     print(f"wrote {args.out}")
     return 0
 

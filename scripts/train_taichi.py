@@ -44,8 +44,9 @@ import torch  # noqa: E402
 import tyro  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
+from tibin._io import write_json_atomic  # noqa: E402
 from tibin.env import BinPackVectorEnv  # noqa: E402
-from tibin.evaluate import evaluate, format_table, summary, write_json_atomic  # noqa: E402
+from tibin.evaluate import evaluate, format_table, summary  # noqa: E402
 from tibin.features import NUM_FEATURES  # noqa: E402
 from tibin.items import ItemError, SeededGenerator, get_preset  # noqa: E402
 from tibin.memory import require_memory  # noqa: E402
@@ -66,6 +67,7 @@ from tibin.policy.model import heuristic_order  # noqa: E402
 from tibin.policy.ppo import RewardNormalizer, compute_gae, ppo_loss, rng_state, set_rng_state  # noqa: E402
 from tibin.reward import REWARDS  # noqa: E402
 from tibin.run_dir import run_directory, start_logs  # noqa: E402
+from tibin.setting import DEFAULT_GRID_ACTIONS  # noqa: E402
 from tibin.types import NUM_ACTIONS, SpecError  # noqa: E402
 
 
@@ -96,7 +98,7 @@ class Args:
     action_mode: Literal["ep", "grid"] = "ep"
     """ep (the paper's 6 heuristic candidates at the extreme points) or grid (a footprint
     anywhere on the grid: the grid candidates of ``--grid-selection``, at most ``--grid-actions``)"""
-    grid_actions: int = 128
+    grid_actions: int = DEFAULT_GRID_ACTIONS
     """grid mode: candidate slots per bin (the action count)"""
     grid_selection: Literal["bottom-left", "corners", "all"] = "bottom-left"
     """grid mode: which footprints are candidates: bottom-left, corners or all"""
@@ -626,7 +628,7 @@ def train_loop(args: Args, resume: dict | None, run_dir: Path) -> dict:
             print(f"best periodic evaluation: {best_eval:.1f} % ({run_dir / 'best.pt'})")
         summary_out.update(final_utilization=u, compare_utilization=ou, final_items=n, compare_items=on)
         summary_out["first_eval_utilization"] = first_eval
-    write_json_atomic(summary_out, run_dir / "summary.json")
+    write_json_atomic(run_dir / "summary.json", summary_out)
     return summary_out
 
 

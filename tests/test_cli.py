@@ -182,19 +182,19 @@ def test_paired_difference_of_two_evaluations():
         paired_difference(a, result([0.4, 0.7], [0, 1]))
 
 
-def test_write_json_atomic_one_writer_both_argument_orders(tmp_path):
-    """``tibin._io.write_json_atomic(path, data)`` is the writer; the old
-    ``tibin.evaluate.write_json_atomic(data, path)`` still works (scripts/train_taichi.py)."""
+def test_write_json_atomic_is_the_one_writer(tmp_path):
+    """``tibin._io.write_json_atomic(path, data)`` is the only JSON writer (the old
+    ``tibin.evaluate.write_json_atomic(data, path)``, its arguments swapped, is gone)."""
+    import tibin.evaluate
     from tibin._io import write_json_atomic
-    from tibin.evaluate import write_json_atomic as old_order
 
+    assert not hasattr(tibin.evaluate, "write_json_atomic")
     data = {"a": [1, 2.5, None], "b": "x"}
     assert write_json_atomic(tmp_path / "new.json", data) == tmp_path / "new.json"
-    assert old_order(data, tmp_path / "old.json") == tmp_path / "old.json"
-    assert (tmp_path / "new.json").read_text() == (tmp_path / "old.json").read_text() == json.dumps(data)
+    assert (tmp_path / "new.json").read_text() == json.dumps(data)
     write_json_atomic(tmp_path / "indented.json", data, indent=1)
     assert (tmp_path / "indented.json").read_text() == json.dumps(data, indent=1)
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["indented.json", "new.json", "old.json"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["indented.json", "new.json"]
 
 
 def test_results_memory_is_estimated_from_the_sequences_without_a_list_of_episodes(tmp_path):

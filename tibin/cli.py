@@ -22,39 +22,36 @@ import os
 import sys
 
 from ._io import OneLineParser, check_writable, run_cli
-from .types import SUPPORT_RULES
+from .types import DEFAULT_MAX_EPS, SUPPORT_RULES
 
 
 def _setting(args):
-    """(spec, source, source name, indices) from the command line."""
-    from .items import FileItemSource, get_preset
-    from .types import ContainerSpec
+    """(spec, source, source name, indices) from the command line (:func:`tibin.setting.resolve_setting`)."""
+    from .setting import resolve_setting
 
     if args.items is not None:
         if args.container is None:
             raise ValueError("--items needs --container L W H")
         if args.preset is not None:
             raise ValueError("give --preset or --items, not both")
-        spec = ContainerSpec(
-            tuple(args.container),
-            args.support or "partial",
-            allow_rotation=not args.no_rotation,
-            max_eps=args.max_eps,
-        )
-        source = FileItemSource(args.items, spec, first=args.first, last=args.last, limit=args.episodes)
-        return spec, source, os.path.basename(args.items), source.indices()
-    if args.first is not None or args.last is not None:
+    elif args.first is not None or args.last is not None:
         raise ValueError("--first / --last select sequences of an --items file")
-    preset = get_preset(args.preset or "paper-m1")
-    spec = ContainerSpec(
-        tuple(args.container) if args.container else preset.container_dims,
-        args.support or preset.support_rule,
-        allow_rotation=False if args.no_rotation else preset.allow_rotation,
+    setting = resolve_setting(
+        preset=args.preset,
+        items=args.items,
+        container_dims=args.container,
+        support_rule=args.support,
+        allow_rotation=False if args.no_rotation else None,
         max_eps=args.max_eps,
+        seed=args.seed,
+        first=args.first,
+        last=args.last,
+        limit=args.episodes,
     )
-    source = preset.make_source(args.seed, spec=spec)
+    if args.items is not None:
+        return setting.spec, setting.source, setting.name, setting.source.indices()
     episodes = 100 if args.episodes is None else args.episodes
-    return spec, source, preset.name, range(episodes)
+    return setting.spec, setting.source, setting.name, range(episodes)
 
 
 def _run_eval(args, policy_name: str, spec, source, indices):
@@ -226,7 +223,12 @@ def _add_eval_arguments(p: argparse.ArgumentParser, default_policy: str) -> None
     p.add_argument("--last", type=int, default=None, help="last sequence (inclusive) of --items")
     p.add_argument("--bins", type=int, default=100, help="episodes packed in parallel")
     p.add_argument("--seed", type=int, default=0, help="item generator seed (presets) and random policy")
-    p.add_argument("--max-eps", type=int, default=256, help="extreme points kept per bin")
+    p.add_argument(
+        "--max-eps",
+        type=int,
+        default=DEFAULT_MAX_EPS,
+        help=f"extreme points kept per bin ({DEFAULT_MAX_EPS})",
+    )
     p.add_argument("--out", default=None, help="write every episode and placement to this JSON file")
     p.add_argument("--plot", default=None, metavar="DIR", help="also write the PNG figures to DIR")
     p.add_argument("--taichi-arch", default="cpu", choices=["cpu", "cuda", "vulkan"])

@@ -10,16 +10,14 @@ and 4 (highest, top 5 %, average, bottom 5 %, lowest); :func:`results_dict` the 
 
 from __future__ import annotations
 
-import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 import torch
 
-from . import _io, kernels
+from . import kernels
 from .decision import apply_decision
 from .types import ContainerSpec
 
@@ -263,9 +261,3 @@ def estimate_result_bytes(spec: ContainerSpec, source, indices: Sequence[int], e
         k = indices[i]
         per_episode = max(per_episode, placements_bound(source, k, spec.volume))
     return evaluations * n * (per_episode * BYTES_PER_PLACEMENT + BYTES_PER_EPISODE)
-
-
-def write_json_atomic(data: dict, path: str | os.PathLike) -> Path:
-    """Deprecated: :func:`tibin._io.write_json_atomic` ``(path, data)``; this old argument order
-    ``(data, path)`` is kept until its last callers move."""
-    return _io.write_json_atomic(path, data)

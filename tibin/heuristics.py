@@ -39,6 +39,7 @@ import torch
 from . import kernels
 from .decision import Decision, Policy
 from .features import FLAT_WEIGHTS, grid_action_features, linear_score, weight_vector
+from .setting import DEFAULT_GRID_ACTIONS
 
 _INF = torch.iinfo(torch.int64).max
 
@@ -128,7 +129,7 @@ class DBLGrid(Policy):
 class GridPriority(Policy):
     name = "grid-priority"
 
-    def __init__(self, grid_actions: int = 128, grid_selection: str = "bottom-left"):
+    def __init__(self, grid_actions: int = DEFAULT_GRID_ACTIONS, grid_selection: str = "bottom-left"):
         self.grid_actions = grid_actions
         self.grid_selection = grid_selection
 
@@ -146,7 +147,10 @@ class GridScore(Policy):
     name = "grid-score"
 
     def __init__(
-        self, weights: dict[str, float], grid_actions: int = 128, grid_selection: str = "bottom-left"
+        self,
+        weights: dict[str, float],
+        grid_actions: int = DEFAULT_GRID_ACTIONS,
+        grid_selection: str = "bottom-left",
     ):
         self.weights = weight_vector(weights)
         self.grid_actions = grid_actions
@@ -168,7 +172,7 @@ class GridScore(Policy):
 class GridFlat(GridScore):
     name = "grid-flat"
 
-    def __init__(self, grid_actions: int = 128, grid_selection: str = "bottom-left"):
+    def __init__(self, grid_actions: int = DEFAULT_GRID_ACTIONS, grid_selection: str = "bottom-left"):
         super().__init__(FLAT_WEIGHTS, grid_actions, grid_selection)
 
 

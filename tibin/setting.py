@@ -98,12 +98,14 @@ def resolve_setting(
     first: int | None = None,
     last: int | None = None,
     default_support_rule: str | None = None,
+    limit: int | None = None,
 ) -> Setting:
     """The :class:`Setting` of these options (the rules in the module docstring).
 
     ``items``: an item file (``.jsonl``, ``.csv``, ``.pt``; ``first`` / ``last`` select its
-    sequences), a preset name, or an :class:`~tibin.items.ItemSource`; ``None`` uses the
-    preset's generator seeded with ``seed``. Bad options raise ``ValueError`` (one line)."""
+    sequences, ``limit`` keeps at most that many), a preset name, or an
+    :class:`~tibin.items.ItemSource`; ``None`` uses the preset's generator seeded with ``seed``.
+    Bad options raise ``ValueError`` (one line)."""
     if items is not None and preset is None and container_dims is None:
         if is_preset(items):
             preset, items = items, None
@@ -120,7 +122,7 @@ def resolve_setting(
         return Setting(spec, base.make_source(int(seed), spec=spec), base.name)
     if isinstance(items, ItemSource):
         return Setting(spec, items, type(items).__name__)
-    source = load_source(items, spec, seed=int(seed), first=first, last=last)
+    source = load_source(items, spec, seed=int(seed), first=first, last=last, limit=limit)
     if isinstance(source, FileItemSource) and source.num_sequences == 0:
         raise ValueError(f"{items}: no sequences")
     return Setting(spec, source, os.path.basename(str(items)))

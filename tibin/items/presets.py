@@ -262,6 +262,7 @@ def load_source(
     seed: int = 0,
     first: int | None = None,
     last: int | None = None,
+    limit: int | None = None,
 ) -> ItemSource:
     """A preset's generator (seeded with ``seed``) or a :class:`FileItemSource` for a path.
 
@@ -281,4 +282,4 @@ def load_source(
         )
     if spec_or_none is None:
         raise ItemError(f"{text}: an item file needs a container spec to validate its items against")
-    return FileItemSource(path, spec_or_none, first=first, last=last)
+    return FileItemSource(path, spec_or_none, first=first, last=last, limit=limit)
