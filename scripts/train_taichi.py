@@ -453,157 +453,161 @@ def train_loop(args: Args, resume: dict | None, run_dir: Path) -> dict:
     history = []
     bar = tqdm(total=num_updates * batch_size, initial=global_step, unit="step", disable=args.quiet)
     updates_here = 0
-    for update in range(start_update, num_updates):
-        if args.stop_after_updates is not None and updates_here >= args.stop_after_updates:
-            bar.close()
-            print(
-                f"stopped after {updates_here} updates (as if killed); resume: --resume {run_dir}/latest.pt"
-            )
-            return {"stopped": True, "update": update}
-        t_start = time.perf_counter()
-        lr = args.learning_rate * (1.0 - update / num_updates) if args.anneal_lr else args.learning_rate
-        for group in optimizer.param_groups:
-            group["lr"] = lr
-        ep_util, ep_return, ep_items = [], [], []
-        for step in range(T):
-            global_step += B
-            buf_heights[step] = next_obs["heights"].to(torch.uint8)
-            buf_item[step] = next_obs["item"]
-            buf_feat[step] = next_obs["action_features"]
-            buf_mask[step] = next_obs["action_mask"].bool()
-            buf_done[step] = next_done
-            with torch.no_grad():
-                logits, value = model(
-                    next_obs["heights"], next_obs["item"], next_obs["action_features"], buf_mask[step], masked
-                )
-            dist = torch.distributions.Categorical(logits=logits)
-            action = dist.sample()
-            buf_action[step] = action
-            buf_logprob[step] = dist.log_prob(action)
-            buf_value[step] = value
-            next_obs, reward, terminated, _, info = envs.step(action)
-            reward = reward.to(device)
-            if args.norm_reward:
-                reward = normalizer(reward, terminated)
-            buf_reward[step] = reward.to(torch.float32)
-            next_done = terminated.to(torch.float32)
-            if "episode" in info:
-                m = info["_episode"]
-                ep_util += info["episode"]["utilization"][m].tolist()
-                ep_return += info["episode"]["r"][m].tolist()
-                ep_items += info["episode"]["num_items"][m].tolist()
-        with torch.no_grad():
-            obs = next_obs
-            _, next_value = model(
-                obs["heights"], obs["item"], obs["action_features"], obs["action_mask"], masked
-            )
-            advantages, returns = compute_gae(
-                buf_reward, buf_value, buf_done, next_value, next_done, args.gamma, args.gae_lambda
-            )
-
-        b_heights = buf_heights.reshape(batch_size, L, W)
-        b_item = buf_item.reshape(batch_size, 3)
-        b_feat = buf_feat.reshape(batch_size, *buf_feat.shape[2:])
-        b_mask = buf_mask.reshape(batch_size, A)
-        b_action = buf_action.reshape(-1)
-        b_logprob = buf_logprob.reshape(-1)
-        b_adv = advantages.reshape(-1)
-        b_ret = returns.reshape(-1)
-        b_val = buf_value.reshape(-1)
-        bc_weight = args.bc_coef * max(0.0, 1.0 - update / max(args.bc_fraction * num_updates, 1e-9))
-        if bc_weight > 0:  # the teacher: the prior rule's choice, the action no feasible one ranks above
-            b_teacher = heuristic_order(b_feat, model.prior_weights).argmin(dim=1)
-        info_loss = None
-        for _epoch in range(args.update_epochs):
-            order = torch.randperm(batch_size, device=device)
-            for start in range(0, batch_size, minibatch_size):
-                mb = order[start : start + minibatch_size]
-                logits, new_value = model(b_heights[mb], b_item[mb], b_feat[mb], b_mask[mb], masked)
+    try:
+        for update in range(start_update, num_updates):
+            if args.stop_after_updates is not None and updates_here >= args.stop_after_updates:
+                resume_from = run_dir / "latest.pt"
+                print(f"stopped after {updates_here} updates (as if killed); resume: --resume {resume_from}")
+                return {"stopped": True, "update": update}
+            t_start = time.perf_counter()
+            lr = args.learning_rate * (1.0 - update / num_updates) if args.anneal_lr else args.learning_rate
+            for group in optimizer.param_groups:
+                group["lr"] = lr
+            ep_util, ep_return, ep_items = [], [], []
+            for step in range(T):
+                global_step += B
+                buf_heights[step] = next_obs["heights"].to(torch.uint8)
+                buf_item[step] = next_obs["item"]
+                buf_feat[step] = next_obs["action_features"]
+                buf_mask[step] = next_obs["action_mask"].bool()
+                buf_done[step] = next_done
+                with torch.no_grad():
+                    logits, value = model(
+                        next_obs["heights"],
+                        next_obs["item"],
+                        next_obs["action_features"],
+                        buf_mask[step],
+                        masked,
+                    )
                 dist = torch.distributions.Categorical(logits=logits)
-                loss, info_loss = ppo_loss(
-                    dist.log_prob(b_action[mb]),
-                    b_logprob[mb],
-                    b_adv[mb],
-                    new_value,
-                    b_val[mb],
-                    b_ret[mb],
-                    dist.entropy(),
-                    args.clip_coef,
-                    args.clip_vloss,
-                    args.ent_coef,
-                    args.vf_coef,
-                    args.norm_adv,
+                action = dist.sample()
+                buf_action[step] = action
+                buf_logprob[step] = dist.log_prob(action)
+                buf_value[step] = value
+                next_obs, reward, terminated, _, info = envs.step(action)
+                reward = reward.to(device)
+                if args.norm_reward:
+                    reward = normalizer(reward, terminated)
+                buf_reward[step] = reward.to(torch.float32)
+                next_done = terminated.to(torch.float32)
+                if "episode" in info:
+                    m = info["_episode"]
+                    ep_util += info["episode"]["utilization"][m].tolist()
+                    ep_return += info["episode"]["r"][m].tolist()
+                    ep_items += info["episode"]["num_items"][m].tolist()
+            with torch.no_grad():
+                obs = next_obs
+                _, next_value = model(
+                    obs["heights"], obs["item"], obs["action_features"], obs["action_mask"], masked
                 )
-                if bc_weight > 0:
-                    loss = loss + bc_weight * torch.nn.functional.cross_entropy(logits, b_teacher[mb])
-                optimizer.zero_grad()
-                loss.backward()
-                torch.nn.utils.clip_grad_norm_(model.parameters(), args.max_grad_norm)
-                optimizer.step()
-            if args.target_kl is not None and info_loss.approx_kl > args.target_kl:
-                break
-        updates_here += 1
-        sps = batch_size / (time.perf_counter() - t_start)
+                advantages, returns = compute_gae(
+                    buf_reward, buf_value, buf_done, next_value, next_done, args.gamma, args.gae_lambda
+                )
 
-        eval_util = None
-        if args.eval_interval > 0 and (update + 1) % args.eval_interval == 0:
-            res = evaluate(
-                spec,
-                eval_source,
-                PPOPolicy.for_args(model, asdict(args)),
-                eval_indices(eval_source, args.eval_episodes),
-                num_bins=args.eval_episodes,
-                device=args.device,
-                taichi_arch=args.taichi_arch,
-            )
-            model.train()
-            eval_util = 100 * summary([e.utilization for e in res.episodes])["average"]
-            first_eval = eval_util if first_eval is None else first_eval
-            if best_eval is None or eval_util > best_eval:
-                best_eval = eval_util
-                best = {**agent(update + 1), "eval_utilization": eval_util}
-                save_checkpoint(run_dir / "best.pt", best)
-        row = {
-            "update": update + 1,
-            "global_step": global_step,
-            "steps_per_s": sps,
-            "lr": lr,
-            "episodes": len(ep_util),
-            "utilization": 100 * float(np.mean(ep_util)) if ep_util else None,
-            "return": float(np.mean(ep_return)) if ep_return else None,
-            "items": float(np.mean(ep_items)) if ep_items else None,
-            **{k: getattr(info_loss, k) for k in ("policy_loss", "value_loss", "entropy", "approx_kl")},
-            "clip_fraction": info_loss.clip_fraction,
-            "eval_utilization": eval_util,
-        }
-        history.append(row)
-        with open(csv_path, "a", newline="") as f:
-            csv.writer(f).writerow([row[k] for k in fields])
-        if writer is not None:
-            for k, v in row.items():
-                if v is not None and k not in ("update", "global_step"):
-                    writer.add_scalar(f"train/{k}", v, global_step)
-        bar.update(batch_size)
-        bar.set_postfix(
-            sps=f"{sps:.0f}",
-            util=f"{row['utilization']:.1f}" if row["utilization"] is not None else "-",
-            ret=f"{row['return']:.1f}" if row["return"] is not None else "-",
-            eval=f"{eval_util:.1f}" if eval_util is not None else "-",
-        )
-        if (update + 1) % args.save_interval == 0 or update + 1 == num_updates:
-            payload = {
-                **agent(update + 1),
-                "optimizer": optimizer.state_dict(),
-                "normalizer": normalizer.state_dict(),
-                **rng_state(device),
-                "env": envs.state_dict(),
-                "next_done": next_done.cpu(),
-                "best_eval": best_eval,
+            b_heights = buf_heights.reshape(batch_size, L, W)
+            b_item = buf_item.reshape(batch_size, 3)
+            b_feat = buf_feat.reshape(batch_size, *buf_feat.shape[2:])
+            b_mask = buf_mask.reshape(batch_size, A)
+            b_action = buf_action.reshape(-1)
+            b_logprob = buf_logprob.reshape(-1)
+            b_adv = advantages.reshape(-1)
+            b_ret = returns.reshape(-1)
+            b_val = buf_value.reshape(-1)
+            bc_weight = args.bc_coef * max(0.0, 1.0 - update / max(args.bc_fraction * num_updates, 1e-9))
+            if bc_weight > 0:  # the teacher: the prior rule's choice, the action no feasible one ranks above
+                b_teacher = heuristic_order(b_feat, model.prior_weights).argmin(dim=1)
+            info_loss = None
+            for _epoch in range(args.update_epochs):
+                order = torch.randperm(batch_size, device=device)
+                for start in range(0, batch_size, minibatch_size):
+                    mb = order[start : start + minibatch_size]
+                    logits, new_value = model(b_heights[mb], b_item[mb], b_feat[mb], b_mask[mb], masked)
+                    dist = torch.distributions.Categorical(logits=logits)
+                    loss, info_loss = ppo_loss(
+                        dist.log_prob(b_action[mb]),
+                        b_logprob[mb],
+                        b_adv[mb],
+                        new_value,
+                        b_val[mb],
+                        b_ret[mb],
+                        dist.entropy(),
+                        args.clip_coef,
+                        args.clip_vloss,
+                        args.ent_coef,
+                        args.vf_coef,
+                        args.norm_adv,
+                    )
+                    if bc_weight > 0:
+                        loss = loss + bc_weight * torch.nn.functional.cross_entropy(logits, b_teacher[mb])
+                    optimizer.zero_grad()
+                    loss.backward()
+                    torch.nn.utils.clip_grad_norm_(model.parameters(), args.max_grad_norm)
+                    optimizer.step()
+                if args.target_kl is not None and info_loss.approx_kl > args.target_kl:
+                    break
+            updates_here += 1
+            sps = batch_size / (time.perf_counter() - t_start)
+
+            eval_util = None
+            if args.eval_interval > 0 and (update + 1) % args.eval_interval == 0:
+                res = evaluate(
+                    spec,
+                    eval_source,
+                    PPOPolicy.for_args(model, asdict(args)),
+                    eval_indices(eval_source, args.eval_episodes),
+                    num_bins=args.eval_episodes,
+                    device=args.device,
+                    taichi_arch=args.taichi_arch,
+                )
+                model.train()
+                eval_util = 100 * summary([e.utilization for e in res.episodes])["average"]
+                first_eval = eval_util if first_eval is None else first_eval
+                if best_eval is None or eval_util > best_eval:
+                    best_eval = eval_util
+                    best = {**agent(update + 1), "eval_utilization": eval_util}
+                    save_checkpoint(run_dir / "best.pt", best)
+            row = {
+                "update": update + 1,
+                "global_step": global_step,
+                "steps_per_s": sps,
+                "lr": lr,
+                "episodes": len(ep_util),
+                "utilization": 100 * float(np.mean(ep_util)) if ep_util else None,
+                "return": float(np.mean(ep_return)) if ep_return else None,
+                "items": float(np.mean(ep_items)) if ep_items else None,
+                **{k: getattr(info_loss, k) for k in ("policy_loss", "value_loss", "entropy", "approx_kl")},
+                "clip_fraction": info_loss.clip_fraction,
+                "eval_utilization": eval_util,
             }
-            save_checkpoint(run_dir / "latest.pt", payload)
-    bar.close()
-    if writer is not None:
-        writer.close()
+            history.append(row)
+            with open(csv_path, "a", newline="") as f:
+                csv.writer(f).writerow([row[k] for k in fields])
+            if writer is not None:
+                for k, v in row.items():
+                    if v is not None and k not in ("update", "global_step"):
+                        writer.add_scalar(f"train/{k}", v, global_step)
+            bar.update(batch_size)
+            bar.set_postfix(
+                sps=f"{sps:.0f}",
+                util=f"{row['utilization']:.1f}" if row["utilization"] is not None else "-",
+                ret=f"{row['return']:.1f}" if row["return"] is not None else "-",
+                eval=f"{eval_util:.1f}" if eval_util is not None else "-",
+            )
+            if (update + 1) % args.save_interval == 0 or update + 1 == num_updates:
+                payload = {
+                    **agent(update + 1),
+                    "optimizer": optimizer.state_dict(),
+                    "normalizer": normalizer.state_dict(),
+                    **rng_state(device),
+                    "env": envs.state_dict(),
+                    "next_done": next_done.cpu(),
+                    "best_eval": best_eval,
+                }
+                save_checkpoint(run_dir / "latest.pt", payload)
+    finally:  # also when stopped early or on an error: no event write after the lock goes
+        bar.close()
+        if writer is not None:
+            writer.close()
 
     # the final checkpoint: the agent and its setting, without the optimizer and env state
     save_checkpoint(run_dir / "final.pt", agent(num_updates))

@@ -244,3 +244,15 @@ def test_eval_episodes_limit_keeps_only_those_sequences_of_a_file(tmp_path, caps
     assert main([*args, "--quiet", "--out", str(out)]) == 0
     assert [e["index"] for e in json.loads(out.read_text())["episodes"]] == [7, 8, 9]
     assert "3 episodes" in capsys.readouterr().out
+
+
+def test_python_dash_m_tibin_is_the_command():
+    out = _run_module("presets")
+    assert out.returncode == 0 and "paper-m1" in out.stdout, out.stderr
+
+
+def _run_module(*args):
+    env = dict(os.environ, TI_SKIP_VERSION_CHECK="ON")
+    return subprocess.run(
+        [sys.executable, "-m", "tibin", *args], capture_output=True, text=True, env=env, timeout=300
+    )
