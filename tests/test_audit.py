@@ -123,7 +123,9 @@ def test_main_audit_table_summary_and_out(sapien, tmp_path, capsys):
     res = tmp_path / "results.json"
     res.write_text(json.dumps(_plan((10, 10, 10), UNSUPPORTED, extra_episodes=(SUPPORTED,))))
     out = tmp_path / "sub" / "audit.json"
-    rc = main_audit([str(res), "--episodes", "1", "0", "--settle", "0.3", "--out", str(out)])
+    rc = main_audit(
+        [str(res), "--episodes", "1", "0", "--settle", "0.3", "--gap", "0.003", "--out", str(out)]
+    )
     cap = capsys.readouterr()
     assert rc == 0, cap.err
     assert cap.err == ""
@@ -133,6 +135,7 @@ def test_main_audit_table_summary_and_out(sapien, tmp_path, capsys):
     assert [e["index"] for e in data["episodes"]] == [1, 0]
     assert [e["stable"] for e in data["episodes"]] == [True, False]
     assert data["summary"]["collapsed_episodes"] == 1 and data["params"]["settle_s"] == 0.3
+    assert data["params"]["gap_m"] == 0.003 and "gap 3 mm" in cap.out
     assert not list(out.parent.glob("*.tmp"))
 
 
@@ -155,6 +158,8 @@ def _bad(tmp_path):
         "no such episode": [str(good), "--episodes", "0", "7"],
         "bad cell size": [str(good), "--cell-size", "-1"],
         "bad settle": [str(good), "--settle", "nan"],
+        "gap of half a cell": [str(good), "--gap", "0.005"],
+        "negative gap": [str(good), "--gap", "-0.001"],
         "bad max episodes": [str(good), "--max-episodes", "0"],
         "both selections": [str(good), "--episodes", "0", "--max-episodes", "1"],
         "unknown flag": [str(good), "--frobnicate"],
@@ -177,6 +182,8 @@ def _bad(tmp_path):
         "no such episode",
         "bad cell size",
         "bad settle",
+        "gap of half a cell",
+        "negative gap",
         "bad max episodes",
         "both selections",
         "unknown flag",

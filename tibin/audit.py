@@ -422,6 +422,14 @@ def _build_parser() -> OneLineParser:
     ap.add_argument(
         "--settle", type=float, default=DEFAULTS["settle_s"], help="seconds after the last box (1)"
     )
+    ap.add_argument(
+        "--gap",
+        type=float,
+        default=None,
+        metavar="M",
+        help="metres each box is narrower than its cells in x and y, as on the robot "
+        "(default 1 %% of a cell)",
+    )
     ap.add_argument("--density", type=float, default=DEFAULTS["density_kg_m3"], help="kg/m^3 (200)")
     ap.add_argument("--friction", type=float, default=DEFAULTS["friction"], help="friction coefficient (0.6)")
     ap.add_argument("--move-tol", type=float, default=DEFAULTS["move_tol_m"], help="metres (0.01)")
@@ -482,6 +490,7 @@ def _main_audit(argv: list[str]) -> int:
         episodes = args.episodes
     params = {
         "cell_size_m": args.cell_size,
+        "gap_m": args.gap,
         "settle_s": args.settle,
         "density_kg_m3": args.density,
         "friction": args.friction,
@@ -495,7 +504,8 @@ def _main_audit(argv: list[str]) -> int:
             print(
                 f"{args.results}: container {results['container']}, support rule "
                 f"{results.get('support_rule', '?')}, policy {results.get('policy', '?')}; "
-                f"cell {args.cell_size:g} m, moved > {1e3 * args.move_tol:g} mm, "
+                f"cell {args.cell_size:g} m, gap {1e3 * _params(params)['gap_m']:g} mm, "
+                f"moved > {1e3 * args.move_tol:g} mm, "
                 f"rotated > {args.tilt_tol:g} deg"
             )
             print(_HEADER)
