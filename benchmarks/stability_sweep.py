@@ -1,0 +1,162 @@
+"""Do the plans stand? Every support rule x policy x robot clearance, packed and then simulated.
+
+For each setting (``paper-m1``, ``pct``), support rule and policy, the held-out episodes (item
+seed ``--seed``) are packed by the engine; each plan is then built in SAPIEN physics
+(:mod:`tibin.audit`) with every box narrower than its cells by each ``--gaps-mm`` (the
+clearance a suction robot needs), and the boxes that moved more than 1 cm or tilted more than
+5 degrees are counted. ``random`` (uniform among the feasible placements) finds the weak cases
+that good heuristics avoid.
+
+    python benchmarks/stability_sweep.py --quick          # minutes: 2 + 5 episodes, 3 mm
+    python benchmarks/stability_sweep.py                  # 20 paper-m1 + 50 pct episodes, 0.1 / 1 / 3 mm
+    python benchmarks/stability_sweep.py --rules partial stable --policies random --gaps-mm 3
+
+Writes ``benchmarks/results/stability_sweep.json`` (every episode's audit) and a markdown table
+(``--markdown``). Physics costs 20-50 s per 450-box ``paper-m1`` episode on one core; ``--jobs``
+runs that many simulations at once.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+from _machine import load_average, machine_info  # beside this script; sets up the checkout
+
+from tibin._io import atomic_write, check_writable, write_json_atomic
+from tibin.evaluate import evaluate, results_dict, summary
+from tibin.policies import make_policy
+from tibin.setting import resolve_setting
+from tibin.types import SUPPORT_RULES
+
+DEFAULT_OUT = Path("benchmarks/results/stability_sweep.json")
+DEFAULT_MARKDOWN = Path("benchmarks/results/stability_sweep.md")
+SETTINGS = ("paper-m1", "pct")
+POLICIES = ("grid-flat", "ep-priority", "random")
+GAPS_MM = (0.1, 1.0, 3.0)
+EPISODES = {"paper-m1": 20, "pct": 50}  # issue 16: at least 20 paper-m1 and 50 pct episodes
+EPISODES_QUICK = {"paper-m1": 2, "pct": 5}
+CELL_M = 0.01  # 1 cell = 1 cm, as on the robot (BinPackSuction-v1's cell_size_m)
+
+
+def _audit(job: tuple) -> dict:
+    """One plan built in physics at one gap (runs in a worker process)."""
+    from tibin.audit import audit_results
+
+    key, results, gap_mm = job
+    t0 = time.perf_counter()
+    audits = audit_results(results, cell_size_m=CELL_M, gap_m=gap_mm / 1000.0)
+    return {
+        "key": key,
+        "gap_mm": gap_mm,
+        "seconds": time.perf_counter() - t0,
+        "episodes": [a.to_dict(per_box=False) for a in audits],
+    }
+
+
+def _plan(setting: str, rule: str, policy: str, episodes: int, seed: int) -> tuple[dict, float]:
+    s = resolve_setting(preset=setting, support_rule=rule, seed=seed)
+    res = evaluate(
+        s.spec, s.source, make_policy(policy, s.spec), range(episodes), num_bins=episodes, seed=seed
+    )
+    util = 100 * summary([e.utilization for e in res.episodes])["average"]
+    return results_dict(s.spec, s.name, res, seed), util
+
+
+def _table(rows: list[dict]) -> str:
+    head = (
+        "| setting | rule | policy | gap mm | episodes | utilization % | boxes | moved > 1 cm | "
+        "tilted > 5 deg | failed episodes |\n"
+        "| --- | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n"
+    )
+    lines = [
+        f"| {r['setting']} | `{r['rule']}` | `{r['policy']}` | {r['gap_mm']:g} | {r['episodes']} | "
+        f"{r['utilization']:.1f} | {r['boxes']} | {r['moved']} | {r['tilted']} | {r['failed_episodes']} |"
+        for r in rows
+    ]
+    return head + "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="2 paper-m1 + 5 pct episodes, 3 mm only")
+    ap.add_argument("--settings", nargs="+", choices=SETTINGS, default=list(SETTINGS))
+    ap.add_argument("--rules", nargs="+", choices=SUPPORT_RULES, default=list(SUPPORT_RULES))
+    ap.add_argument("--policies", nargs="+", default=list(POLICIES))
+    ap.add_argument("--gaps-mm", nargs="+", type=float, default=None, help="clearances (0.1 1 3)")
+    ap.add_argument("--episodes", type=int, default=None, help="episodes per setting (20 paper-m1, 50 pct)")
+    ap.add_argument("--seed", type=int, default=10_000, help="item seed of the held-out episodes")
+    ap.add_argument("--jobs", type=int, default=2, help="simulations at once (2)")
+    ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    ap.add_argument("--markdown", type=Path, default=DEFAULT_MARKDOWN)
+    args = ap.parse_args(argv)
+    try:
+        out = check_writable(args.out, "--out")
+        md = check_writable(args.markdown, "--markdown")
+        for p in args.policies:
+            make_policy(p)
+    except ValueError as exc:
+        print(f"stability_sweep.py: error: {exc}", file=sys.stderr)
+        return 2
+    gaps = args.gaps_mm or ([3.0] if args.quick else list(GAPS_MM))
+    t0 = time.perf_counter()
+    start_load = load_average()
+    plans, utils, jobs = {}, {}, []
+    for setting in args.settings:
+        n = args.episodes or (EPISODES_QUICK if args.quick else EPISODES)[setting]
+        for rule in args.rules:
+            for policy in args.policies:
+                key = (setting, rule, policy)
+                plans[key], utils[key] = _plan(setting, rule, policy, n, args.seed)
+                jobs += [(key, plans[key], g) for g in gaps]
+                print(f"planned {setting} {rule} {policy}: {utils[key]:.1f} % over {n} episodes", flush=True)
+    rows, raw = [], []
+    with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
+        for done in pool.map(_audit, jobs):
+            setting, rule, policy = done["key"]
+            eps = done["episodes"]
+            row = {
+                "setting": setting,
+                "rule": rule,
+                "policy": policy,
+                "gap_mm": done["gap_mm"],
+                "episodes": len(eps),
+                "utilization": utils[done["key"]],
+                "boxes": sum(e["num_boxes"] for e in eps),
+                "moved": sum(e["moved"] for e in eps),
+                "tilted": sum(e["tilted"] for e in eps),
+                "failed_episodes": sum(not e["stable"] for e in eps),
+                "seconds": done["seconds"],
+            }
+            rows.append(row)
+            raw.append({**row, "audits": eps})
+            print(
+                f"{setting:8s} {rule:8s} {policy:12s} gap {done['gap_mm']:g} mm: {row['failed_episodes']}/"
+                f"{row['episodes']} episodes failed, {row['moved']} moved, {row['tilted']} tilted "
+                f"({done['seconds']:.0f} s)",
+                flush=True,
+            )
+    total = time.perf_counter() - t0
+    data = {
+        "machine": machine_info(),
+        "load_average_start": start_load,
+        "load_average_end": load_average(),
+        "command": "python benchmarks/stability_sweep.py " + " ".join(sys.argv[1:] if argv is None else argv),
+        "cell_size_m": CELL_M,
+        "seed": args.seed,
+        "total_seconds": total,
+        "rows": raw,
+    }
+    write_json_atomic(out, data)
+    text = f"# Stability sweep\n\n{data['machine'].get('date', '')}, total {total:.0f} s\n\n" + _table(rows)
+    atomic_write(md, lambda tmp: Path(tmp).write_text(text))
+    print(_table(rows))
+    print(f"wrote {out} and {md} ({total:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
