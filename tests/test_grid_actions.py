@@ -223,7 +223,7 @@ def test_grid_mode_training_checkpoint_and_eval(tmp_path):
     assert build_model(fa["args"], (10, 10, 10)).num_actions == 24
     spec = get_preset("zhao2021").spec()
     policy = make_policy(f"checkpoint:{tmp_path / 'a' / 'ppo-1' / 'final.pt'}", spec)
-    assert isinstance(policy, PPOPolicy) and policy.grid == (24, "all")
+    assert isinstance(policy, PPOPolicy) and policy.grid_options == (24, "all")
     src = get_preset("zhao2021").make_source(seed=3, spec=spec)
     res = evaluate(spec, src, policy, list(range(4)), num_bins=4)
     assert 0 < summary([e.utilization for e in res.episodes])["average"] <= 1

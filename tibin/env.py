@@ -133,7 +133,7 @@ class BinPackVectorEnv(VectorEnv):
             preset, items, container_dims, support_rule, allow_rotation, max_eps, 0 if seed is None else seed
         )
         self.container, self.source = setting.spec, setting.source
-        grid = action_mode == "grid"
+        grid_mode = action_mode == "grid"
         # everything below is sized by these arguments: refuse, with one line, what does not fit
         # before allocating any of it (engine tensors, item buffers, spaces, observations)
         self.require_memory(
@@ -155,14 +155,14 @@ class BinPackVectorEnv(VectorEnv):
         self.autoreset = autoreset
         self.final_obs = bool(final_obs)
         self.action_mode = action_mode
-        self.grid = grid
-        self.num_actions = grid_actions if self.grid else NUM_ACTIONS
+        self.grid_mode = grid_mode  # grid actions (else the 6 extreme-point actions)
+        self.num_actions = grid_actions if self.grid_mode else NUM_ACTIONS
         self.engine = PackingEngine(
             self.container,
             B,
             device=device,
             taichi_arch=taichi_arch,
-            grid_actions=self.num_actions if self.grid else 0,
+            grid_actions=self.num_actions if self.grid_mode else 0,
             grid_selection=grid_selection,
         )
         self.device = self.engine.device
@@ -291,7 +291,7 @@ class BinPackVectorEnv(VectorEnv):
 
     def _show(self, items: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
         """Show the items; ``(B,)`` 1 where the item fits (by this env's action mode)."""
-        if self.grid:  # the EP candidates are not used in grid mode
+        if self.grid_mode:  # the EP candidates are not used in grid mode
             self.engine.show(items, mask, candidates=False)
             return self.engine.show_grid(mask) > 0
         return self.engine.show(items, mask)
@@ -336,7 +336,7 @@ class BinPackVectorEnv(VectorEnv):
             raise RuntimeError("every bin has terminated; call reset()")
         eng = self.engine
         all_live = bool(live.all())
-        if self.grid:
+        if self.grid_mode:
             invalid = actions >= eng.grid_count
             targets, chosen = eng.grid_targets(actions)  # invalid: rank 0, priority sorting's choice
             placed = eng.place_at(targets, None if all_live else live).clone()
@@ -483,13 +483,13 @@ class BinPackVectorEnv(VectorEnv):
     def action_features(self, idx: torch.Tensor | None = None) -> torch.Tensor:
         """``(B, A, NUM_FEATURES)`` float32 features of the actions (see :data:`FEATURE_NAMES`),
         for the bins ``idx`` only when given."""
-        if self.grid:
+        if self.grid_mode:
             return grid_action_features(self.engine, idx)
         return action_features(self.engine, idx)
 
     def action_mask(self) -> torch.Tensor:
         """``(B, A)`` int8: 1 where the action is feasible."""
-        if self.grid:
+        if self.grid_mode:
             return self.engine.grid_cand[..., kernels.CAND_FEASIBLE].to(torch.int8)
         return self.engine.action_feasible.to(torch.int8)
 
@@ -522,7 +522,7 @@ class BinPackVectorEnv(VectorEnv):
             "ep_overflow": self._to_out(eng.ep_overflow.clone()),
             "episode_index": self._to_out(self._episode_index.clone()),
         }
-        if self.grid:  # footprints selected for the current item before the cut at grid_actions
+        if self.grid_mode:  # footprints selected for the current item before the cut at grid_actions
             info["grid_candidates"] = self._to_out(eng.grid_total.clone())
         return info
 

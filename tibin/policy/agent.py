@@ -23,7 +23,7 @@ from .model import ActorCritic
 
 class PPOPolicy(Policy):
     """Chooses placements with a trained :class:`ActorCritic` (greedy by default): HHPPO
-    actions, or grid candidates when ``grid = (grid_actions, grid_selection)`` is given."""
+    actions, or grid candidates when ``grid_options = (grid_actions, grid_selection)`` is given."""
 
     def __init__(
         self,
@@ -31,22 +31,22 @@ class PPOPolicy(Policy):
         masked: bool,
         greedy: bool = True,
         name: str = "ppo",
-        grid: tuple[int, str] | None = None,
+        grid_options: tuple[int, str] | None = None,
     ):
         self.model = model.eval()
         self.masked = masked
         self.greedy = greedy
         self.name = name
-        self.grid = grid
+        self.grid_options = grid_options  # (grid_actions, grid_selection) in grid mode, else None
         self._gen = torch.Generator()
 
     @classmethod
     def for_args(cls, model: ActorCritic, args: dict, name: str = "ppo") -> PPOPolicy:
         """The policy of a model trained with ``args`` (train_taichi's ``Args`` as a dict)."""
-        grid = None
+        grid_options = None
         if args.get("action_mode", "ep") == "grid":
-            grid = (int(args["grid_actions"]), args["grid_selection"])
-        return cls(model, masked=args["invalid_action"] == "mask", name=name, grid=grid)
+            grid_options = (int(args["grid_actions"]), args["grid_selection"])
+        return cls(model, masked=args["invalid_action"] == "mask", name=name, grid_options=grid_options)
 
     def reset(self, num_bins: int, seed: int = 0) -> None:
         self._gen.manual_seed(int(seed))
@@ -67,8 +67,8 @@ class PPOPolicy(Policy):
         from .. import kernels
         from ..features import action_features, grid_action_features
 
-        if self.grid is not None:
-            engine.enable_grid(*self.grid)
+        if self.grid_options is not None:
+            engine.enable_grid(*self.grid_options)
             count = engine.show_grid(mask)
             features = grid_action_features(engine)
             feasible = engine.grid_cand[..., kernels.CAND_FEASIBLE]
@@ -89,7 +89,7 @@ class PPOPolicy(Policy):
             probs = torch.softmax(logits.cpu(), dim=1)
             actions = torch.multinomial(probs, 1, generator=self._gen).squeeze(1)
         actions = actions.to(engine.device)
-        if self.grid is None:
+        if self.grid_options is None:
             return Decision(closed=engine.any_feasible == 0, actions=actions.to(torch.int32))
         # an infeasible grid action falls back to the best by priority sorting (as the env does)
         targets, _ = engine.grid_targets(actions)
