@@ -38,7 +38,8 @@ from _machine import DEFAULT_SHARED, machine_info  # beside this script; sets up
 from tibin._io import write_json_atomic
 from tibin.evaluate import evaluate
 from tibin.heuristics import GridFlat
-from tibin.items import CUT_ORDERS, CutItemGenerator, FileItemSource, get_preset
+from tibin.items import CUT_ORDERS, CutItemGenerator, FileItemSource
+from tibin.setting import resolve_spec
 
 DEFAULT_OUT = Path("benchmarks/results/cut_orders.json")
 LAGS = (1, 2, 3)
@@ -97,8 +98,7 @@ def main(argv=None) -> int:
     import taichi as ti
 
     ti.init(arch=ti.cpu, log_level=ti.WARN)
-    preset = get_preset("zhao2021-cut1")
-    spec = preset.spec()
+    spec, _ = resolve_spec("zhao2021-cut1")
     rows: list[tuple[str, list[np.ndarray]]] = []
     for order in CUT_ORDERS:
         gen = CutItemGenerator(spec.container_dims, 2, 5, order, seed=0, spec=spec)
