@@ -39,7 +39,10 @@ POLICIES = ("grid-flat", "ep-priority", "random")
 GAPS_MM = (0.1, 1.0, 3.0)
 EPISODES = {"paper-m1": 20, "pct": 50}  # issue 16: at least 20 paper-m1 and 50 pct episodes
 EPISODES_QUICK = {"paper-m1": 2, "pct": 5}
-CELL_M = 0.01  # 1 cell = 1 cm, as on the robot (BinPackSuction-v1's cell_size_m)
+#: metres per cell: paper-m1's 40 x 30 x 20 cells at 1 cm, as on the robot (BinPackSuction-v1's
+#: cell_size_m); pct's 10 x 10 x 10 at 4 cm, a bin of the same 40 cm length (at 1 cm a 1-cell box
+#: with a 3 mm gap is a 7 mm column that tips over even on a flat floor: measured, --quick)
+CELL_M = {"paper-m1": 0.01, "pct": 0.04}
 
 
 def _audit(job: tuple) -> dict:
@@ -48,7 +51,7 @@ def _audit(job: tuple) -> dict:
 
     key, results, gap_mm = job
     t0 = time.perf_counter()
-    audits = audit_results(results, cell_size_m=CELL_M, gap_m=gap_mm / 1000.0)
+    audits = audit_results(results, cell_size_m=CELL_M[key[0]], gap_m=gap_mm / 1000.0)
     return {
         "key": key,
         "gap_mm": gap_mm,
