@@ -33,12 +33,19 @@ Usage::
     python benchmarks/env_throughput.py --quick               # smoke run, a few seconds
     python benchmarks/env_throughput.py --bins 1 64 1024 --presets paper-m1 pct --profile
 
+``--support RULE ...`` measures every row under each support rule (default: the preset's own)
+in the same run, and prints each rule's rate relative to ``partial`` (issue 16's target:
+``stable`` >= 0.6x ``partial`` at 1024 ``paper-m1`` bins)::
+
+    python benchmarks/env_throughput.py --bins 1024 --presets paper-m1 --support partial stable
+
 It prints a Markdown table and writes JSON to ``--out`` (atomically).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import gc
 import json
 import os
@@ -54,13 +61,14 @@ from _machine import load_average, machine_info  # beside this script; sets up t
 from tibin.engine import TAICHI_ARCHS, init_taichi
 from tibin.items import PRESETS, get_preset
 from tibin.reference import ReferenceBin
-from tibin.types import NUM_ACTIONS
+from tibin.types import NUM_ACTIONS, SUPPORT_RULES
 
 DEFAULT_OUT = Path("benchmarks/results/env_throughput.json")
 TARGET_PRESET = "paper-m1"
 TARGET_BINS = 1024
 TARGET_RATE = 20_000.0  # bin-steps/s of taichi-env (grid on) at TARGET_BINS
 TARGET_SPEEDUP = 50.0  # x the NumPy reference of the same preset
+TARGET_STABLE_RATIO = 0.6  # bin-steps/s of the stable rule / partial's, same config (issue 16)
 RANDOM_FILL = 0.6  # utilization a random policy reaches (observed), for the episode estimate
 
 
@@ -159,11 +167,17 @@ class CallProfiler:
 
 
 # ---------------------------------------------------------------------------------- benches
-def bench_reference(preset: str, budget_s: float, seed: int) -> dict[str, Any]:
+def spec_for(preset: str, support: str | None):
+    """The preset's ContainerSpec, with the support rule ``support`` when given."""
+    spec = get_preset(preset).spec()
+    return spec if support is None else dataclasses.replace(spec, support_rule=support)
+
+
+def bench_reference(preset: str, budget_s: float, seed: int, support: str | None = None) -> dict[str, Any]:
     """ReferenceBin on random actions for ``budget_s`` seconds; placements per second."""
     p = get_preset(preset)
     source = p.make_source(seed)
-    rb = ReferenceBin(p.spec())
+    rb = ReferenceBin(spec_for(preset, support))
     rng = np.random.default_rng(seed)
     episode = 0
     seq = source.sequence(episode)
@@ -193,6 +207,7 @@ def bench_reference(preset: str, budget_s: float, seed: int) -> dict[str, Any]:
     seconds = t - t0
     return {
         "preset": preset,
+        "support": rb.spec.support_rule,
         "impl": "numpy-reference",
         "num_bins": 1,
         "include_grid": None,
@@ -246,6 +261,7 @@ def bench_env(
     burn_in: int,
     args: argparse.Namespace,
     profile_steps: int = 0,
+    support: str | None = None,
 ) -> dict[str, Any]:
     """``BinPackVectorEnv.step`` with random actions: warm-up + burn-in untimed, then timed."""
     from tibin.env import BinPackVectorEnv
@@ -254,6 +270,7 @@ def bench_env(
     env = BinPackVectorEnv(
         num_envs=num_bins,
         preset=preset,
+        support_rule=support,
         include_grid=include_grid,
         seed=args.seed,
         device=args.device,
@@ -268,6 +285,7 @@ def bench_env(
 
     row = {
         "preset": preset,
+        "support": env.engine.spec.support_rule,
         "impl": "taichi-env",
         "num_bins": num_bins,
         "include_grid": include_grid,
@@ -335,7 +353,12 @@ def profile_env(env, rng, steps: int, sync) -> dict[str, Any]:
 
 
 def bench_engine(
-    preset: str, num_bins: int, steps: int, burn_in: int, args: argparse.Namespace
+    preset: str,
+    num_bins: int,
+    steps: int,
+    burn_in: int,
+    args: argparse.Namespace,
+    support: str | None = None,
 ) -> dict[str, Any]:
     """PackingEngine driven directly (place, show, reset by mask); no reward/observation."""
     from tibin.engine import PackingEngine
@@ -343,7 +366,7 @@ def bench_engine(
     sync = Sync(args.device)
     p = get_preset(preset)
     dev = torch.device(args.device)
-    engine = PackingEngine(p.spec(), num_bins, device=dev, taichi_arch=args.taichi_arch)
+    engine = PackingEngine(spec_for(preset, support), num_bins, device=dev, taichi_arch=args.taichi_arch)
     source = p.make_source(args.seed)
     pool_size = int(min(max(num_bins, 16), 256))
     L, W, H = p.container_dims
@@ -378,6 +401,7 @@ def bench_engine(
     engine.show(items())
     row = {
         "preset": preset,
+        "support": engine.spec.support_rule,
         "impl": "taichi-engine",
         "num_bins": num_bins,
         "include_grid": None,
@@ -420,17 +444,17 @@ def fmt_rate(v: float) -> str:
 
 def markdown_table(rows: list[dict[str, Any]]) -> str:
     head = (
-        "| preset | impl | bins | grid | steps | bin-steps/s | ms/step | chunk min-max (bin-steps/s) "
-        "| x numpy |"
+        "| preset | support | impl | bins | grid | steps | bin-steps/s | ms/step "
+        "| chunk min-max (bin-steps/s) | x numpy |"
     )
-    lines = [head, "| --- | --- | ---: | --- | ---: | ---: | ---: | ---: | ---: |"]
+    lines = [head, "| --- | --- | --- | ---: | --- | ---: | ---: | ---: | ---: | ---: |"]
     for r in rows:
         grid = "-" if r["include_grid"] is None else ("yes" if r["include_grid"] else "no")
         chunks = r["chunk_bin_steps_per_s"]
         spread = f"{fmt_rate(min(chunks))}-{fmt_rate(max(chunks))}" if chunks else "-"
         sp = r.get("speedup_vs_numpy")
         lines.append(
-            f"| {r['preset']} | {r['impl']} | {r['num_bins']} | {grid} | {r['steps']} | "
+            f"| {r['preset']} | {r['support']} | {r['impl']} | {r['num_bins']} | {grid} | {r['steps']} | "
             f"{fmt_rate(r['bin_steps_per_s'])} | {r['ms_per_step']:.2f} | {spread} | "
             f"{'-' if sp is None else f'{sp:.1f}x'} |"
         )
@@ -472,7 +496,7 @@ def check_targets(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
             out.append(
                 {
                     "preset": r["preset"],
-                    "what": f"taichi-env, {TARGET_BINS} bins, grid",
+                    "what": f"taichi-env, {TARGET_BINS} bins, grid, support {r['support']}",
                     "bin_steps_per_s": r["bin_steps_per_s"],
                     "rate_target": TARGET_RATE if r["preset"] == TARGET_PRESET else None,
                     "rate_met": r["bin_steps_per_s"] >= TARGET_RATE if r["preset"] == TARGET_PRESET else None,
@@ -482,6 +506,48 @@ def check_targets(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 }
             )
     return out
+
+
+def support_ratios(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Each Taichi row's rate relative to the ``partial`` row of the same preset, impl, bins and
+    grid (when ``partial`` was measured too), with issue 16's target for ``stable``."""
+    base = {
+        (r["preset"], r["impl"], r["num_bins"], r["include_grid"]): r["bin_steps_per_s"]
+        for r in rows
+        if r["support"] == "partial"
+    }
+    out = []
+    for r in rows:
+        key = (r["preset"], r["impl"], r["num_bins"], r["include_grid"])
+        if r["support"] == "partial" or key not in base or r["impl"] == "numpy-reference":
+            continue
+        ratio = r["bin_steps_per_s"] / base[key]
+        target = TARGET_STABLE_RATIO if r["support"] == "stable" else None
+        out.append(
+            {
+                "preset": r["preset"],
+                "support": r["support"],
+                "impl": r["impl"],
+                "num_bins": r["num_bins"],
+                "include_grid": r["include_grid"],
+                "ratio_vs_partial": ratio,
+                "ratio_target": target,
+                "ratio_met": None if target is None else ratio >= target,
+            }
+        )
+    return out
+
+
+def ratios_text(ratios: list[dict[str, Any]]) -> str:
+    lines = []
+    for t in ratios:
+        grid = "" if t["include_grid"] is None else (", grid" if t["include_grid"] else ", no grid")
+        line = f"- {t['preset']} {t['impl']} {t['num_bins']} bins{grid}: "
+        line += f"{t['support']} {t['ratio_vs_partial']:.2f}x partial"
+        if t["ratio_target"] is not None:
+            line += f" (target >= {t['ratio_target']}x: {'met' if t['ratio_met'] else 'MISSED'})"
+        lines.append(line)
+    return "\n".join(lines)
 
 
 def targets_text(targets: list[dict[str, Any]]) -> str:
@@ -515,6 +581,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     ap.add_argument(
         "--presets", nargs="+", default=["paper-m1", "pct"], help="item presets (default paper-m1 pct)"
+    )
+    ap.add_argument(
+        "--support",
+        nargs="+",
+        default=None,
+        choices=SUPPORT_RULES,
+        help="support rules to measure, each in every config (default: each preset's own)",
     )
     ap.add_argument("--taichi-arch", default="cpu", choices=TAICHI_ARCHS, help="Taichi backend (default cpu)")
     ap.add_argument(
@@ -566,8 +639,8 @@ def main(argv: list[str] | None = None) -> int:
     machine = machine_info(args.taichi_arch, args.device)
     rows: list[dict[str, Any]] = []
     t_start = now()
-    for preset in args.presets:
-        ref = bench_reference(preset, args.reference_seconds, args.seed)
+    for preset, support in [(p, s) for p in args.presets for s in (args.support or [None])]:
+        ref = bench_reference(preset, args.reference_seconds, args.seed, support)
         ref_rate = ref["bin_steps_per_s"]
         ep_len = ref["mean_episode_length"] if ref["episodes_closed"] >= 3 else None
         ep_len_source = "reference" if ep_len is not None else "estimate"
@@ -582,7 +655,7 @@ def main(argv: list[str] | None = None) -> int:
         ref["speedup_vs_numpy"] = 1.0
         rows.append(ref)
         print(
-            f"{preset}: numpy-reference {fmt_rate(ref_rate)} bin-steps/s "
+            f"{preset} ({ref['support']}): numpy-reference {fmt_rate(ref_rate)} bin-steps/s "
             f"(episode length {ep_len:.0f} [{ep_len_source}], burn-in {burn_in} steps)",
             flush=True,
         )
@@ -591,20 +664,22 @@ def main(argv: list[str] | None = None) -> int:
             steps = args.steps if args.steps is not None else steps_for(b, args.quick)
             if kind == "env":
                 prof = args.profile_steps if (args.profile and b == wide) else 0
-                row = bench_env(preset, b, grid, steps, burn_in, args, profile_steps=prof)
+                row = bench_env(preset, b, grid, steps, burn_in, args, profile_steps=prof, support=support)
             else:
-                row = bench_engine(preset, b, steps, burn_in, args)
+                row = bench_engine(preset, b, steps, burn_in, args, support=support)
             row["speedup_vs_numpy"] = row["bin_steps_per_s"] / ref_rate
             row["episode_length_used"] = ep_len
             rows.append(row)
             print(
-                f"{preset}: {row['impl']:13s} bins={b:<5d} grid={'-' if grid is None else grid!s:5s} "
+                f"{preset} ({row['support']}): {row['impl']:13s} bins={b:<5d} "
+                f"grid={'-' if grid is None else grid!s:5s} "
                 f"{fmt_rate(row['bin_steps_per_s']):>9s} bin-steps/s "
                 f"({row['ms_per_step']:.2f} ms/step, {row['speedup_vs_numpy']:.1f}x numpy)",
                 flush=True,
             )
     total_s = now() - t_start
     targets = check_targets(rows)
+    ratios = support_ratios(rows)
     table = markdown_table(rows)
     print()
     print(table)
@@ -612,6 +687,10 @@ def main(argv: list[str] | None = None) -> int:
         print()
         print("Targets (reported, not asserted):")
         print(targets_text(targets))
+    if ratios:
+        print()
+        print("Support rules against partial (same run):")
+        print(ratios_text(ratios))
     text = profile_text(rows)
     if text:
         print(text)
@@ -627,6 +706,7 @@ def main(argv: list[str] | None = None) -> int:
         "total_s": total_s,
         "rows": rows,
         "targets": targets,
+        "support_ratios": ratios,
         "table_markdown": table,
     }
     write_json_atomic(args.out, data)

@@ -1,6 +1,7 @@
 """The Taichi engine equals the NumPy reference bit for bit on random sequences.
 
-Every support rule, rotation on and off, ``num_bins`` 1 and 64, random (often infeasible) HHPPO
+Every support rule (``stable`` too, and its column tops ``top_id`` / ``top_safe`` under every
+rule), rotation on and off, ``num_bins`` 1 and 64, random (often infeasible) HHPPO
 actions so that every fallback path runs, and a small ``max_eps`` so that EP overflow happens.
 """
 
@@ -120,6 +121,9 @@ def _assert_same_state(ref: ReferenceBin, eng: PackingEngine, b: int) -> None:
     np.testing.assert_array_equal(ref.ep_pos[live], st.ep_pos[b].numpy()[live])
     np.testing.assert_array_equal(ref.ep_birth[live], st.ep_birth[b].numpy()[live])
     assert ref.last_slots == st.last_slots[b].tolist()
+    # the column tops of the stable rule, kept by every rule
+    np.testing.assert_array_equal(ref.top_id, st.top_id[b].numpy())
+    np.testing.assert_array_equal(ref.top_safe, st.top_safe[b].numpy())
     assert st.stats[b, K.ST_VOLUME] == ref.placed_volume and st.stats[b, K.ST_WASTE] == ref.total_waste
 
 

@@ -6,11 +6,13 @@ Hypothesis draws small containers (up to 8 x 8 x 6), a support rule, rotation on
 occupancy grid rebuilt from the placement records alone (never from the engine's heights), and
 after every ``place`` the whole state is checked against that occupancy: no overlap,
 containment, the support rule, top-down resting, utilization, the 3-state grid, the heights,
-the waste, the extreme points, the DBLF score grid and its column prefix sums.
+the waste, the extreme points, the DBLF score grid and its column prefix sums, and the column
+tops of the ``stable`` rule (``top_id``, ``top_safe``), under every rule.
 
 The support rules, the priority key, ``min_h`` and the score grid are implemented here again,
 from the definitions in the :mod:`tibin.reference` docstring, written differently on purpose
-(run-length groups, rationals, numpy shifts): they share no code with the reference.
+(run-length groups, rationals, numpy shifts): they share no code with the reference. The
+``stable`` rule's model is :mod:`_stable_model` (the column tops rebuilt from the boxes).
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from fractions import Fraction
 import numpy as np
 import pytest
 import torch
+from _stable_model import Tops, stable_tops
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 from hypothesis.errors import InvalidArgument
@@ -33,7 +36,7 @@ from tibin.types import EMPTY_SUPPORTED, EMPTY_UNSUPPORTED, OCCUPIED, SUPPORT_RU
 BONUS = 3  # DBLF neighbour bonus (paper 2.3.2)
 BIG = 1 << 20  # min_h entry for "no seen item fits"
 STATE_FIELDS = ("grid", "heights", "score", "colsum", "ep_pos", "ep_valid", "min_h", "last_slots")
-STATE_FIELDS += ("last_pos", "stats")
+STATE_FIELDS += ("last_pos", "stats", "top_id", "top_safe")
 
 _ENGINES: dict[tuple[ContainerSpec, int], PackingEngine] = {}
 
@@ -104,11 +107,15 @@ def run_containing(line: np.ndarray, cells: list[int]) -> int:
     raise AssertionError("the centre cells are not in one supported run")
 
 
-def support_ok(hmap: np.ndarray, x: int, y: int, a: int, b: int, z: int, rule: str) -> bool:
+def support_ok(hmap: np.ndarray, x: int, y: int, a: int, b: int, z: int, rule: str, tops: Tops) -> bool:
+    """The support rule; ``stable`` reads the column tops ``tops`` (rebuilt from the boxes)."""
     foot = hmap[x : x + a, y : y + b]
     sup = foot == z
     if rule == "none":
         return True
+    if rule == "stable":
+        assert (tops.heights == hmap).all()
+        return tops.check(x, y, a, b)[0]
     if rule == "full":
         return bool(sup.all())
     share = Fraction(int(sup.sum()), a * b)
@@ -178,7 +185,7 @@ class BinModel:
             return 1 + sum(wasted)
         return 1 if nonempty else 0
 
-    def candidate(self, item, x, y, o, hmap, min_h, score):
+    def candidate(self, item, x, y, o, hmap, min_h, score, tops):
         """(feasible, z, waste, key, score) of ``item`` with orientation ``o`` at column (x, y)."""
         L, W, H = self.spec.container_dims
         if o >= self.spec.num_orientations:
@@ -188,7 +195,7 @@ class BinModel:
             return (0, 0, 0, 0, 0)
         foot = hmap[x : x + a, y : y + b]
         z = int(foot.max())
-        if z + c > H or not support_ok(hmap, x, y, a, b, z, self.spec.support_rule):
+        if z + c > H or not support_ok(hmap, x, y, a, b, z, self.spec.support_rule, tops):
             return (0, 0, 0, 0, 0)
         waste = int((z - foot).sum())
         s = int(score[x : x + a, y : y + b, z : z + c].sum())
@@ -228,13 +235,14 @@ def check_show(eng: PackingEngine, b: int, model: BinModel, item, any_feasible: 
     min_h = model.min_h()
     np.testing.assert_array_equal(s.min_h[b].numpy(), min_h, err_msg="min_h")
     hmap, score = model.heights, score_of(model.occ)
+    tops = Tops(spec.container_dims, model.boxes)
     ep_pos, ep_valid = s.ep_pos[b].numpy(), s.ep_valid[b].numpy()
     cand = eng.cand[b].numpy().copy()
     expected = np.zeros_like(cand)
     for e in np.flatnonzero(ep_valid):
         x, y, _ = (int(v) for v in ep_pos[e])
         for o in range(2):
-            expected[e, o] = model.candidate(item, x, y, o, hmap, min_h, score)
+            expected[e, o] = model.candidate(item, x, y, o, hmap, min_h, score, tops)
     np.testing.assert_array_equal(cand, expected, err_msg=f"candidates of item {item}")
     if not spec.allow_rotation:
         assert not cand[:, 1, K.CAND_FEASIBLE].any()
@@ -298,7 +306,8 @@ def check_place(eng, b, model: BinModel, item, action, cand, ep_before, last_pos
     hmap = model.heights
     foot = hmap[x : x + a, y : y + b_]
     assert z == foot.max(), "the item must rest at the max height of its footprint (top-down)"
-    assert support_ok(hmap, x, y, a, b_, z, spec.support_rule), "support rule violated"
+    tops = Tops(spec.container_dims, model.boxes)
+    assert support_ok(hmap, x, y, a, b_, z, spec.support_rule, tops), "support rule violated"
     assert not model.occ[x : x + a, y : y + b_, z : z + c].any(), "overlap"
     assert rec[K.PL_WASTE] == int((z - foot).sum())
     assert rec[K.PL_SCORE] == int(score_of(model.occ)[x : x + a, y : y + b_, z : z + c].sum())
@@ -341,6 +350,10 @@ def check_state(eng: PackingEngine, b: int, model: BinModel) -> None:
     colsum = s.colsum[b].numpy()
     np.testing.assert_array_equal(colsum[:, :, 0], 0)
     np.testing.assert_array_equal(colsum[:, :, 1:], np.cumsum(score, axis=2), err_msg="colsum")
+    # column tops of the stable rule, kept under every rule
+    top_id, top_safe = stable_tops(spec.container_dims, model.boxes)
+    np.testing.assert_array_equal(s.top_id[b].numpy(), top_id, err_msg="top_id")
+    np.testing.assert_array_equal(s.top_safe[b].numpy(), top_safe, err_msg="top_safe")
     # extreme points
     live = np.flatnonzero(s.ep_valid[b].numpy())
     pos = s.ep_pos[b].numpy()[live]
@@ -407,7 +420,7 @@ def run_one_bin(spec: ContainerSpec, items, actions) -> BinModel:
     return model
 
 
-@settings(max_examples=300, **SETTINGS)
+@settings(max_examples=375, **SETTINGS)  # 75 per support rule on average
 @given(spec=specs(), data=st.data())
 def test_one_bin_invariants(spec: ContainerSpec, data):
     items = data.draw(items_for(spec, 20), label="items")
@@ -431,7 +444,7 @@ def test_one_bin_long_episodes(rule: str, rotation: bool):
     assert placed > 50 and closed > 0
 
 
-@settings(max_examples=60, **SETTINGS)
+@settings(max_examples=75, **SETTINGS)
 @given(spec=specs(), data=st.data())
 def test_four_bins_different_sequences(spec: ContainerSpec, data):
     """Four bins with their own items and actions; closed bins are masked out and untouched."""

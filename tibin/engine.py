@@ -276,6 +276,8 @@ class PackingEngine:
             last_slots=torch.zeros((B, 2), **i32),
             last_pos=torch.zeros((B, 3), **i32),
             stats=torch.zeros((B, kernels.NUM_STATS), **i32),
+            top_id=torch.zeros((B, L, W), **i32),
+            top_safe=torch.zeros((B, L, W, 4), **i32),
         )
         self.items = torch.zeros((B, 3), **i32)
         self.cand = torch.zeros((B, E, 2, kernels.NUM_CAND_FIELDS), **i32)
@@ -318,6 +320,8 @@ class PackingEngine:
             "last_slots": ((B, 2), 4),
             "last_pos": ((B, 3), 4),
             "stats": ((B, NUM_STATS), 4),
+            "top_id": ((B, L, W), 4),
+            "top_safe": ((B, L, W, 4), 4),
             "items": ((B, 3), 4),
             "cand": ((B, E, 2, NUM_CAND_FIELDS), 4),
             "actions": ((B, 3 * NUM_ACTIONS), 4),  # action_slot, action_feasible, action_rank
@@ -336,7 +340,8 @@ class PackingEngine:
     def estimate_bytes(cls, spec: ContainerSpec, num_bins: int, grid_actions: int = 0) -> int:
         """Bytes the tensors of an engine of ``num_bins`` bins of ``spec`` (and ``grid_actions``
         grid actions) take, computed before allocating them: per bin about 13 bytes per cell
-        (grid int8, score and colsum int32), 56 per extreme-point slot and 36 per grid action."""
+        (grid int8, score and colsum int32), about 36 per column (heights, the stable rule's
+        top_id and top_safe, ...), 56 per extreme-point slot and 36 per grid action."""
         sizes = cls.tensor_sizes(spec, num_bins, grid_actions)
         return sum(math.prod(shape) * size for shape, size in sizes.values())
 
@@ -389,6 +394,8 @@ class PackingEngine:
             s.last_slots,
             s.last_pos,
             s.stats,
+            s.top_id,
+            s.top_safe,
         )
 
     # ------------------------------------------------------------------ API
@@ -443,6 +450,8 @@ class PackingEngine:
             m,
             self.items,
             s.heights,
+            s.top_id,
+            s.top_safe,
             s.colsum,
             s.ep_pos,
             s.ep_valid,
@@ -546,6 +555,8 @@ class PackingEngine:
             m,
             self.items,
             self.state.heights,
+            self.state.top_id,
+            self.state.top_safe,
             self._zmap,
             spec.support_rule_id,
             int(spec.allow_rotation),

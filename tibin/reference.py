@@ -42,6 +42,69 @@ Top-down placement
         ``100 * count > 95 * area`` ...).
     ``none``
         Only containment (non-overlap holds by construction).
+    ``stable`` (issue 16; not in the paper)
+        Refuses what can fall under the rigid-body static model, for any distribution of the
+        loads; see *The stable rule* below.
+
+The stable rule
+    Integer geometry in *ticks*: ``T = TICKS_PER_CELL = 20`` ticks per cell, so cell boundary
+    ``i`` is at ``T * i`` and a box centre ``c = (x + a/2, y + b/2)`` is at
+    ``(10 (2x + a), 10 (2y + b))``; ``m = STABLE_MARGIN_TICKS`` (2, provisional, see
+    :data:`tibin.types.STABLE_MARGIN_TICKS`). Every placement, whatever the rule, records for
+    the columns of its footprint ``top_id`` (its placement number, 0-based; -1 for an empty
+    column, the floor) and ``top_safe`` (its *safe load rectangle* ``Q = (x0, y0, x1, y1)`` in
+    ticks, closed; the whole container for an empty column).
+
+    *Quadrant test* of a point ``q`` against a set of cells: each of its four closed quadrants
+    (``px >= qx, py >= qy``; ``px <= qx, py >= qy``; ``px <= qx, py <= qy``; ``px >= qx,
+    py <= qy``) holds a corner of one of the cells (cell ``(i, j)`` has the corners
+    ``(T i or T (i + 1), T j or T (j + 1))``). Passing implies that ``q`` is in the convex hull
+    of the cells: every closed half-plane through ``q`` contains a whole closed quadrant of
+    ``q``, hence a corner. Placing box ``n`` of footprint ``(x, y, a, b)`` at ``z``, with ``S``
+    its supported cells:
+
+    1. ``z == 0``: feasible, ``Q_n`` = the footprint.
+    2. Otherwise the *supporters* are the boxes ``top_id`` of the cells of ``S`` (any number
+       of them), ``R_k`` the tick bounding box of supporter ``k``'s cells of ``S``.
+    3. (A) own balance: the four points ``c + (+-m, +-m)`` pass the quadrant test against
+       ``S`` (so the square of half-side ``m`` around the centre lies in the support polygon).
+    4. (B) load path: one supporter ``k``: ``c`` lies in ``Q_k``; several: every ``R_k`` lies
+       in its ``Q_k``. (Equivalently: every cell of ``S`` lies in the ``top_safe`` of its
+       column, as ``Q_k`` is a rectangle; the kernels check it that way.) An empty ``Q``
+       (``x0 > x1`` or ``y0 > y1``) refuses every load.
+    5. ``Q_n`` (feasible, ``z > 0``): ``bbox(S)`` in ticks, shrunk by ``m`` on each side that
+       does not lie on the footprint's own boundary; if its four corners pass the quadrant
+       test against ``S``, that rectangle, else the square of half-side ``m`` around ``c``;
+       with one supporter ``k``, intersected with ``Q_k`` (the intersection always contains
+       ``c``, by (A) and (B)). A placement that ``stable`` refuses (made under another rule)
+       gets :data:`~tibin.types.EMPTY_SAFE_RECT`: nothing may rest on it under ``stable``.
+
+    Why it is safe: by induction from the top, every box ``n`` takes each load *through its
+    safe rectangle*: the resultant of the contact forces that a box resting on ``n`` exerts on
+    it lies in ``Q_n``. Then the resultant of ``n``'s weight (at ``c``) and of all its loads lies
+    in ``conv(c, Q_n)``, whatever their sizes and whatever the (statically indeterminate) split
+    of the forces among supporters; ``c`` and ``Q_n`` lie in the support polygon (the convex
+    hull of the corners of ``S``: by (A), and by the quadrant test of step 5, or by (A) for the
+    square), so nonnegative contact forces at those corners balance ``n``. What ``n`` passes to
+    a supporter: with several supporters, forces at corners of ``S`` in ``R_k``, inside ``Q_k``
+    by (B); with one, the whole resultant, in ``conv(c, Q_n)``, inside ``Q_k`` by (B) and
+    ``Q_n`` within ``Q_k`` (step 5). So no accepted placement makes an already placed box
+    unstable, for any distribution of the loads, under the rigid-body static model (vertical
+    contact forces only, no friction, no tilt). Masses do not enter: the rule is
+    distribution-free, and so conservative for any densities. The margin keeps a square of
+    half-side ``m`` around each box's own centre inside its support polygon (placement error,
+    clearance), and keeps the safe rectangle ``m`` inside the sides of the supported region
+    that lie inside the footprint (where a box overhangs); it is left out of the safety
+    argument, which holds for ``m = 0`` too.
+
+    Conservative spots: the quadrant test refuses points inside the hull near its diagonal
+    edges (a 2 x 2 box centred on the inner corner of an L of three supported cells, or on two
+    diagonal ones); ``Q`` is a rectangle inside the hull (the bounding box, or the small square
+    around the centre when one of its corners fails), not the whole polygon; (B) asks each
+    whole contact ``R_k`` to lie in ``Q_k`` however little of the load may go there, and step 5
+    cuts ``Q_n`` to its one supporter's ``Q_k``; no weights are added up, so a light box is held
+    to the same rectangles as a heavy one; a box that the rule refused under another rule
+    carries nothing.
 
 Waste
     The empty cells that a placement covers under the item, ``sum(z - heights[i, j])`` over
@@ -126,7 +189,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .types import EMPTY_SUPPORTED, EMPTY_UNSUPPORTED, GRID_SELECTIONS, NUM_ACTIONS, OCCUPIED, ContainerSpec
+from .types import (
+    EMPTY_SAFE_RECT,
+    EMPTY_SUPPORTED,
+    EMPTY_UNSUPPORTED,
+    GRID_SELECTIONS,
+    NUM_ACTIONS,
+    OCCUPIED,
+    STABLE_MARGIN_TICKS,
+    TICKS_PER_CELL,
+    ContainerSpec,
+)
 
 BIG = 1 << 20
 """``min_h`` entry meaning "no seen item fits this footprint"."""
@@ -139,6 +212,44 @@ DBLF_NEIGHBOUR_BONUS = 3  # paper 2.3.2, Fig. 5
 def oriented_size(item, orientation: int) -> tuple[int, int, int]:
     l, w, h = (int(v) for v in item)
     return (l, w, h) if orientation == 0 else (w, l, h)
+
+
+def centre_ticks(x: int, y: int, a: int, b: int) -> tuple[int, int]:
+    """The centre of footprint ``(x, y, a, b)`` in ticks (``TICKS_PER_CELL`` per cell)."""
+    half = TICKS_PER_CELL // 2
+    return half * (2 * x + a), half * (2 * y + b)
+
+
+def cell_corners(cells: np.ndarray) -> np.ndarray:
+    """``(4 n, 2)`` tick corners of the cells ``(n, 2)`` (global ``(i, j)``)."""
+    T = TICKS_PER_CELL
+    c = np.asarray(cells, dtype=np.int64).reshape(-1, 2) * T
+    return np.concatenate([c, c + (T, 0), c + (0, T), c + (T, T)])
+
+
+def quadrant_test(q, corners: np.ndarray) -> bool:
+    """Whether each closed quadrant of the point ``q`` (NE, NW, SW, SE) holds a point of
+    ``corners`` (``(n, 2)``): then ``q`` lies in their convex hull (module doc, stable)."""
+    qx, qy = q
+    px, py = corners[:, 0], corners[:, 1]
+    east, west, north, south = px >= qx, px <= qx, py >= qy, py <= qy
+    quadrants = (east & north, west & north, west & south, east & south)
+    return all(bool(q.any()) for q in quadrants)
+
+
+def rect_empty(r) -> bool:
+    return r[0] > r[2] or r[1] > r[3]
+
+
+def rect_inside(inner, outer) -> bool:
+    """Whether the closed rectangle ``inner`` lies in ``outer`` (never, if ``outer`` is empty)."""
+    return (
+        not rect_empty(outer)
+        and outer[0] <= inner[0]
+        and outer[1] <= inner[1]
+        and inner[2] <= outer[2]
+        and inner[3] <= outer[3]
+    )
 
 
 def dblf_initial_scores(container_dims) -> np.ndarray:
@@ -211,6 +322,10 @@ class ReferenceBin:
         self.total_waste = 0
         self.ep_overflow = 0
         self.placements: list[Placement] = []
+        # column tops for the stable rule (module doc, "The stable rule")
+        self.top_id = np.full((L, W), -1, dtype=np.int32)
+        self.top_safe = np.zeros((L, W, 4), dtype=np.int32)
+        self.top_safe[...] = (0, 0, TICKS_PER_CELL * L, TICKS_PER_CELL * W)
 
     # ------------------------------------------------------------------ items seen
     def see_item(self, item) -> None:
@@ -223,13 +338,16 @@ class ReferenceBin:
                 np.minimum(block, c, out=block)
 
     # ------------------------------------------------------------------ candidates
-    def supported(self, x: int, y: int, a: int, b: int, z: int) -> bool:
-        """The support rule for footprint ``(x, y, a, b)`` resting at ``z``."""
-        rule = self.spec.support_rule
+    def supported(self, x: int, y: int, a: int, b: int, z: int, rule: str | None = None) -> bool:
+        """The support rule (the spec's, or ``rule``) for footprint ``(x, y, a, b)`` resting
+        at ``z``."""
+        rule = self.spec.support_rule if rule is None else rule
         foot = self.heights[x : x + a, y : y + b]
         sup = foot == z
         if rule == "none":
             return True
+        if rule == "stable":
+            return self.stable_ok(x, y, a, b, z)
         if rule == "full":
             return bool(sup.all())
         if rule == "drl2021":
@@ -269,6 +387,69 @@ class ReferenceBin:
                 hi += 1
             w_space = min(w_space, hi - lo + 1)
         return a < 2 * l_space and b < 2 * w_space
+
+    def _support_cells(self, x: int, y: int, a: int, b: int, z: int) -> np.ndarray:
+        """``(n, 2)`` global ``(i, j)`` of the footprint cells at height ``z``, in ``(i, j)``
+        order."""
+        return np.argwhere(self.heights[x : x + a, y : y + b] == z) + (x, y)
+
+    def stable_ok(self, x: int, y: int, a: int, b: int, z: int) -> bool:
+        """The ``stable`` rule, steps 1-4 of the module doc (z is the footprint's maximum)."""
+        if z == 0:
+            return True
+        m = STABLE_MARGIN_TICKS
+        T = TICKS_PER_CELL
+        cells = self._support_cells(x, y, a, b, z)
+        corners = cell_corners(cells)
+        cx, cy = centre_ticks(x, y, a, b)
+        # (A) own balance: the square of half-side m around the centre
+        for sx in (-m, m):
+            for sy in (-m, m):
+                if not quadrant_test((cx + sx, cy + sy), corners):
+                    return False
+        # (B) load path
+        ids = self.top_id[cells[:, 0], cells[:, 1]]
+        supporters = list(dict.fromkeys(ids.tolist()))
+        if len(supporters) == 1:
+            i, j = cells[0]
+            return rect_inside((cx, cy, cx, cy), self.top_safe[i, j])
+        for k in supporters:
+            own = cells[ids == k]
+            lo, hi = own.min(axis=0), own.max(axis=0) + 1
+            r = (T * lo[0], T * lo[1], T * hi[0], T * hi[1])
+            if not rect_inside(r, self.top_safe[own[0, 0], own[0, 1]]):
+                return False
+        return True
+
+    def safe_rect(self, x: int, y: int, a: int, b: int, z: int) -> tuple[int, int, int, int]:
+        """``Q_n`` (ticks) of a box placed at footprint ``(x, y, a, b)`` resting at ``z``
+        (module doc, stable, step 5), computed before it is placed."""
+        T = TICKS_PER_CELL
+        m = STABLE_MARGIN_TICKS
+        if z == 0:
+            return (T * x, T * y, T * (x + a), T * (y + b))
+        if not self.stable_ok(x, y, a, b, z):
+            return EMPTY_SAFE_RECT
+        cells = self._support_cells(x, y, a, b, z)
+        corners = cell_corners(cells)
+        cx, cy = centre_ticks(x, y, a, b)
+        x0, y0 = T * int(cells[:, 0].min()), T * int(cells[:, 1].min())
+        x1, y1 = T * (int(cells[:, 0].max()) + 1), T * (int(cells[:, 1].max()) + 1)
+        # shrink the sides inside the footprint (not on its boundary)
+        x0 += m if x0 > T * x else 0
+        y0 += m if y0 > T * y else 0
+        x1 -= m if x1 < T * (x + a) else 0
+        y1 -= m if y1 < T * (y + b) else 0
+        q = (x0, y0, x1, y1)
+        corners_pass = all(quadrant_test(p, corners) for p in ((x0, y0), (x1, y0), (x0, y1), (x1, y1)))
+        if rect_empty(q) or not corners_pass:
+            q = (cx - m, cy - m, cx + m, cy + m)
+        ids = self.top_id[cells[:, 0], cells[:, 1]]
+        if (ids == ids[0]).all():  # one supporter: within its safe rectangle
+            qk = self.top_safe[cells[0, 0], cells[0, 1]]
+            q = (max(q[0], qk[0]), max(q[1], qk[1]), min(q[2], qk[2]), min(q[3], qk[3]))
+        q = tuple(int(v) for v in q)
+        return EMPTY_SAFE_RECT if rect_empty(q) else q
 
     def priority_key(self, x: int, y: int, a: int, b: int, c: int, z: int) -> int:
         """Algorithm 1's ranking key for a placement (lower is better); see the module doc."""
@@ -503,6 +684,9 @@ class ReferenceBin:
         L, W, H = self.spec.container_dims
         a, b, c = oriented_size(item, orientation)
         z = cd.z
+        # column tops for the stable rule (from the heights before the placement)
+        self.top_safe[x : x + a, y : y + b] = self.safe_rect(x, y, a, b, z)
+        self.top_id[x : x + a, y : y + b] = self.num_items
         # grid, heights, score
         self.grid[x : x + a, y : y + b, z : z + c] = OCCUPIED
         if z + c < H:

@@ -25,9 +25,22 @@ EMPTY_SUPPORTED = 1
 OCCUPIED = 2
 """Cell taken by a placed item."""
 
-SUPPORT_RULES = ("partial", "full", "drl2021", "none")
+SUPPORT_RULES = ("partial", "full", "drl2021", "none", "stable")
 """Support rules; see :mod:`tibin.reference` for their exact definitions."""
 SUPPORT_RULE_IDS = {name: i for i, name in enumerate(SUPPORT_RULES)}
+
+# --- the ``stable`` rule's integer geometry (tibin.reference, "stable") -------------------------
+TICKS_PER_CELL = 20
+"""Sub-cell units of the ``stable`` rule: cell boundary ``i`` is at ``20 * i`` ticks, so a box
+centre ``(x + a/2, y + b/2)`` is at ``(10 * (2x + a), 10 * (2y + b))`` ticks (integers)."""
+STABLE_MARGIN_TICKS = 2
+"""Margin of the ``stable`` rule in ticks (0.1 cell): a box's centre must stay this far inside
+its support polygon (a square of half-side 2 ticks around it), and the safe load rectangle of a
+box is shrunk by it on its sides inside the footprint. Provisional: the physics sweep of issue 16
+calibrates it (against the robot's clearance and placement error)."""
+EMPTY_SAFE_RECT = (0, 0, -1, -1)
+"""``top_safe`` of a box on which nothing may rest under ``stable`` (``x0 > x1``): a box that
+``stable`` would have refused (placed under another rule). Every load is refused against it."""
 
 NUM_ORIENTATIONS = 2
 NUM_ACTIONS = 6
@@ -171,3 +184,6 @@ class BinState:
     last_slots: "torch.Tensor"  # (B, 2) int32: EP slot of the last item's front / right point
     last_pos: "torch.Tensor"  # (B, 3) int32: position of the last placed item (origin if none)
     stats: "torch.Tensor"  # (B, NUM_STATS) int32: counters, see tibin.kernels.STAT_NAMES
+    # column tops for the ``stable`` rule (written by every placement, whatever the rule):
+    top_id: "torch.Tensor"  # (B, L, W) int32: placement number (0-based) of the column's top box, -1 floor
+    top_safe: "torch.Tensor"  # (B, L, W, 4) int32: that box's safe load rectangle (x0, y0, x1, y1), ticks

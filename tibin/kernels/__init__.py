@@ -13,7 +13,8 @@ One concept per module:
 - :mod:`.layout`: cell states, record field indices (``CAND_*``, ``PL_*``, ``ST_*``), array types,
   the Vulkan read marks (``_keep``);
 - :mod:`.state`: ``reset_bins``, ``see_items``;
-- :mod:`.support`: the support rules of a footprint;
+- :mod:`.support`: the support rules of a footprint, the safe load rectangle of the ``stable``
+  rule;
 - :mod:`.candidates`: ``evaluate_candidates`` (the extreme points' candidates), ``select_actions``;
 - :mod:`.placement`: ``place_items`` (HHPPO actions), ``place_at`` (target positions);
 - :mod:`.grid`: ``footprint_heights``, ``best_grid_positions``, ``grid_candidates``;

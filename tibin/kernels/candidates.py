@@ -78,6 +78,8 @@ def evaluate_candidates(
     mask: U8_1,
     items: I32_2,
     heights: I32_3,
+    top_id: I32_3,
+    top_safe: I32_4,
     colsum: I32_4,
     ep_pos: I32_3,
     ep_valid: I32_2,
@@ -111,7 +113,7 @@ def evaluate_candidates(
                             zr = ti.max(zr, hv)
                             hsum += hv
                         if zr + c <= container_height:
-                            if _support_ok(heights, b, x, y, a, bb, zr, rule):
+                            if _support_ok(heights, top_id, top_safe, b, x, y, a, bb, zr, rule):
                                 feasible = 1
                                 waste = a * bb * zr - hsum
                                 for i, j in ti.ndrange(a, bb):

@@ -32,6 +32,8 @@ def footprint_heights(
     mask: U8_1,
     items: I32_2,
     heights: I32_3,
+    top_id: I32_3,
+    top_safe: I32_4,
     zmap: I32_4,
     rule: ti.i32,
     allow_rotation: ti.i32,
@@ -51,7 +53,7 @@ def footprint_heights(
                 if x + a <= L and y + bb <= W:
                     z, _ = _footprint(heights, b, x, y, a, bb)
                     if z + c <= container_height:
-                        if _support_ok(heights, b, x, y, a, bb, z, rule):
+                        if _support_ok(heights, top_id, top_safe, b, x, y, a, bb, z, rule):
                             zr = z
             zmap[b, o, x, y] = zr
 

@@ -6,6 +6,8 @@ See :mod:`tibin.kernels` for the conventions (shapes, masks, no ``ti.init``).
 
 import taichi as ti
 
+from .. import types as _types
+
 # cell states (tibin.types)
 _UNSUP = 0
 _SUP = 1
@@ -20,6 +22,11 @@ _PARTIAL = 0
 _FULL = 1
 _DRL2021 = 2
 _NONE = 3
+_STABLE = 4
+# the stable rule's integer geometry (tibin.types)
+_TICKS = _types.TICKS_PER_CELL
+_MARGIN = _types.STABLE_MARGIN_TICKS
+_EMPTY_SAFE = _types.EMPTY_SAFE_RECT
 
 # candidate record fields: cand[b, e, o, field]
 CAND_FEASIBLE = 0
@@ -103,6 +110,8 @@ def _keep_bin_state(
     last_slots: ti.template(),
     last_pos: ti.template(),
     stats: ti.template(),
+    top_id: ti.template(),
+    top_safe: ti.template(),
 ):
     """:func:`_keep` on the bin-state arrays that a reset and a placement write."""
     _keep(grid)
@@ -115,6 +124,8 @@ def _keep_bin_state(
     _keep(last_slots)
     _keep(last_pos)
     _keep(stats)
+    _keep(top_id)
+    _keep(top_safe)
 
 
 __all__ = [n for n in dir() if n.isupper() and not n.startswith("_")]

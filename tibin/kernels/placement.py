@@ -43,7 +43,7 @@ from .layout import (
     _keep,
     _keep_bin_state,
 )
-from .support import _support_ok
+from .support import _stable_safe, _support_ok
 
 
 @ti.func
@@ -106,17 +106,27 @@ def _commit(
     last_slots: ti.template(),
     last_pos: ti.template(),
     stats: ti.template(),
+    top_id: ti.template(),
+    top_safe: ti.template(),
     placed: ti.template(),
 ):
-    """Place a box of size (a, bb, c) at (x, y, z) in bin b: every state update of a placement."""
+    """Place a box of size (a, bb, c) at (x, y, z) in bin b: every state update of a placement
+    (``top_id`` / ``top_safe`` of the stable rule whatever the rule)."""
     L = grid.shape[1]
     W = grid.shape[2]
     H = grid.shape[3]
     E = ep_valid.shape[1]
     # insertion order of the new points: (items placed before + 1) * 3 + (0 front, 1 right, 2 up)
     birth0 = (stats[b, ST_NUM_ITEMS] + 1) * 3
+    # column tops of the stable rule, from the heights before the placement
+    q0, q1, q2, q3 = _stable_safe(heights, top_id, top_safe, b, x, y, a, bb, z)
     # grid and heights
     for i, j in ti.ndrange(a, bb):
+        top_id[b, x + i, y + j] = stats[b, ST_NUM_ITEMS]
+        top_safe[b, x + i, y + j, 0] = q0
+        top_safe[b, x + i, y + j, 1] = q1
+        top_safe[b, x + i, y + j, 2] = q2
+        top_safe[b, x + i, y + j, 3] = q3
         for k in range(z, z + c):
             grid[b, x + i, y + j, k] = ti.cast(_OCC, ti.i8)
         if z + c < H:
@@ -229,6 +239,8 @@ def place_items(
     last_slots: I32_2,
     last_pos: I32_2,
     stats: I32_2,
+    top_id: I32_3,
+    top_safe: I32_4,
     placed: I32_2,
 ):
     """Resolve each bin's action (fallback + Eq. 7 penalty) and place its item.
@@ -236,7 +248,20 @@ def place_items(
     Bins with ``mask`` 1 must have a feasible candidate (``any_feasible``); ``placed[b]`` gets
     the placement record (``PL_*`` fields).
     """
-    _keep_bin_state(grid, heights, score, colsum, ep_pos, ep_valid, ep_birth, last_slots, last_pos, stats)
+    _keep_bin_state(
+        grid,
+        heights,
+        score,
+        colsum,
+        ep_pos,
+        ep_valid,
+        ep_birth,
+        last_slots,
+        last_pos,
+        stats,
+        top_id,
+        top_safe,
+    )
     _keep(placed)
     for b in range(mask.shape[0]):
         if mask[b]:
@@ -327,6 +352,8 @@ def place_items(
                 last_slots,
                 last_pos,
                 stats,
+                top_id,
+                top_safe,
                 placed,
             )
 
@@ -356,7 +383,15 @@ def _footprint(heights: ti.template(), b, x, y, a, bb):
 
 @ti.func
 def _target_ok(
-    heights: ti.template(), items: ti.template(), target: ti.template(), b, rule, allow_rotation, H
+    heights: ti.template(),
+    top_id: ti.template(),
+    top_safe: ti.template(),
+    items: ti.template(),
+    target: ti.template(),
+    b,
+    rule,
+    allow_rotation,
+    H,
 ):
     """(feasible, x, y, ori, a, bb, c, z, hsum) of bin b's target placement."""
     L = heights.shape[1]
@@ -374,7 +409,7 @@ def _target_ok(
         z, hsum = _footprint(heights, b, x, y, a, bb)
         if z + c > H:
             ok = 0
-        elif not _support_ok(heights, b, x, y, a, bb, z, rule):
+        elif not _support_ok(heights, top_id, top_safe, b, x, y, a, bb, z, rule):
             ok = 0
     return ok, x, y, ori, a, bb, c, z, hsum
 
@@ -394,6 +429,8 @@ def place_at(
     last_slots: I32_2,
     last_pos: I32_2,
     stats: I32_2,
+    top_id: I32_3,
+    top_safe: I32_4,
     placed: I32_2,
     num_bad: I32_1,
     rule: ti.i32,
@@ -405,21 +442,38 @@ def place_at(
     or -1, its kind -1). If any masked target is infeasible, ``num_bad[0]`` counts them, their
     ``placed[b, PL_SLOT]`` is -2 and no bin is changed.
     """
-    _keep_bin_state(grid, heights, score, colsum, ep_pos, ep_valid, ep_birth, last_slots, last_pos, stats)
+    _keep_bin_state(
+        grid,
+        heights,
+        score,
+        colsum,
+        ep_pos,
+        ep_valid,
+        ep_birth,
+        last_slots,
+        last_pos,
+        stats,
+        top_id,
+        top_safe,
+    )
     _keep(placed)
     _keep(num_bad)
     H = grid.shape[3]
     num_bad[0] = 0
     for b in range(mask.shape[0]):
         if mask[b]:
-            ok, x, y, ori, a, bb, c, z, hsum = _target_ok(heights, items, target, b, rule, allow_rotation, H)
+            ok, x, y, ori, a, bb, c, z, hsum = _target_ok(
+                heights, top_id, top_safe, items, target, b, rule, allow_rotation, H
+            )
             placed[b, PL_SLOT] = -1
             if not ok:
                 placed[b, PL_SLOT] = -2
                 ti.atomic_add(num_bad[0], 1)
     for b in range(mask.shape[0]):
         if mask[b] and num_bad[0] == 0:
-            ok, x, y, ori, a, bb, c, z, hsum = _target_ok(heights, items, target, b, rule, allow_rotation, H)
+            ok, x, y, ori, a, bb, c, z, hsum = _target_ok(
+                heights, top_id, top_safe, items, target, b, rule, allow_rotation, H
+            )
             s_score = 0
             for i, j in ti.ndrange(a, bb):
                 s_score += colsum[b, x + i, y + j, z + c] - colsum[b, x + i, y + j, z]
@@ -453,5 +507,7 @@ def place_at(
                 last_slots,
                 last_pos,
                 stats,
+                top_id,
+                top_safe,
                 placed,
             )

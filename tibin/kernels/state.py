@@ -8,6 +8,7 @@ import taichi as ti
 from .layout import (
     _BIG,
     _SUP,
+    _TICKS,
     _UNSUP,
     I8_4,
     I32_1,
@@ -33,11 +34,26 @@ def reset_bins(
     last_slots: I32_2,
     last_pos: I32_2,
     stats: I32_2,
+    top_id: I32_3,
+    top_safe: I32_4,
     min_h: I32_3,
 ):
     """Empty the bins listed in ``idx`` (bin indices): floor supported, one EP at the origin.
     The arrays come in the engine's ``_commit_arrays`` order, then ``min_h``."""
-    _keep_bin_state(grid, heights, score, colsum, ep_pos, ep_valid, ep_birth, last_slots, last_pos, stats)
+    _keep_bin_state(
+        grid,
+        heights,
+        score,
+        colsum,
+        ep_pos,
+        ep_valid,
+        ep_birth,
+        last_slots,
+        last_pos,
+        stats,
+        top_id,
+        top_safe,
+    )
     _keep(min_h)
     L = grid.shape[1]
     W = grid.shape[2]
@@ -45,6 +61,11 @@ def reset_bins(
     for n, i, j in ti.ndrange(idx.shape[0], L, W):
         b = idx[n]
         heights[b, i, j] = 0
+        top_id[b, i, j] = -1  # the floor, which takes any load
+        top_safe[b, i, j, 0] = 0
+        top_safe[b, i, j, 1] = 0
+        top_safe[b, i, j, 2] = _TICKS * L
+        top_safe[b, i, j, 3] = _TICKS * W
         acc = 0
         colsum[b, i, j, 0] = 0
         for k in range(H):
