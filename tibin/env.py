@@ -31,10 +31,9 @@ from .engine import PackingEngine, describe_sizes, index_tensor, int_arg
 from .features import FEATURE_NAMES, NUM_FEATURES, action_features, grid_action_features
 from .items import ItemSource, SeededGenerator
 from .memory import require_memory
-from .reference import PENALTY_OTHER_POINT
 from .reward import RewardFn
 from .setting import DEFAULT_GRID_ACTIONS, DEFAULT_MAX_EPS, resolve_setting
-from .types import GRID_SELECTIONS, NUM_ACTIONS, OCCUPIED, ContainerSpec
+from .types import GRID_SELECTIONS, NUM_ACTIONS, OCCUPIED, PENALTY_OTHER_POINT, ContainerSpec
 
 INVALID_ACTION_MODES = ("penalty", "mask")
 ACTION_MODES = ("ep", "grid")

@@ -190,12 +190,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from .types import (
+    DBLF_NEIGHBOUR_BONUS,
     EMPTY_SAFE_RECT,
     EMPTY_SUPPORTED,
     EMPTY_UNSUPPORTED,
     GRID_SELECTIONS,
     NUM_ACTIONS,
     OCCUPIED,
+    PENALTY_OTHER_ORIENTATION,
+    PENALTY_OTHER_POINT,
     STABLE_MARGIN_TICKS,
     TICKS_PER_CELL,
     ContainerSpec,
@@ -203,10 +206,6 @@ from .types import (
 
 BIG = 1 << 20
 """``min_h`` entry meaning "no seen item fits this footprint"."""
-
-PENALTY_OTHER_ORIENTATION = 5  # paper Eq. 7
-PENALTY_OTHER_POINT = 10  # paper Eq. 7
-DBLF_NEIGHBOUR_BONUS = 3  # paper 2.3.2, Fig. 5
 
 
 def oriented_size(item, orientation: int) -> tuple[int, int, int]:

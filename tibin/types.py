@@ -48,6 +48,10 @@ NUM_ACTIONS = 6
 0 = front point of the last placed item, 1 = its right point, 2 = best other point by priority."""
 POINT_KIND_NAMES = ("front", "right", "other")
 
+PENALTY_OTHER_ORIENTATION = 5  # paper Eq. 7: the chosen action's other orientation was placed
+PENALTY_OTHER_POINT = 10  # paper Eq. 7: another extreme point (or grid candidate) was placed
+DBLF_NEIGHBOUR_BONUS = 3  # paper 2.3.2, Fig. 5: an empty cell with an occupied face neighbour
+
 GRID_SELECTIONS = ("bottom-left", "corners", "all")
 """Which feasible footprints are *grid actions* (``action_mode="grid"``, not in the paper; see
 :meth:`tibin.reference.ReferenceBin.grid_candidates`): ``bottom-left`` = cannot slide to

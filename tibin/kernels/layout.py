@@ -13,9 +13,9 @@ _UNSUP = 0
 _SUP = 1
 _OCC = 2
 _BIG = 1 << 20  # tibin.reference.BIG
-_BONUS = 3  # DBLF neighbour bonus, paper 2.3.2
-_PEN_ORI = 5  # paper Eq. 7
-_PEN_POINT = 10  # paper Eq. 7
+_BONUS = _types.DBLF_NEIGHBOUR_BONUS  # paper 2.3.2
+_PEN_ORI = _types.PENALTY_OTHER_ORIENTATION  # paper Eq. 7
+_PEN_POINT = _types.PENALTY_OTHER_POINT  # paper Eq. 7
 
 # support rules (tibin.types.SUPPORT_RULES order)
 _PARTIAL = 0
