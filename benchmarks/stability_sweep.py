@@ -19,6 +19,7 @@ runs that many simulations at once.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -92,7 +93,7 @@ def main(argv=None) -> int:
     ap.add_argument("--gaps-mm", nargs="+", type=float, default=None, help="clearances (0.1 1 3)")
     ap.add_argument("--episodes", type=int, default=None, help="episodes per setting (20 paper-m1, 50 pct)")
     ap.add_argument("--seed", type=int, default=10_000, help="item seed of the held-out episodes")
-    ap.add_argument("--jobs", type=int, default=2, help="simulations at once (2)")
+    ap.add_argument("--jobs", type=int, default=2, help="simulations at once (2; 1: in this process)")
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
     ap.add_argument("--markdown", type=Path, default=DEFAULT_MARKDOWN)
     args = ap.parse_args(argv)
@@ -117,8 +118,9 @@ def main(argv=None) -> int:
                 jobs += [(key, plans[key], g) for g in gaps]
                 print(f"planned {setting} {rule} {policy}: {utils[key]:.1f} % over {n} episodes", flush=True)
     rows, raw = [], []
-    with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
-        for done in pool.map(_audit, jobs):
+    pool = ProcessPoolExecutor(max_workers=args.jobs) if args.jobs > 1 else None
+    with pool or contextlib.nullcontext():
+        for done in (pool.map if pool else map)(_audit, jobs):
             setting, rule, policy = done["key"]
             eps = done["episodes"]
             row = {

@@ -226,3 +226,30 @@ def test_import_does_not_load_sapien():
     proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip().splitlines()[-1] == "[]"
+
+
+def test_stability_sweep_benchmark_tiny_run(sapien, tmp_path, monkeypatch, capsys):
+    """benchmarks/stability_sweep.py: a plan per rule x policy, built in physics per gap, one
+    row each in the JSON and the markdown; a plan the physics sees fall is counted as failed."""
+    import importlib.util
+
+    bench = Path(__file__).resolve().parents[1] / "benchmarks"
+    monkeypatch.syspath_prepend(str(bench))  # it imports _machine from beside itself
+    spec = importlib.util.spec_from_file_location("stability_sweep", bench / "stability_sweep.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    out, md = tmp_path / "sweep.json", tmp_path / "sweep.md"
+    argv = ["--settings", "pct", "--rules", "full", "none", "--policies", "grid-flat", "--episodes", "2"]
+    argv += ["--gaps-mm", "1", "--jobs", "1", "--out", str(out), "--markdown", str(md)]
+    assert mod.main(argv) == 0
+    rows = json.loads(out.read_text())["rows"]
+    assert [(r["rule"], r["policy"], r["gap_mm"], r["episodes"]) for r in rows] == [
+        ("full", "grid-flat", 1.0, 2),
+        ("none", "grid-flat", 1.0, 2),
+    ]
+    full, none = rows
+    assert full["failed_episodes"] == 0 and full["boxes"] == sum(a["num_boxes"] for a in full["audits"])
+    assert 0 < full["utilization"] <= 100
+    assert "| pct | `none` | `grid-flat` | 1 | 2 |" in md.read_text()
+    assert mod.main([*argv[:-2], "--markdown", str(tmp_path)]) == 2  # a folder: refused first
+    assert not list(tmp_path.glob("*.tmp"))
