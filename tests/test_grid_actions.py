@@ -13,7 +13,8 @@ from tibin.evaluate import evaluate, summary
 from tibin.features import grid_action_features
 from tibin.items import UniformItemGenerator, get_preset
 from tibin.policies import make_policy
-from tibin.policy.agent import PPOPolicy, build_model, load_checkpoint
+from tibin.policy.agent import PPOPolicy
+from tibin.policy.checkpoint import build_model, load_checkpoint
 from tibin.policy.model import PATCH_CHANNELS, ActorCritic, local_patches
 from tibin.reference import PENALTY_OTHER_POINT, ReferenceBin, surface_change
 from tibin.types import GRID_SELECTIONS, ContainerSpec

@@ -15,13 +15,8 @@ from tibin.evaluate import evaluate
 from tibin.features import FEATURE_NAMES, NUM_FEATURES
 from tibin.items import get_preset
 from tibin.policies import make_policy
-from tibin.policy.agent import (
-    CheckpointError,
-    PPOPolicy,
-    load_checkpoint,
-    resolve_checkpoint,
-    save_checkpoint,
-)
+from tibin.policy.agent import PPOPolicy
+from tibin.policy.checkpoint import CheckpointError, load_checkpoint, resolve_checkpoint, save_checkpoint
 from tibin.policy.model import ActorCritic, heuristic_order, widen_state
 from tibin.policy.ppo import RewardNormalizer, compute_gae, ppo_loss, rng_state, set_rng_state
 from tibin.reward import REWARDS
@@ -412,6 +407,6 @@ def test_shipped_pretrained_agents_load_and_match_their_table(name):
 
 
 def test_every_pretrained_file_is_listed():
-    from tibin.policy.agent import PRETRAINED_DIR
+    from tibin.policy.checkpoint import PRETRAINED_DIR
 
     assert sorted(p.stem for p in PRETRAINED_DIR.glob("*.pt")) == sorted(SHIPPED)

@@ -18,7 +18,7 @@ from _train_script import tiny_args, train_mod
 
 from tibin.engine import TAICHI_ARCHS
 from tibin.env import ACTION_MODES, INVALID_ACTION_MODES
-from tibin.policy.agent import load_checkpoint, save_checkpoint
+from tibin.policy.checkpoint import load_checkpoint, save_checkpoint
 from tibin.policy.model import ENCODERS, PRIOR_RULES
 from tibin.reward import REWARDS
 from tibin.types import GRID_SELECTIONS

@@ -6,18 +6,7 @@ from __future__ import annotations
 import torch
 
 from ..decision import Decision, Policy
-from .checkpoint import (  # noqa: F401  (re-exported until every caller imports .checkpoint)
-    CHECKPOINT_FORMAT,
-    PRETRAINED_DIR,
-    CheckpointError,
-    build_model,
-    check_setting,
-    load_checkpoint,
-    load_model_state,
-    resolve_checkpoint,
-    save_checkpoint,
-    setting_of,
-)
+from .checkpoint import build_model, check_setting, load_checkpoint, load_model_state, resolve_checkpoint
 from .model import ActorCritic
 
 
