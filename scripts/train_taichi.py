@@ -23,6 +23,12 @@ checkpoints) is refused; continue that run with ``--resume <dir>/latest.pt``, or
 A lock (``<dir>/.lock``) keeps a second training out of the directory while one runs.
 At the end the agent and ``--compare`` (the paper's heuristic) are evaluated on the same
 held-out episodes and printed as the paper's Tables 3 and 4.
+
+Data-parallel on many processes or machines: ``torchrun --nproc_per_node N
+scripts/train_taichi.py ...``. Each process steps its own ``--num-bins`` bins and the
+gradients are averaged over the processes (:mod:`tibin.distributed` has the plumbing and the
+rules: seeds, what is averaged, what rank 0 does, the resume rule); ``--total-timesteps``
+counts the steps of all processes together.
 """
 
 from __future__ import annotations
@@ -44,6 +50,7 @@ import torch  # noqa: E402
 import tyro  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
+from tibin import distributed  # noqa: E402
 from tibin._io import write_json_atomic  # noqa: E402
 from tibin.env import BinPackVectorEnv  # noqa: E402
 from tibin.evaluate import evaluate, format_table, summary  # noqa: E402
@@ -336,11 +343,14 @@ def check_rollout_memory(args: Args) -> None:
     require_memory(rollout_bytes(args, dims), what)
 
 
-def load_resume(path: str, args: Args) -> tuple[dict, Args]:
+def load_resume(path: str, args: Args, world: distributed.World = distributed.SINGLE) -> tuple[dict, Args]:
     """``--resume``'s checkpoint and the run's arguments: the saved ones, but for those of
-    this process (a CheckpointError line if the file cannot continue a run)."""
+    this process (a CheckpointError line if the file cannot continue a run, or was saved by
+    another number of processes than ``world`` has)."""
     data = load_checkpoint(path)
     check_resumable(data, path, set(Args.__dataclass_fields__))
+    distributed.check_world_size(data, path, world)
+    distributed.check_resume_device(data["args"].get("device", "cpu"), args.device, path, world)
     keep = {"resume", "stop_after_updates", "quiet", "overwrite"}
     resumed = Args(**{**data["args"], **{k: getattr(args, k) for k in keep}})
     try:
@@ -351,31 +361,39 @@ def load_resume(path: str, args: Args) -> tuple[dict, Args]:
 
 
 def train(args: Args) -> dict:
-    """Check ``args`` (and ``--resume``'s checkpoint), hold the run directory, train."""
-    check_args(args)
-    resume = None
-    if args.resume:
-        resume, args = load_resume(args.resume, args)
-    check_rollout_memory(args)
-    run_dir = Path(args.out_dir) / f"{args.exp_name}-{args.seed}"
-    with run_directory(run_dir, resume=args.resume is not None, overwrite=args.overwrite):
-        return train_loop(args, resume, run_dir)
+    """Check ``args`` (and ``--resume``'s checkpoint), hold the run directory, train. Under
+    torchrun every process runs this; each check is agreed by all of them (one fails, all
+    stop), and only rank 0 reads ``--resume`` and holds the run directory."""
+    with distributed.session(args.device, report=print_error) as world:
+        world.check(distributed.check_launch, args.device, args.taichi_arch, world)
+        world.check(check_args, args)
+        world.check_same_args(asdict(args), Path(__file__))  # the same arguments and code everywhere
+        resume = None
+        if args.resume:
+            resume, args = distributed.split_resume(
+                world.on_main(load_resume, args.resume, args, world), world
+            )
+        world.check(check_rollout_memory, args)
+        run_dir = Path(args.out_dir) / f"{args.exp_name}-{args.seed}"
+        held = run_directory(run_dir, resume=args.resume is not None, overwrite=args.overwrite)
+        with world.main_only(held):
+            return train_loop(args, resume, run_dir, world)
 
 
-def train_loop(args: Args, resume: dict | None, run_dir: Path) -> dict:
-    """The training of :func:`train` (its arguments checked, its run directory held)."""
+def train_loop(args: Args, resume: dict | None, run_dir: Path, world: distributed.World) -> dict:
+    """The training of :func:`train` (its arguments checked, its run directory held by rank 0)."""
     if args.torch_threads > 0:
         torch.set_num_threads(args.torch_threads)
     device = torch.device(args.device)
-    torch.manual_seed(args.seed)  # the only RNG of training (the env seeds its item streams)
+    torch.manual_seed(args.seed + world.rank)  # the only RNG of training (the env seeds its item streams)
 
-    envs = make_env(args, args.seed, args.num_bins)
+    envs = make_env(args, args.seed + world.rank, args.num_bins)
     spec = envs.container
     source_name = args.items or args.preset
     B, T = args.num_bins, args.num_steps
-    batch_size = B * T
+    batch_size = B * T  # of this process; all of them together step world.size times as many
     minibatch_size = batch_size // args.num_minibatches
-    num_updates = max(1, args.total_timesteps // batch_size)
+    num_updates = max(1, args.total_timesteps // (batch_size * world.size))
     model = build_model(asdict(args), spec.container_dims).to(device)
     optimizer = torch.optim.Adam(model.parameters(), lr=args.learning_rate, eps=1e-5)
     normalizer = RewardNormalizer(B, args.gamma, device=device)
@@ -385,27 +403,32 @@ def train_loop(args: Args, resume: dict | None, run_dir: Path) -> dict:
     start_update, global_step = 0, 0
     best_eval = None  # the best periodic evaluation so far (best.pt holds its agent)
     next_done = torch.zeros(B, dtype=torch.float32, device=device)
-    if resume is not None:
-        check_setting(resume, spec, args.resume)
-        load_model_state(model, resume["model"], args.resume)
-        try:
-            optimizer.load_state_dict(resume["optimizer"])
-            normalizer.load_state_dict(resume["normalizer"])
-            set_rng_state(resume, device)
-            envs.load_state_dict(resume["env"])
-            next_obs = envs.observation()
-            next_done = resume["next_done"].to(device)
-        except (KeyError, TypeError, ValueError, RuntimeError, AttributeError, IndexError) as exc:
-            why = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
-            raise CheckpointError(
-                f"{args.resume}: its training state does not fit this run ({why})"
-            ) from None
+    if resume is not None:  # every rank: the shared state and its own bins, normaliser, RNG
+
+        def restore():
+            check_setting(resume, spec, args.resume)
+            load_model_state(model, resume["model"], args.resume)
+            try:
+                optimizer.load_state_dict(resume["optimizer"])
+                normalizer.load_state_dict(resume["normalizer"])
+                set_rng_state(resume, device)
+                envs.load_state_dict(resume["env"])
+                return envs.observation(), resume["next_done"].to(device)
+            except (KeyError, TypeError, ValueError, RuntimeError, AttributeError, IndexError) as exc:
+                why = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+                raise CheckpointError(
+                    f"{args.resume}: its training state does not fit this run ({why})"
+                ) from None
+
+        next_obs, next_done = world.check(restore)
         start_update, global_step = resume["update"], resume["global_step"]
         best_eval = resume.get("best_eval")
     else:
         if args.init_from:
-            init_weights(model, args, spec)
-        next_obs, _ = envs.reset(seed=args.seed)
+            world.on_main(init_weights, model, args, spec)
+        world.broadcast_module(model)  # every rank starts from rank 0's weights
+        options = distributed.reset_options(envs.source, world)
+        next_obs, _ = envs.reset(seed=args.seed + world.rank, options=options)
 
     # rollout buffers (num_steps, num_bins, ...) on the device
     buf_heights = torch.zeros((T, B, L, W), dtype=torch.uint8, device=device)
@@ -423,20 +446,24 @@ def train_loop(args: Args, resume: dict | None, run_dir: Path) -> dict:
     fields = ["update", "global_step", "steps_per_s", "lr", "episodes", "utilization", "return"]
     fields += ["items", "policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction"]
     fields += ["eval_utilization"]
-    start_logs(
-        run_dir, args.overwrite, None if resume is None else resume["update"]
-    )  # --overwrite: the old run's files go; resume: its later rows
-    if resume is None or not csv_path.exists():
-        with open(csv_path, "w", newline="") as f:
-            csv.writer(f).writerow(fields)
-    writer = None
-    try:
-        from torch.utils.tensorboard import SummaryWriter
 
-        # a resumed run hides the events the stopped one logged after its checkpoint
-        writer = SummaryWriter(str(run_dir), purge_step=None if resume is None else global_step + 1)
-    except ImportError:  # pragma: no cover - tensorboard is a dependency; CSV logs still work
-        pass
+    def open_logs():
+        """Start progress.csv and return the TensorBoard writer (rank 0 only)."""
+        start_logs(
+            run_dir, args.overwrite, None if resume is None else resume["update"]
+        )  # --overwrite: the old run's files go; resume: its later rows
+        if resume is None or not csv_path.exists():
+            with open(csv_path, "w", newline="") as f:
+                csv.writer(f).writerow(fields)
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+
+            # a resumed run hides the events the stopped one logged after its checkpoint
+            return SummaryWriter(str(run_dir), purge_step=None if resume is None else global_step + 1)
+        except ImportError:  # pragma: no cover - tensorboard is a dependency; CSV logs still work
+            return None
+
+    writer = world.on_main(open_logs)
 
     def agent(update: int) -> dict:
         """The slim checkpoint (final.pt, best.pt; latest.pt adds the training state)."""
@@ -451,13 +478,22 @@ def train_loop(args: Args, resume: dict | None, run_dir: Path) -> dict:
     eval_source = held_out_source(envs, args.eval_seed)
     first_eval = None
     history = []
-    bar = tqdm(total=num_updates * batch_size, initial=global_step, unit="step", disable=args.quiet)
+    steps_per_update = batch_size * world.size  # env steps of all processes per update
+    bar = tqdm(
+        total=num_updates * steps_per_update,
+        initial=global_step,
+        unit="step",
+        disable=args.quiet or not world.main,
+    )
     updates_here = 0
     try:
         for update in range(start_update, num_updates):
             if args.stop_after_updates is not None and updates_here >= args.stop_after_updates:
                 resume_from = run_dir / "latest.pt"
-                print(f"stopped after {updates_here} updates (as if killed); resume: --resume {resume_from}")
+                if world.main:
+                    print(
+                        f"stopped after {updates_here} updates (as if killed); resume: --resume {resume_from}"
+                    )
                 return {"stopped": True, "update": update}
             t_start = time.perf_counter()
             lr = args.learning_rate * (1.0 - update / num_updates) if args.anneal_lr else args.learning_rate
@@ -465,7 +501,7 @@ def train_loop(args: Args, resume: dict | None, run_dir: Path) -> dict:
                 group["lr"] = lr
             ep_util, ep_return, ep_items = [], [], []
             for step in range(T):
-                global_step += B
+                global_step += B * world.size
                 buf_heights[step] = next_obs["heights"].to(torch.uint8)
                 buf_item[step] = next_obs["item"]
                 buf_feat[step] = next_obs["action_features"]
@@ -513,6 +549,10 @@ def train_loop(args: Args, resume: dict | None, run_dir: Path) -> dict:
             b_adv = advantages.reshape(-1)
             b_ret = returns.reshape(-1)
             b_val = buf_value.reshape(-1)
+            world.trace_batch(  # tests (TIBIN_DIST_TRACE): the first update's batch and weights
+                model, lr, heights=b_heights, item=b_item, feat=b_feat, mask=b_mask, action=b_action,
+                logprob=b_logprob, adv=b_adv, ret=b_ret, val=b_val,
+            )  # fmt: skip
             bc_weight = args.bc_coef * max(0.0, 1.0 - update / max(args.bc_fraction * num_updates, 1e-9))
             if bc_weight > 0:  # the teacher: the prior rule's choice, the action no feasible one ranks above
                 b_teacher = heuristic_order(b_feat, model.prior_weights).argmin(dim=1)
@@ -541,78 +581,99 @@ def train_loop(args: Args, resume: dict | None, run_dir: Path) -> dict:
                         loss = loss + bc_weight * torch.nn.functional.cross_entropy(logits, b_teacher[mb])
                     optimizer.zero_grad()
                     loss.backward()
+                    world.average_gradients(model)  # the mean over the processes (one all-reduce)
                     torch.nn.utils.clip_grad_norm_(model.parameters(), args.max_grad_norm)
                     optimizer.step()
-                if args.target_kl is not None and info_loss.approx_kl > args.target_kl:
+                if args.target_kl is not None and world.mean(info_loss.approx_kl) > args.target_kl:
                     break
             updates_here += 1
-            sps = batch_size / (time.perf_counter() - t_start)
+            sps = steps_per_update / (time.perf_counter() - t_start)
+            world.trace_update(update + 1, model)
+            ep_util, ep_return, ep_items = world.gather_lists(ep_util, ep_return, ep_items)
 
-            eval_util = None
-            if args.eval_interval > 0 and (update + 1) % args.eval_interval == 0:
-                res = evaluate(
-                    spec,
-                    eval_source,
-                    PPOPolicy.for_args(model, asdict(args)),
-                    eval_indices(eval_source, args.eval_episodes),
-                    num_bins=args.eval_episodes,
-                    device=args.device,
-                    taichi_arch=args.taichi_arch,
+            if world.main:  # rank 0 alone evaluates, logs and writes files
+                eval_util = None
+                if args.eval_interval > 0 and (update + 1) % args.eval_interval == 0:
+                    res = evaluate(
+                        spec,
+                        eval_source,
+                        PPOPolicy.for_args(model, asdict(args)),
+                        eval_indices(eval_source, args.eval_episodes),
+                        num_bins=args.eval_episodes,
+                        device=args.device,
+                        taichi_arch=args.taichi_arch,
+                    )
+                    model.train()
+                    eval_util = 100 * summary([e.utilization for e in res.episodes])["average"]
+                    first_eval = eval_util if first_eval is None else first_eval
+                    if best_eval is None or eval_util > best_eval:
+                        best_eval = eval_util
+                        best = {**agent(update + 1), "eval_utilization": eval_util}
+                        save_checkpoint(run_dir / "best.pt", best)
+                row = {
+                    "update": update + 1,
+                    "global_step": global_step,
+                    "steps_per_s": sps,
+                    "lr": lr,
+                    "episodes": len(ep_util),
+                    "utilization": 100 * float(np.mean(ep_util)) if ep_util else None,
+                    "return": float(np.mean(ep_return)) if ep_return else None,
+                    "items": float(np.mean(ep_items)) if ep_items else None,
+                    **{
+                        k: getattr(info_loss, k)
+                        for k in ("policy_loss", "value_loss", "entropy", "approx_kl")
+                    },
+                    "clip_fraction": info_loss.clip_fraction,
+                    "eval_utilization": eval_util,
+                }
+                history.append(row)
+                with open(csv_path, "a", newline="") as f:
+                    csv.writer(f).writerow([row[k] for k in fields])
+                if writer is not None:
+                    for k, v in row.items():
+                        if v is not None and k not in ("update", "global_step"):
+                            writer.add_scalar(f"train/{k}", v, global_step)
+                bar.update(steps_per_update)
+                bar.set_postfix(
+                    sps=f"{sps:.0f}",
+                    util=f"{row['utilization']:.1f}" if row["utilization"] is not None else "-",
+                    ret=f"{row['return']:.1f}" if row["return"] is not None else "-",
+                    eval=f"{eval_util:.1f}" if eval_util is not None else "-",
                 )
-                model.train()
-                eval_util = 100 * summary([e.utilization for e in res.episodes])["average"]
-                first_eval = eval_util if first_eval is None else first_eval
-                if best_eval is None or eval_util > best_eval:
-                    best_eval = eval_util
-                    best = {**agent(update + 1), "eval_utilization": eval_util}
-                    save_checkpoint(run_dir / "best.pt", best)
-            row = {
-                "update": update + 1,
-                "global_step": global_step,
-                "steps_per_s": sps,
-                "lr": lr,
-                "episodes": len(ep_util),
-                "utilization": 100 * float(np.mean(ep_util)) if ep_util else None,
-                "return": float(np.mean(ep_return)) if ep_return else None,
-                "items": float(np.mean(ep_items)) if ep_items else None,
-                **{k: getattr(info_loss, k) for k in ("policy_loss", "value_loss", "entropy", "approx_kl")},
-                "clip_fraction": info_loss.clip_fraction,
-                "eval_utilization": eval_util,
-            }
-            history.append(row)
-            with open(csv_path, "a", newline="") as f:
-                csv.writer(f).writerow([row[k] for k in fields])
-            if writer is not None:
-                for k, v in row.items():
-                    if v is not None and k not in ("update", "global_step"):
-                        writer.add_scalar(f"train/{k}", v, global_step)
-            bar.update(batch_size)
-            bar.set_postfix(
-                sps=f"{sps:.0f}",
-                util=f"{row['utilization']:.1f}" if row["utilization"] is not None else "-",
-                ret=f"{row['return']:.1f}" if row["return"] is not None else "-",
-                eval=f"{eval_util:.1f}" if eval_util is not None else "-",
-            )
             if (update + 1) % args.save_interval == 0 or update + 1 == num_updates:
-                payload = {
-                    **agent(update + 1),
-                    "optimizer": optimizer.state_dict(),
+                mine = {  # what each process has of its own: its bins, normaliser and RNG
                     "normalizer": normalizer.state_dict(),
                     **rng_state(device),
                     "env": envs.state_dict(),
                     "next_done": next_done.cpu(),
-                    "best_eval": best_eval,
                 }
-                save_checkpoint(run_dir / "latest.pt", payload)
+                states = world.gather(mine)  # rank 0: every process's, in rank order
+                if world.main:
+                    payload = {
+                        **agent(update + 1),
+                        "optimizer": optimizer.state_dict(),
+                        **distributed.rank_payload(states),
+                        "best_eval": best_eval,
+                    }
+                    save_checkpoint(run_dir / "latest.pt", payload)
     finally:  # also when stopped early or on an error: no event write after the lock goes
         bar.close()
         if writer is not None:
             writer.close()
 
+    if not world.main:
+        return {"run_dir": str(run_dir), "global_step": global_step, "history": [], "rank": world.rank}
     # the final checkpoint: the agent and its setting, without the optimizer and env state
     save_checkpoint(run_dir / "final.pt", agent(num_updates))
 
     summary_out = {"run_dir": str(run_dir), "global_step": global_step, "history": history}
+    if world.size > 1:
+        summary_out["distributed"] = comm = world.stats(updates_here)
+        print(
+            f"{world.size} processes: {comm['allreduce_bytes_per_update'] / 1e3:.1f} kB of gradients "
+            f"all-reduced per update ({comm['allreduces_per_update']:.0f} all-reduces), "
+            f"{comm['allreduce_ms_per_update']:.1f} ms per update in them (rank 0)"
+        )
     summary_out["best_eval_utilization"] = best_eval
     if args.final_eval_episodes > 0:
         idx = eval_indices(eval_source, args.final_eval_episodes)
@@ -636,6 +697,10 @@ def train_loop(args: Args, resume: dict | None, run_dir: Path) -> dict:
     return summary_out
 
 
+def print_error(message: str) -> None:
+    print(f"train_taichi: error: {' '.join(message.split())}", file=sys.stderr)
+
+
 def main(argv=None) -> int:
     try:
         args = tyro.cli(Args, args=argv)
@@ -643,8 +708,10 @@ def main(argv=None) -> int:
         return exc.code if isinstance(exc.code, int) else int(exc.code is not None)
     try:
         train(args)
+    except distributed.Aborted:  # a process failed a check that all agreed on: rank 0 said why
+        return 2
     except (CheckpointError, ItemError, SpecError, ValueError, OSError) as exc:
-        print(f"train_taichi: error: {' '.join(str(exc).split())}", file=sys.stderr)
+        print_error(str(exc))
         return 2
     return 0
 
