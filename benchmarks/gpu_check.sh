@@ -12,8 +12,10 @@
 #            cuda (defaults otherwise: paper-m1, 256 bins, 1.5 M steps), its final table vs ep-priority
 #   env      benchmarks/env_throughput.py --taichi-arch cuda --bins 1024 8192 (paper-m1)
 #   train-b  training throughput at scale: 4096 bins, 2 M steps, no evaluation
+#   dist     torchrun (nccl on the GPU, one process per GPU): a short run stopped after 4 updates,
+#            then dist-resume continues it from latest.pt
 #   env-cpu  the same machine's CPU as the baseline of `env` (--taichi-arch cpu --bins 1024)
-# Results go to $OUT (default results/gpu-check), 8 files: steps.txt (the info, then one line per
+# Results go to $OUT (default results/gpu-check), 10 files: steps.txt (the info, then one line per
 # step: rc, seconds), one log per step, env_cuda.json and env_cpu.json.
 #
 # The GPU machine of this workplace has no network and no Taichi, tyro or gymnasium, so their
@@ -109,12 +111,19 @@ step env 120 "$PY" benchmarks/env_throughput.py --taichi-arch "$ARCH" --device "
     --presets paper-m1 --reference-seconds 1 --out "$OUT/env_$ARCH.json"
 step train-b 120 "$PY" "${train[@]}" --exp-name gpu-b --num-bins 4096 --total-timesteps "$TRAIN_B_STEPS" \
     --eval-interval 0 --final-eval-episodes 0
+# torchrun on the GPU (nccl): one process per GPU, a short run, stopped and resumed
+ngpu=$("$PY" -c "import torch; print(max(1, torch.cuda.device_count()))" 2>/dev/null || echo 1)
+dist=(-m torch.distributed.run --standalone --nproc_per_node "$ngpu" scripts/train_taichi.py --device "$DEVICE"
+    --taichi-arch "$ARCH" --out-dir "$runs" --quiet --exp-name gpu-dist --num-bins 256 --num-steps 32
+    --total-timesteps 200000 --eval-interval 0 --final-eval-episodes 0 --save-interval 2)
+step dist 90 "$PY" "${dist[@]}" --stop-after-updates 4
+step dist-resume 90 "$PY" "${dist[@]}" --resume "$runs/gpu-dist-1/latest.pt"
 if [ "$ARCH" != cpu ]; then
     step env-cpu 100 "$PY" benchmarks/env_throughput.py --taichi-arch cpu --bins 1024 --presets paper-m1 \
         --reference-seconds 1 --out "$OUT/env_cpu.json"
 fi
 # the steps/s of each update of the two training runs (also when one ran out of time)
-for run in gpu-a gpu-b; do
+for run in gpu-a gpu-b gpu-dist; do
     csv="$runs/$run-1/progress.csv"  # update, global_step, steps_per_s, lr, episodes, utilization, ...
     if [ -f "$csv" ]; then
         echo "$run steps/s per update: $(tail -n +2 "$csv" | cut -d, -f3 | cut -d. -f1 | tr '\n' ' ')" \
