@@ -202,7 +202,7 @@ def paired_difference(result: EvalResult, other: EvalResult) -> tuple[float, flo
 
 
 def results_dict(spec: ContainerSpec, source_name: str, result: EvalResult, seed: int) -> dict:
-    """The ``tibin eval --out`` schema (see the README)."""
+    """The ``tibin eval --out`` schema (see docs/usage.md)."""
     return {
         "container": list(spec.container_dims),
         "support_rule": spec.support_rule,

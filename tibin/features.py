@@ -119,7 +119,7 @@ def _candidate_features(eng, rows, feas, pos, ori, cand, rank, num_feasible) -> 
 #: ``corners`` selection), rounded to 2 decimals: ``python benchmarks/tune_grid_score.py
 #: --cut-order height``. They keep the
 #: surface flat (``bump_change``, ``gap_change``) and waste little; they carry over to
-#: ``paper-m1`` and ``paper-m2`` (README, "Heuristics"), less to ``pct`` and RS.
+#: ``paper-m1`` and ``paper-m2`` (benchmarks/README.md, "Measured here: heuristics"), less to ``pct`` and RS.
 FLAT_WEIGHTS = {
     "x": 0.05,
     "y": -3.02,

@@ -1,7 +1,7 @@
 """Reading and validating ``tibin eval --out`` results files.
 
 :func:`load_results` reads a results file and :func:`validate_results` checks it against the
-schema that :func:`tibin.evaluate.results_dict` writes (see the README). The plots, the HTML
+schema that :func:`tibin.evaluate.results_dict` writes (see docs/usage.md). The plots, the HTML
 viewer and the physics audit (:mod:`tibin.viewer`, :mod:`tibin.audit`) use
 them; this module imports neither matplotlib nor torch.
 
