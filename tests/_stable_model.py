@@ -4,8 +4,9 @@
 the reference's incremental arrays), which box is on top of each column (``top_id``) and its
 safe load rectangle (``top_safe``), and :func:`stable_feasible` the rule itself: the
 definitions of the :mod:`tibin.reference` docstring ("The stable rule"), written differently on
-purpose (boxes painted in order, one rectangle per box, the quadrant test reduced to the far
-corner of each quadrant, supporters grouped in a dict).
+purpose (boxes painted in order, one rectangle per box, supporters grouped in a dict, the
+quadrant test run on every corner of the tested rectangle against every corner of the regions,
+and the growth of step 5 as a search over every tick value of a side, from the bound inwards).
 
 :func:`lp_balanced` is the physics: a linear program over nonnegative vertical contact forces
 at the corners of every contact cell (box on box, box on floor) with every box in force and
@@ -24,22 +25,47 @@ M = STABLE_MARGIN_TICKS
 Box = tuple[int, int, int, int, int, int]  # (x, y, z, a, b, c)
 
 
-def _quadrants(cells: np.ndarray, x0: int, y0: int, x1: int, y1: int) -> bool:
-    """The quadrant test of the four corners of the rectangle ``(x0, y0, x1, y1)`` against
-    ``cells`` (``(n, 2)``): the NE quadrant of ``(x1, y1)`` holds the NE corner of some cell,
-    and so on (a corner in the quadrant of the far corner is in that of all four)."""
-    lo = cells * T
-    hi = lo + T
-    east, west = hi[:, 0] >= x1, lo[:, 0] <= x0
-    north, south = hi[:, 1] >= y1, lo[:, 1] <= y0
-    return bool((east & north).any() & (west & north).any() & (west & south).any() & (east & south).any())
+def _corners(rects) -> np.ndarray:
+    """``(4 n, 2)``: the corners of the rectangles ``(x0, y0, x1, y1)``."""
+    r = np.asarray(rects, dtype=np.int64).reshape(-1, 4)
+    return np.concatenate([r[:, [0, 1]], r[:, [2, 1]], r[:, [0, 3]], r[:, [2, 3]]])
+
+
+def _point_passes(points: np.ndarray, px: int, py: int) -> bool:
+    """Each closed quadrant of ``(px, py)`` holds one of ``points``."""
+    dx, dy = points[:, 0] - px, points[:, 1] - py
+    return all(bool(((sx * dx >= 0) & (sy * dy >= 0)).any()) for sx in (1, -1) for sy in (1, -1))
+
+
+def _passes(rects, x0: int, y0: int, x1: int, y1: int) -> bool:
+    """The quadrant test of the rectangle ``(x0, y0, x1, y1)`` against ``rects``: each of its
+    four corners passes against the corners of the rectangles."""
+    points = _corners(rects)
+    return len(points) > 0 and all(_point_passes(points, px, py) for px in (x0, x1) for py in (y0, y1))
+
+
+def _grow(rects, q, bounds, axis: int) -> tuple[int, int, int, int]:
+    """Step 5's growth along ``axis``: each moving side at the value nearest its bound (tick by
+    tick from the bound inwards) where the rectangle still passes, never past where it is."""
+    q = list(q)
+    for side, step in ((axis, 1), (axis + 2, -1)):
+        for v in range(bounds[side], q[side] + step, step):
+            if step * (q[side] - v) <= 0:
+                break  # reached where it is: stay
+            trial = list(q)
+            trial[side] = v
+            if _passes(rects, *trial):
+                q[side] = v
+                break
+    return tuple(q)
 
 
 class Tops:
     """The column tops of a bin rebuilt from its boxes: heights, top box, safe rectangles."""
 
-    def __init__(self, dims, boxes: list[Box] = ()):
+    def __init__(self, dims, boxes: list[Box] = (), margin: int = M):
         L, W = dims[0], dims[1]
+        self.m = margin
         self.dims = (L, W)
         self.heights = np.zeros((L, W), dtype=np.int64)
         self.top = np.full((L, W), -1, dtype=np.int64)
@@ -62,34 +88,49 @@ class Tops:
         if z == 0:
             return True, foot
         ii, jj = np.nonzero(self.heights[x : x + a, y : y + b] == z)
-        cells = np.stack([ii + x, jj + y], axis=1)
+        cells = [(int(i) + x, int(j) + y) for i, j in zip(ii, jj)]
         cx, cy = T * x + T * a // 2, T * y + T * b // 2
+        m = self.m
+        square = (cx - m, cy - m, cx + m, cy + m)
         groups: dict[int, list] = {}
-        for i, j in cells.tolist():
-            groups.setdefault(int(self.top[i, j]), []).append((i, j))
+        for i, j in cells:
+            groups.setdefault(int(self.top[i, j]), []).append((T * i, T * j, T * i + T, T * j + T))
         one = len(groups) == 1
+        plain = [r for rs in groups.values() for r in rs]
         self.why = "refused (A)"
-        ok = _quadrants(cells, cx - M, cy - M, cx + M, cy + M)
+        ok = _passes(plain, *square)
         if ok and one:
-            q = self.rect_of(next(iter(groups)))
+            (k,) = groups
+            q = self.rect_of(k)
             ok = q[0] <= cx <= q[2] and q[1] <= cy <= q[3]
             self.why = "one supporter" if ok else "refused (B), one supporter"
+            regions = plain
         elif ok:
-            for k, own in groups.items():
-                lo, hi = np.min(own, axis=0) * T, np.max(own, axis=0) * T + T
+            regions = []
+            for k, rs in groups.items():
                 q = self.rect_of(k)
-                ok = ok and q[0] <= lo[0] and q[1] <= lo[1] and hi[0] <= q[2] and hi[1] <= q[3]
+                for r in rs:
+                    u = (max(r[0], q[0]), max(r[1], q[1]), min(r[2], q[2]), min(r[3], q[3]))
+                    if u[0] <= u[2] and u[1] <= u[3]:
+                        regions.append(u)
+            ok = _passes(regions, *square)
             self.why = f"{min(len(groups), 9)}{'+' * (len(groups) > 8)} supporters"
+            if regions != plain:
+                self.why += ", contacts cut"
             self.why = self.why if ok else "refused (B), several supporters"
         if not ok:
             return False, EMPTY_SAFE_RECT
-        x0, y0 = T * int(cells[:, 0].min()), T * int(cells[:, 1].min())
-        x1, y1 = T * int(cells[:, 0].max()) + T, T * int(cells[:, 1].max()) + T
-        x0, y0 = x0 + M * (x0 != foot[0]), y0 + M * (y0 != foot[1])
-        x1, y1 = x1 - M * (x1 != foot[2]), y1 - M * (y1 != foot[3])
-        if not (x0 <= x1 and y0 <= y1 and _quadrants(cells, x0, y0, x1, y1)):
-            x0, y0, x1, y1 = cx - M, cy - M, cx + M, cy + M
-            self.why += ", Q the square"
+        r = np.array(regions)
+        x0, y0, x1, y1 = int(r[:, 0].min()), int(r[:, 1].min()), int(r[:, 2].max()), int(r[:, 3].max())
+        x0, y0 = x0 + m * (x0 != foot[0]), y0 + m * (y0 != foot[1])
+        x1, y1 = x1 - m * (x1 != foot[2]), y1 - m * (y1 != foot[3])
+        bounds = (x0, y0, x1, y1)
+        if not (x0 <= x1 and y0 <= y1 and _passes(regions, *bounds)):
+            xy = _grow(regions, _grow(regions, square, bounds, 0), bounds, 1)
+            yx = _grow(regions, _grow(regions, square, bounds, 1), bounds, 0)
+            area = [(q[2] - q[0]) * (q[3] - q[1]) for q in (xy, yx)]
+            x0, y0, x1, y1 = yx if area[1] > area[0] else xy
+            self.why += ", Q grown"
         if one:
             q = self.rect_of(next(iter(groups)))
             cut = max(x0, q[0]), max(y0, q[1]), min(x1, q[2]), min(y1, q[3])
@@ -119,15 +160,15 @@ class Tops:
         return out
 
 
-def stable_tops(dims, boxes: list[Box]) -> tuple[np.ndarray, np.ndarray]:
+def stable_tops(dims, boxes: list[Box], margin: int = M) -> tuple[np.ndarray, np.ndarray]:
     """``(top_id, top_safe)`` of a bin holding ``boxes`` (in placement order)."""
-    tops = Tops(dims, boxes)
+    tops = Tops(dims, boxes, margin)
     return tops.top, tops.top_safe()
 
 
-def stable_feasible(dims, boxes: list[Box], x: int, y: int, a: int, b: int) -> bool:
+def stable_feasible(dims, boxes: list[Box], x: int, y: int, a: int, b: int, margin: int = M) -> bool:
     """Whether ``stable`` accepts footprint ``(x, y, a, b)`` on a bin holding ``boxes``."""
-    return Tops(dims, boxes).check(x, y, a, b)[0]
+    return Tops(dims, boxes, margin).check(x, y, a, b)[0]
 
 
 # --------------------------------------------------------------------------- physics
@@ -148,10 +189,11 @@ def contacts(boxes: list[Box]) -> list[tuple[int, int, tuple[int, int, int, int]
     return out
 
 
-def lp_balanced(boxes: list[Box]) -> bool:
+def lp_balanced(boxes: list[Box], loads=()) -> bool:
     """Whether nonnegative vertical forces at the corners of the contact cells can hold every box
     in static equilibrium (forces and moments about x and y) under its own weight, mass =
-    volume at the box centre (plain feasibility: no margin)."""
+    volume at the box centre (plain feasibility: no margin), and under the extra ``loads``:
+    ``(box, px, py, force)``, a downward point force on top of ``box`` at ``(px, py)`` ticks."""
     from scipy.optimize import linprog
     from scipy.sparse import coo_matrix
 
@@ -174,6 +216,10 @@ def lp_balanced(boxes: list[Box]) -> bool:
     for x, y, _, a, b, c in boxes:
         v = float(a * b * c)
         b_eq += [v, v * (2 * x + a), v * (2 * y + b)]
+    for box, px, py, force in loads:  # moments in the same units: 2 x in cells = x in ticks / 10
+        b_eq[3 * box] += force
+        b_eq[3 * box + 1] += force * 2 * px / T
+        b_eq[3 * box + 2] += force * 2 * py / T
     if n == 0:
         return False
     A = coo_matrix((vals, (rows, cols)), shape=(3 * len(boxes), n)).tocsr()

@@ -1,8 +1,9 @@
 """The Taichi engine equals the NumPy reference bit for bit on random sequences.
 
 Every support rule (``stable`` too, and its column tops ``top_id`` / ``top_safe`` under every
-rule), rotation on and off, ``num_bins`` 1 and 64, random (often infeasible) HHPPO
-actions so that every fallback path runs, and a small ``max_eps`` so that EP overflow happens.
+rule, at several margins ``stable_margin_ticks``), rotation on and off, ``num_bins`` 1 and 64,
+random (often infeasible) HHPPO actions so that every fallback path runs, and a small
+``max_eps`` so that EP overflow happens.
 """
 
 import numpy as np
@@ -12,7 +13,7 @@ import torch
 from tibin import kernels as K
 from tibin.engine import PackingEngine, init_taichi
 from tibin.reference import ReferenceBin
-from tibin.types import SUPPORT_RULES, ContainerSpec
+from tibin.types import MAX_STABLE_MARGIN_TICKS, STABLE_MARGIN_TICKS, SUPPORT_RULES, ContainerSpec
 
 CONFIGS = [
     # (container_dims, allow_rotation, sides, max_eps)
@@ -97,6 +98,18 @@ def test_engine_equals_reference_64_bins(rule):
     assert len(set(out["items"])) > 3
 
 
+@pytest.mark.parametrize("margin", [0, 5, MAX_STABLE_MARGIN_TICKS])
+def test_engine_equals_reference_at_other_margins(margin):
+    """The stable rule's margin is a kernel argument: every config, 8 bins, at margins other
+    than the default (and ``none``, whose column tops use the margin too, at 5)."""
+    for config, (dims, rot, sides, max_eps) in enumerate(CONFIGS):
+        spec = ContainerSpec(dims, "stable", allow_rotation=rot, max_eps=max_eps, stable_margin_ticks=margin)
+        assert _run(spec, 8, sides, seed=50 + 10 * config + margin)["steps"] > 0
+    dims, rot, sides, max_eps = CONFIGS[0]
+    spec = ContainerSpec(dims, "none", allow_rotation=rot, max_eps=max_eps, stable_margin_ticks=5)
+    assert _run(spec, 4, sides, seed=3)["steps"] > 0
+
+
 def test_overflow_is_counted_identically():
     dims, rot, sides, max_eps = CONFIGS[2]
     spec = ContainerSpec(dims, "none", allow_rotation=rot, max_eps=4)
@@ -127,11 +140,13 @@ def _assert_same_state(ref: ReferenceBin, eng: PackingEngine, b: int) -> None:
     assert st.stats[b, K.ST_VOLUME] == ref.placed_volume and st.stats[b, K.ST_WASTE] == ref.total_waste
 
 
-@pytest.mark.parametrize("rule", SUPPORT_RULES)
-def test_grid_placements_equal_reference(rule):
+@pytest.mark.parametrize(
+    "rule, margin", [(rule, STABLE_MARGIN_TICKS) for rule in SUPPORT_RULES] + [("stable", 0), ("stable", 5)]
+)
+def test_grid_placements_equal_reference(rule, margin):
     """Deepest-bottom-left over the whole grid (best_grid_positions + place_at), 8 bins."""
     init_taichi("cpu")
-    spec = ContainerSpec((9, 7, 6), rule, allow_rotation=True, max_eps=32)
+    spec = ContainerSpec((9, 7, 6), rule, allow_rotation=True, max_eps=32, stable_margin_ticks=margin)
     rng = np.random.default_rng(11)
     B = 8
     eng = PackingEngine(spec, B)

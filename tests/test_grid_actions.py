@@ -72,18 +72,22 @@ def _run_both(spec, seqs, selection, max_candidates, steps, seed=0):
 
 
 @pytest.mark.parametrize(
-    "rule, rotation, selection, max_candidates",
+    "rule, rotation, selection, max_candidates, margin",
     [
-        ("partial", True, "corners", 24),
-        ("drl2021", False, "all", 40),
-        ("full", True, "bottom-left", 16),
-        ("none", True, "corners", 6),  # small K: the cut at K is exercised
-        ("stable", True, "all", 40),
-        ("stable", False, "bottom-left", 16),
+        ("partial", True, "corners", 24, 2),
+        ("drl2021", False, "all", 40, 2),
+        ("full", True, "bottom-left", 16, 2),
+        ("none", True, "corners", 6, 2),  # small K: the cut at K is exercised
+        ("stable", True, "all", 40, 2),
+        ("stable", False, "bottom-left", 16, 2),
+        ("stable", True, "all", 40, 0),  # the stable rule's margin (ticks), a kernel argument
+        ("stable", True, "corners", 24, 5),
     ],
 )
-def test_grid_candidates_match_the_reference(rule, rotation, selection, max_candidates):
-    spec = ContainerSpec((7, 6, 6), support_rule=rule, allow_rotation=rotation, max_eps=32)
+def test_grid_candidates_match_the_reference(rule, rotation, selection, max_candidates, margin):
+    spec = ContainerSpec(
+        (7, 6, 6), support_rule=rule, allow_rotation=rotation, max_eps=32, stable_margin_ticks=margin
+    )
     src = UniformItemGenerator((1, 2, 3, 4), (1, 2, 3), (1, 2, 3), seed=11, length=80)
     seqs = [src.sequence(i) for i in range(3)]
     assert _run_both(spec, seqs, selection, max_candidates, steps=40) > 20

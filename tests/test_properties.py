@@ -1,6 +1,7 @@
 """Property tests of the Taichi engine against an independent model of the bin.
 
-Hypothesis draws small containers (up to 8 x 8 x 6), a support rule, rotation on or off, a small
+Hypothesis draws small containers (up to 8 x 8 x 6), a support rule, the ``stable`` rule's margin
+(0, 2, 5 or 10 ticks; the column tops use it under every rule), rotation on or off, a small
 ``max_eps`` (so that EP overflow happens too), item sequences and HHPPO actions, and drives a
 :class:`~tibin.engine.PackingEngine`. After every ``show`` the candidates are recomputed from an
 occupancy grid rebuilt from the placement records alone (never from the engine's heights), and
@@ -235,7 +236,7 @@ def check_show(eng: PackingEngine, b: int, model: BinModel, item, any_feasible: 
     min_h = model.min_h()
     np.testing.assert_array_equal(s.min_h[b].numpy(), min_h, err_msg="min_h")
     hmap, score = model.heights, score_of(model.occ)
-    tops = Tops(spec.container_dims, model.boxes)
+    tops = Tops(spec.container_dims, model.boxes, spec.stable_margin_ticks)
     ep_pos, ep_valid = s.ep_pos[b].numpy(), s.ep_valid[b].numpy()
     cand = eng.cand[b].numpy().copy()
     expected = np.zeros_like(cand)
@@ -306,7 +307,7 @@ def check_place(eng, b, model: BinModel, item, action, cand, ep_before, last_pos
     hmap = model.heights
     foot = hmap[x : x + a, y : y + b_]
     assert z == foot.max(), "the item must rest at the max height of its footprint (top-down)"
-    tops = Tops(spec.container_dims, model.boxes)
+    tops = Tops(spec.container_dims, model.boxes, spec.stable_margin_ticks)
     assert support_ok(hmap, x, y, a, b_, z, spec.support_rule, tops), "support rule violated"
     assert not model.occ[x : x + a, y : y + b_, z : z + c].any(), "overlap"
     assert rec[K.PL_WASTE] == int((z - foot).sum())
@@ -351,7 +352,7 @@ def check_state(eng: PackingEngine, b: int, model: BinModel) -> None:
     np.testing.assert_array_equal(colsum[:, :, 0], 0)
     np.testing.assert_array_equal(colsum[:, :, 1:], np.cumsum(score, axis=2), err_msg="colsum")
     # column tops of the stable rule, kept under every rule
-    top_id, top_safe = stable_tops(spec.container_dims, model.boxes)
+    top_id, top_safe = stable_tops(spec.container_dims, model.boxes, spec.stable_margin_ticks)
     np.testing.assert_array_equal(s.top_id[b].numpy(), top_id, err_msg="top_id")
     np.testing.assert_array_equal(s.top_safe[b].numpy(), top_safe, err_msg="top_safe")
     # extreme points
@@ -384,6 +385,7 @@ def specs(draw) -> ContainerSpec:
         support_rule=draw(st.sampled_from(SUPPORT_RULES)),
         allow_rotation=draw(st.booleans()),
         max_eps=draw(st.sampled_from([4, 6, 64])),
+        stable_margin_ticks=draw(st.sampled_from([2, 0, 5, 10])),
     )
 
 

@@ -1,9 +1,10 @@
-"""The ``stable`` support rule (issue 16, phase 1): hand-made cases, the physics oracle, and
-its relations to the other rules.
+"""The ``stable`` support rule (issue 16): hand-made cases, the physics oracle, and its
+relations to the other rules, at several margins (``ContainerSpec.stable_margin_ticks``).
 
 Every hand-made case runs on a :class:`~tibin.reference.ReferenceBin` and on a 1-bin
 :class:`~tibin.engine.PackingEngine` (grid candidates ``all``: every feasible footprint) at
-once, which must agree on each feasibility and on the column tops (``top_id``, ``top_safe``).
+once, which must agree on each feasibility and on the column tops (``top_id``, ``top_safe``),
+and on the independent model of :mod:`_stable_model`.
 
 The physics oracle (:func:`_stable_model.lp_balanced`) is a linear program over nonnegative
 vertical contact forces at the corners of every contact cell, each box in force and moment
@@ -17,6 +18,8 @@ per cell, so a side at cell ``i`` is at ``20 i`` ticks.
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 import torch
@@ -24,24 +27,37 @@ from _stable_model import Tops, lp_balanced, stable_tops
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
+from tibin import kernels
 from tibin.engine import PackingEngine
-from tibin.reference import ReferenceBin
-from tibin.types import EMPTY_SAFE_RECT, STABLE_MARGIN_TICKS, SUPPORT_RULES, TICKS_PER_CELL, ContainerSpec
+from tibin.reference import ReferenceBin, cell_rects, centre_ticks, quadrant_test, rect_inside
+from tibin.types import (
+    EMPTY_SAFE_RECT,
+    MAX_STABLE_MARGIN_TICKS,
+    STABLE_MARGIN_TICKS,
+    SUPPORT_RULES,
+    TICKS_PER_CELL,
+    ContainerSpec,
+    SpecError,
+)
 
 SETTINGS = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow], derandomize=True, database=None)
 M = STABLE_MARGIN_TICKS
+#: ``TIBIN_STABLE_EXAMPLES=10`` runs the property tests on 10 times as many examples (CI: 1)
+SCALE = int(os.environ.get("TIBIN_STABLE_EXAMPLES", "1"))
+MARGINS = (0, STABLE_MARGIN_TICKS, 5)
+"""The margins the property tests run at (ticks): none, the default, a quarter cell."""
 _ENGINES: dict[ContainerSpec, PackingEngine] = {}
 
 
-def spec_of(dims, rule: str = "stable", rotation: bool = False) -> ContainerSpec:
-    return ContainerSpec(tuple(dims), rule, allow_rotation=rotation, max_eps=32)
+def spec_of(dims, rule: str = "stable", rotation: bool = False, margin: int = M) -> ContainerSpec:
+    return ContainerSpec(tuple(dims), rule, allow_rotation=rotation, max_eps=32, stable_margin_ticks=margin)
 
 
 class Twin:
     """A reference bin and a 1-bin engine placing the same boxes (``place_at``)."""
 
-    def __init__(self, dims, rule: str = "stable"):
-        self.spec = spec_of(dims, rule)
+    def __init__(self, dims, rule: str = "stable", margin: int = M):
+        self.spec = spec_of(dims, rule, margin=margin)
         self.ref = ReferenceBin(self.spec)
         L, W, _ = self.spec.container_dims
         eng = _ENGINES.get(self.spec)
@@ -70,7 +86,7 @@ class Twin:
         np.testing.assert_array_equal(self.ref.top_id, self.eng.state.top_id[0].numpy())
         np.testing.assert_array_equal(self.ref.top_safe, self.eng.state.top_safe[0].numpy())
         boxes = self.boxes()
-        top_id, top_safe = stable_tops(self.spec.container_dims, boxes)
+        top_id, top_safe = stable_tops(self.spec.container_dims, boxes, self.spec.stable_margin_ticks)
         np.testing.assert_array_equal(self.ref.top_id, top_id)
         np.testing.assert_array_equal(self.ref.top_safe, top_safe)
 
@@ -168,16 +184,98 @@ def test_a_shared_load_on_an_overhang_is_refused():
     assert t.feasible((2, 2, 1), 3, 0)
 
 
-def test_the_safe_rectangle_falls_back_to_the_square_around_the_centre():
-    t = Twin((4, 4, 8))
+def test_the_safe_rectangle_grows_from_the_square_around_the_centre():
+    """Two supporters whose cells make an L: the bounding box's corner (60, 60) fails the
+    quadrant test, so ``Q`` grows from the square around the centre (until issue 16's phase 2 it
+    stayed that square, 4 ticks wide, and the box carried nothing off its centre)."""
+    t = Twin((4, 4, 12))
     t.place((3, 2, 1), 0, 0)
     t.place((2, 1, 1), 0, 2)
-    # (3, 3, 1) at (0, 0): every cell but (2, 2) is supported; bbox(S) is the footprint and its
-    # corner (60, 60) fails the quadrant test, so Q = the square of half-side m around (30, 30)
+    # (3, 3, 1) at (0, 0): every cell but (2, 2) is supported. Grown x then y: x to 0..60 at
+    # the rows 28..32, then y to 0..40 (the column x = 60 has cells up to y = 40 only); y then
+    # x gives 0..40 x 0..60, the same area: x then y is kept
     t.place((3, 3, 1), 0, 0)
-    assert t.safe(0, 0) == (30 - M, 30 - M, 30 + M, 30 + M)
-    assert t.feasible((1, 1, 1), 1, 1)  # centred exactly over it
-    assert not t.feasible((1, 1, 1), 0, 0)
+    assert t.safe(0, 0) == (0, 0, 60, 40)
+    # heavy boxes anywhere over the two rows now stand on it (the old square refused them)
+    for item, x, y in [((1, 1, 9), 0, 0), ((1, 1, 9), 2, 1), ((3, 2, 9), 0, 0), ((2, 1, 9), 1, 1)]:
+        assert t.feasible(item, x, y), (item, x, y)
+        assert lp_balanced(t.boxes() + [(x, y, 2, *item)])
+    assert t.feasible((1, 1, 1), 1, 1)  # centred exactly over it, as before
+    # the third row is out of Q (one rectangle: a conservative spot), though it would stand
+    assert not t.feasible((1, 1, 9), 0, 2)
+    assert lp_balanced(t.boxes() + [(0, 2, 2, 1, 1, 9)])
+
+
+def test_with_several_supporters_only_the_safe_part_of_a_contact_carries():
+    """A box on B's overhang (outside Q_B) and on a post: only its contact within Q_B and the
+    post carry it. Until issue 16's phase 2 each whole contact had to lie in its supporter's Q,
+    so this was refused."""
+    t = _cantilever("stable")  # B (5, 2, 1) at x 2..6 on A (x 0..4): Q_B = 40..98 ticks
+    t.place((1, 2, 2), 7, 0)  # a post beside B's tip, as high as B's top
+    # n = (5, 2, 1) at x 3..7: on B over x 3..6 (60..140: not inside Q_B) and on the post
+    assert not rect_inside((60, 0, 140, 40), t.safe(3, 0))
+    t.place((5, 2, 1), 3, 0)
+    # its usable parts: 60..98 on B, 140..160 on the post; their hull spans the footprint
+    assert t.safe(3, 0) == (60, 0, 160, 40)
+    assert lp_balanced(t.boxes())
+    for x in range(3, 8):  # a heavy box anywhere on it: B still takes loads only within Q_B
+        assert t.feasible((1, 2, 5), x, 0)
+        assert lp_balanced(t.boxes() + [(x, 0, 3, 1, 2, 5)]), x
+    without_post = _cantilever("stable")
+    assert not without_post.feasible((5, 2, 1), 3, 0)
+
+
+def _overhang_with_post() -> Twin:
+    """A (5, 2, 1) on the floor, B (5, 2, 1) on it at x 2..6 (Q_B = 40..98 ticks) and a post
+    (2, 2, 2) at x 7..8, as high as B."""
+    t = Twin((9, 2, 12))
+    t.place((5, 2, 1), 0, 0)
+    t.place((5, 2, 1), 2, 0)
+    t.place((2, 2, 2), 7, 0)
+    return t
+
+
+class _Unclipped(ReferenceBin):
+    """A wrong variant of ``stable``: with several supporters, every supported cell counts whole
+    (no usable parts: no (B) test of its own, ``Q`` from the plain cells)."""
+
+    def _stable_regions(self, x, y, a, b, z):
+        cells = self._support_cells(x, y, a, b, z)
+        ids = self.top_id[cells[:, 0], cells[:, 1]]
+        if (ids == ids[0]).all():
+            return super()._stable_regions(x, y, a, b, z)
+        m = self.spec.stable_margin_ticks
+        cx, cy = centre_ticks(x, y, a, b)
+        rects = cell_rects(cells)
+        return (rects, False) if quadrant_test((cx - m, cy - m, cx + m, cy + m), rects) else None
+
+
+def test_the_usable_parts_are_needed():
+    """What the safe parts of the contacts keep out: a box resting on B's tip and on the post
+    carries a heavy load toward B's tip; the variant that counts whole contacts takes both, and
+    the stack topples."""
+    t = _overhang_with_post()
+    # D = (3, 2, 1) at x 6..8: on B's tip (x 6, 120..140, outside Q_B) and on the post; its
+    # centre (150) well inside the post: accepted, Q_D = the post's part, shrunk at x = 140
+    t.place((3, 2, 1), 6, 0)
+    assert t.safe(6, 0) == (140 + M, 0, 180, 40)
+    # E = (1, 2, 9) on D over B's tip (centre 130): refused, and rightly: D and E lean on B's
+    # tip with more than B's weight can hold over A's edge
+    assert not t.feasible((1, 2, 9), 6, 0)
+    assert not lp_balanced(t.boxes() + [(6, 0, 3, 1, 2, 9)])
+    assert t.feasible((1, 2, 9), 7, 0) and lp_balanced(t.boxes() + [(7, 0, 3, 1, 2, 9)])
+    # the variant: Q_D = D's footprint, so it takes E there; and D = (2, 2, 1) at x 6..7
+    # (its centre on the post's edge) that stable refuses, with E on it: both stacks topple
+    for d in ((3, 2, 1), (2, 2, 1)):
+        wrong = _Unclipped(t.spec)
+        for box in t.boxes()[:3]:
+            wrong.place_at(box[3:], box[0], box[1], 0)
+        assert wrong.target_candidate(d, 6, 0, 0).feasible
+        wrong.place_at(d, 6, 0, 0)
+        assert wrong.target_candidate((1, 2, 9), 6, 0, 0).feasible
+        assert not lp_balanced([(*p.position, *p.size) for p in wrong.placements] + [(6, 0, 3, 1, 2, 9)])
+    t2 = _overhang_with_post()
+    assert not t2.feasible((2, 2, 1), 6, 0)
 
 
 def test_the_quadrant_test_is_conservative_near_diagonal_hull_edges():
@@ -212,10 +310,67 @@ def test_a_box_that_stable_refused_carries_nothing():
     assert not ref.supported(1, 1, 2, 2, 2, rule="stable")
 
 
-def test_margin_of_the_rule_is_the_constant():
-    assert TICKS_PER_CELL == 20 and STABLE_MARGIN_TICKS == 2
+def test_the_margin_is_a_spec_setting():
+    assert TICKS_PER_CELL == 20 and STABLE_MARGIN_TICKS == 2 and MAX_STABLE_MARGIN_TICKS == 10
     assert SUPPORT_RULES[:4] == ("partial", "full", "drl2021", "none") and "stable" in SUPPORT_RULES
     assert ContainerSpec().support_rule == "partial"
+    assert ContainerSpec().stable_margin_ticks == STABLE_MARGIN_TICKS
+    assert ContainerSpec(stable_margin_ticks=0).stable_margin_ticks == 0
+    assert ContainerSpec(stable_margin_ticks=10).stable_margin_ticks == 10
+    assert type(ContainerSpec(stable_margin_ticks=np.int64(5)).stable_margin_ticks) is int
+    assert ContainerSpec(stable_margin_ticks=3) != ContainerSpec(stable_margin_ticks=4)
+    for bad in (-1, 11, 2.5, "2", True, None, float("nan")):
+        with pytest.raises(SpecError, match=r"stable_margin_ticks must be an integer in 0\.\.10") as err:
+            ContainerSpec(stable_margin_ticks=bad)
+        assert "\n" not in str(err.value)
+    # every default lives in tibin.setting: None is the default margin, a preset does not set it
+    from tibin.setting import DEFAULT_STABLE_MARGIN_TICKS, resolve_setting, resolve_spec
+
+    assert DEFAULT_STABLE_MARGIN_TICKS == STABLE_MARGIN_TICKS
+    assert resolve_spec("paper-m1")[0].stable_margin_ticks == STABLE_MARGIN_TICKS
+    assert resolve_spec("paper-m1", stable_margin_ticks=None)[0].stable_margin_ticks == STABLE_MARGIN_TICKS
+    spec = resolve_setting("paper-m1", support_rule="stable", stable_margin_ticks=5).spec
+    assert (spec.support_rule, spec.stable_margin_ticks, spec.container_dims) == ("stable", 5, (40, 30, 20))
+    with pytest.raises(SpecError, match="stable_margin_ticks"):
+        resolve_spec(container_dims=(4, 4, 4), stable_margin_ticks=11)
+
+
+def test_the_margin_decides_a_centre_on_the_support_edge():
+    """A centre exactly over the edge of the support: it just stands (plain static balance), so
+    margin 0 takes it; any margin refuses it."""
+    for margin in MARGINS:
+        t = Twin((8, 4, 8), margin=margin)
+        t.place((2, 4, 1), 0, 0)
+        assert t.feasible((4, 4, 1), 0, 0) == (margin == 0)
+        assert lp_balanced(t.boxes() + [(0, 0, 1, 4, 4, 1)])
+    # and the safe rectangle keeps m inside the support's side within the footprint
+    for margin in MARGINS:
+        t = Twin((8, 4, 8), margin=margin)
+        t.place((2, 4, 1), 0, 0)
+        t.place((3, 4, 1), 0, 0)
+        assert t.safe(0, 0) == (0, 0, 40 - margin, 80)
+
+
+def test_the_margin_is_a_kernel_argument():
+    """Engines of any margin share the compiled kernels: the margin is a scalar argument (a
+    new margin compiles nothing)."""
+    compiled = [kernels.footprint_heights, kernels.evaluate_candidates, kernels.place_at, kernels.place_items]
+
+    def run(margin: int) -> list[int]:
+        eng = PackingEngine(spec_of((6, 6, 6), margin=margin), 2, grid_actions=8)
+        for _ in range(2):
+            eng.show(torch.tensor([[2, 2, 1], [3, 2, 1]], dtype=torch.int32))
+            eng.show_grid()
+            eng.place(torch.tensor([0, 4]))
+            eng.show(torch.tensor([[2, 2, 1], [2, 3, 1]], dtype=torch.int32))
+            eng.show_grid()
+            eng.place_at(eng.grid_targets()[0])
+        return [len(k._primal.compiled_kernels) for k in compiled]
+
+    first = run(MARGINS[0])
+    assert all(n >= 1 for n in first)
+    for margin in (*MARGINS[1:], MAX_STABLE_MARGIN_TICKS):
+        assert run(margin) == first, margin
 
 
 # =============================================================================== properties
@@ -229,10 +384,10 @@ def choose(kept, mode: str, pick):
 
 
 @st.composite
-def packings(draw, rule: str = "stable"):
+def packings(draw, rule: str = "stable", margin: int = M):
     """A packing built under ``rule`` by random feasible choices over the whole grid."""
     dims = (draw(st.integers(2, 8)), draw(st.integers(2, 8)), draw(st.integers(2, 8)))
-    ref = ReferenceBin(spec_of(dims, rule, rotation=draw(st.booleans())))
+    ref = ReferenceBin(spec_of(dims, rule, rotation=draw(st.booleans()), margin=margin))
     mode = draw(st.sampled_from(["low", "high", "any"]))
     side = st.integers(1, min(4, max(dims[:2])))
     for _ in range(draw(st.integers(1, 24))):
@@ -244,28 +399,40 @@ def packings(draw, rule: str = "stable"):
     return ref
 
 
-@settings(max_examples=80, **SETTINGS)
-@given(ref=packings("stable"))
-def test_every_stable_packing_stands(ref: ReferenceBin):
+@pytest.mark.parametrize("margin", MARGINS)
+@settings(max_examples=80 * SCALE, **SETTINGS)
+@given(data=st.data())
+def test_every_stable_packing_stands(margin: int, data):
     """The physics oracle: after every placement under ``stable``, contact forces exist that hold
-    every box (it does not know the rule)."""
+    every box (it does not know the rule); and with a heavy load anywhere in a box's safe
+    rectangle too."""
+    ref = data.draw(packings("stable", margin), "packing")
     boxes = [(*p.position, *p.size) for p in ref.placements]
-    tops = Tops(ref.spec.container_dims, boxes)
+    tops = Tops(ref.spec.container_dims, boxes, margin)
     for why in tops.whys:
         event(why)
     event(f"{sum(b[2] > 0 for b in boxes)} boxes off the floor")
     for n in range(1, len(boxes) + 1):
         assert lp_balanced(boxes[:n]), f"placement {n - 1} of {boxes} cannot stand"
+    # the claim itself: a box takes any load through its safe rectangle. A load 50 times the
+    # whole packing's mass at each corner of Q of one box (drawn): the packing still stands
+    k = data.draw(st.integers(0, max(len(boxes) - 1, 0)), "loaded box")
+    q = tops.safe[k] if boxes else EMPTY_SAFE_RECT
+    if tuple(q) != EMPTY_SAFE_RECT:
+        heavy = 50.0 * sum(b[3] * b[4] * b[5] for b in boxes)
+        for px, py in ((q[0], q[1]), (q[2], q[1]), (q[0], q[3]), (q[2], q[3])):
+            assert lp_balanced(boxes, [(k, px, py, heavy)]), f"box {k} of {boxes}: load at {(px, py)}"
 
 
-@settings(max_examples=60, **SETTINGS)
+@pytest.mark.parametrize("margin", (0, MAX_STABLE_MARGIN_TICKS))
+@settings(max_examples=60 * SCALE, **SETTINGS)
 @given(data=st.data())
-def test_full_support_implies_stable(data):
+def test_full_support_implies_stable(margin: int, data):
     """On a bin built with ``full`` placements, every ``full``-feasible placement is
     ``stable``-feasible (the rules see the same column tops: ``top_safe`` is kept by every
-    rule)."""
+    rule), at any margin."""
     L, W, H = (data.draw(st.integers(2, 7), "L"), data.draw(st.integers(2, 7), "W"), 6)
-    ref = ReferenceBin(spec_of((L, W, H), "full"))
+    ref = ReferenceBin(spec_of((L, W, H), "full", margin=margin))
     for _ in range(data.draw(st.integers(1, 14), "items")):
         item = (data.draw(st.integers(1, L), "l"), data.draw(st.integers(1, W), "w"), 1)
         options = []
@@ -281,23 +448,31 @@ def test_full_support_implies_stable(data):
             event("stacked" if ref.placements[-1].position[2] > 0 else "floor")
 
 
-@settings(max_examples=60, **SETTINGS)
-@given(ref=packings("none"))
-def test_column_tops_are_a_function_of_the_placements(ref: ReferenceBin):
-    """``top_id`` / ``top_safe`` after any sequence (here under ``none``: many boxes that
-    ``stable`` refuses) equal a recomputation from the list of placements."""
+@pytest.mark.parametrize("margin", MARGINS)
+@pytest.mark.parametrize("rule", ["none", "stable"])
+@settings(max_examples=60 * SCALE, **SETTINGS)
+@given(data=st.data())
+def test_column_tops_are_a_function_of_the_placements(rule: str, margin: int, data):
+    """``top_id`` / ``top_safe`` after any sequence (under ``none``: many boxes that ``stable``
+    refuses; under ``stable``: many safe rectangles grown and contacts cut) equal a
+    recomputation from the list of placements by the independent model."""
+    ref = data.draw(packings(rule, margin), "packing")
     boxes = [(*p.position, *p.size) for p in ref.placements]
-    top_id, top_safe = stable_tops(ref.spec.container_dims, boxes)
+    top_id, top_safe = stable_tops(ref.spec.container_dims, boxes, margin)
     np.testing.assert_array_equal(ref.top_id, top_id)
     np.testing.assert_array_equal(ref.top_safe, top_safe)
-    refused = sum(tuple(q) == EMPTY_SAFE_RECT for q in Tops(ref.spec.container_dims, boxes).safe)
+    tops = Tops(ref.spec.container_dims, boxes, margin)
+    refused = sum(tuple(q) == EMPTY_SAFE_RECT for q in tops.safe)
     event("some boxes that stable refuses" if refused else "no box that stable refuses")
+    for why in tops.whys:
+        event(why)
 
 
-def test_random_stable_packings_in_the_engine_stand():
+@pytest.mark.parametrize("margin", MARGINS)
+def test_random_stable_packings_in_the_engine_stand(margin: int):
     """Bigger bins, the engine's grid candidates (``all``), random choices: the reference
     agrees at every step, every packing stands, and every case of the rule was met."""
-    spec = spec_of((10, 8, 10), "stable", rotation=True)
+    spec = spec_of((10, 8, 10), "stable", rotation=True, margin=margin)
     B = 6
     eng = PackingEngine(spec, B, grid_actions=160, grid_selection="all")
     refs = [ReferenceBin(spec) for _ in range(B)]
@@ -329,11 +504,11 @@ def test_random_stable_packings_in_the_engine_stand():
     whys = set()
     for ref in refs:
         boxes = [(*p.position, *p.size) for p in ref.placements]
-        assert len(boxes) > 15 and lp_balanced(boxes)
-        whys |= {w.split(",")[0] for w in Tops(spec.container_dims, boxes).whys}
-        whys |= {w for w in Tops(spec.container_dims, boxes).whys if "Q" in w}
-    assert {"floor", "one supporter", "2 supporters"} <= whys, whys
-    assert any("cut" in w for w in whys), whys
+        assert len(boxes) > 10 and lp_balanced(boxes)
+        tops = Tops(spec.container_dims, boxes, margin)
+        whys |= {part.strip() for w in tops.whys for part in w.split(",")}
+    assert {"floor", "one supporter", "2 supporters", "3 supporters"} <= whys, whys
+    assert {"Q cut by the supporter's", "contacts cut", "Q grown"} <= whys, whys
 
 
 @pytest.mark.parametrize("rule", ["partial", "none"])

@@ -460,6 +460,7 @@ class PackingEngine:
             spec.support_rule_id,
             int(spec.allow_rotation),
             spec.z_len,
+            spec.stable_margin_ticks,
         )
         self._k.select_actions(
             m,
@@ -561,6 +562,7 @@ class PackingEngine:
             spec.support_rule_id,
             int(spec.allow_rotation),
             spec.z_len,
+            spec.stable_margin_ticks,
         )
         return self._zmap
 
@@ -585,6 +587,7 @@ class PackingEngine:
             self.cand,
             *self._commit_arrays(),
             self.placed,
+            self.spec.stable_margin_ticks,
         )
         return self.placed
 
@@ -616,6 +619,7 @@ class PackingEngine:
             self._num_bad,
             spec.support_rule_id,
             int(spec.allow_rotation),
+            spec.stable_margin_ticks,
         )
         if int(self._num_bad[0]):
             b = int(torch.nonzero(m.bool() & (self.placed[:, self._k.PL_SLOT] == -2))[0])

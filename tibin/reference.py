@@ -49,62 +49,97 @@ Top-down placement
 The stable rule
     Integer geometry in *ticks*: ``T = TICKS_PER_CELL = 20`` ticks per cell, so cell boundary
     ``i`` is at ``T * i`` and a box centre ``c = (x + a/2, y + b/2)`` is at
-    ``(10 (2x + a), 10 (2y + b))``; ``m = STABLE_MARGIN_TICKS`` (2, provisional, see
-    :data:`tibin.types.STABLE_MARGIN_TICKS`). Every placement, whatever the rule, records for
-    the columns of its footprint ``top_id`` (its placement number, 0-based; -1 for an empty
-    column, the floor) and ``top_safe`` (its *safe load rectangle* ``Q = (x0, y0, x1, y1)`` in
-    ticks, closed; the whole container for an empty column).
+    ``(10 (2x + a), 10 (2y + b))``; ``m`` is the spec's ``stable_margin_ticks`` (default
+    :data:`tibin.types.STABLE_MARGIN_TICKS` = 2, provisional; ``0 .. T / 2``). Every placement,
+    whatever the rule, records for the columns of its footprint ``top_id`` (its placement
+    number, 0-based; -1 for an empty column, the floor) and ``top_safe`` (its *safe load
+    rectangle* ``Q = (x0, y0, x1, y1)`` in ticks, closed; the whole container for an empty
+    column). Rectangles are closed, in ticks; ``(x0, y0, x1, y1)`` is empty when ``x0 > x1`` or
+    ``y0 > y1``.
 
-    *Quadrant test* of a point ``q`` against a set of cells: each of its four closed quadrants
-    (``px >= qx, py >= qy``; ``px <= qx, py >= qy``; ``px <= qx, py <= qy``; ``px >= qx,
-    py <= qy``) holds a corner of one of the cells (cell ``(i, j)`` has the corners
-    ``(T i or T (i + 1), T j or T (j + 1))``). Passing implies that ``q`` is in the convex hull
-    of the cells: every closed half-plane through ``q`` contains a whole closed quadrant of
-    ``q``, hence a corner. Placing box ``n`` of footprint ``(x, y, a, b)`` at ``z``, with ``S``
-    its supported cells:
+    *Quadrant test* of a rectangle ``q = (x0, y0, x1, y1)`` against a set of rectangles:
+    some rectangle ``r`` has ``r.x1 >= x1, r.y1 >= y1`` (a point in the closed NE quadrant of
+    the corner ``(x1, y1)``), some has ``r.x0 <= x0, r.y1 >= y1`` (NW of ``(x0, y1)``), some
+    ``r.x0 <= x0, r.y0 <= y0`` (SW of ``(x0, y0)``) and some ``r.x1 >= x1, r.y0 <= y0`` (SE of
+    ``(x1, y0)``). Passing implies that ``q`` lies in the convex hull of the rectangles: a point
+    in the NE quadrant of the NE corner is in the NE quadrant of every point of ``q``, so every
+    point ``p`` of ``q`` has a point of the set in each of its four closed quadrants, and every
+    closed half-plane through ``p`` contains a whole closed quadrant of ``p``: no line
+    separates ``p`` from the set. (A point is the rectangle ``(px, py, px, py)``.)
+
+    Placing box ``n`` of footprint ``(x, y, a, b)`` at ``z``, with ``S`` its supported cells
+    (each cell ``(i, j)`` the rectangle ``(T i, T j, T (i + 1), T (j + 1))``) and ``sq`` the
+    square ``(cx - m, cy - m, cx + m, cy + m)`` around its centre:
 
     1. ``z == 0``: feasible, ``Q_n`` = the footprint.
-    2. Otherwise the *supporters* are the boxes ``top_id`` of the cells of ``S`` (any number
-       of them), ``R_k`` the tick bounding box of supporter ``k``'s cells of ``S``.
-    3. (A) own balance: the four points ``c + (+-m, +-m)`` pass the quadrant test against
-       ``S`` (so the square of half-side ``m`` around the centre lies in the support polygon).
-    4. (B) load path: one supporter ``k``: ``c`` lies in ``Q_k``; several: every ``R_k`` lies
-       in its ``Q_k``. (Equivalently: every cell of ``S`` lies in the ``top_safe`` of its
-       column, as ``Q_k`` is a rectangle; the kernels check it that way.) An empty ``Q``
-       (``x0 > x1`` or ``y0 > y1``) refuses every load.
-    5. ``Q_n`` (feasible, ``z > 0``): ``bbox(S)`` in ticks, shrunk by ``m`` on each side that
-       does not lie on the footprint's own boundary; if its four corners pass the quadrant
-       test against ``S``, that rectangle, else the square of half-side ``m`` around ``c``;
-       with one supporter ``k``, intersected with ``Q_k`` (the intersection always contains
-       ``c``, by (A) and (B)). A placement that ``stable`` refuses (made under another rule)
-       gets :data:`~tibin.types.EMPTY_SAFE_RECT`: nothing may rest on it under ``stable``.
+    2. Otherwise the *supporters* are the boxes ``top_id`` of the cells of ``S`` (any number).
+       The *usable part* of a cell ``s`` of ``S`` is ``s`` intersected with the ``top_safe``
+       of its column (possibly empty); ``U`` is the set of the usable parts.
+    3. (A) own balance: ``sq`` passes the quadrant test against the cells of ``S``.
+    4. (B) load path: one supporter ``k``: ``c`` lies in ``Q_k``; several: ``sq`` passes the
+       quadrant test against ``U``. An empty ``Q`` refuses every load (its usable parts are
+       empty).
+    5. ``Q_n`` (feasible, ``z > 0``): with the *regions* ``G`` = the cells of ``S`` (one
+       supporter) or ``U`` (several): ``B`` = the bounding box of ``G``'s nonempty rectangles,
+       shrunk by ``m`` on each side that does not lie on the footprint's own boundary. If ``B``
+       passes the quadrant test against ``G``, ``Q = B``; else ``Q`` is *grown* from ``sq``
+       (which passes, by (A) or (B)) within ``B``, in two orders, x then y and y then x, and
+       the one of larger area is kept (x then y on a tie). Growing along x moves ``x0`` down
+       to ``max(B.x0, min r.x0 over r in G with r.y0 <= y0, min r.x0 over r with r.y1 >= y1)``
+       and ``x1`` up to ``min(B.x1, max r.x1 over r with r.y0 <= y0, max r.x1 over r with
+       r.y1 >= y1)``, never past where it is (the SW, NW, NE, SE conditions of the quadrant
+       test at the new corners hold, so the grown rectangle passes too); along y likewise
+       with the rectangles ``r.x0 <= x0`` and ``r.x1 >= x1``. With one supporter ``k``,
+       ``Q_n`` is then intersected with ``Q_k`` (the intersection contains ``c``, by (A) and
+       (B)). A placement that ``stable`` refuses (made under another rule) gets
+       :data:`~tibin.types.EMPTY_SAFE_RECT`: nothing may rest on it under ``stable``.
 
-    Why it is safe: by induction from the top, every box ``n`` takes each load *through its
-    safe rectangle*: the resultant of the contact forces that a box resting on ``n`` exerts on
-    it lies in ``Q_n``. Then the resultant of ``n``'s weight (at ``c``) and of all its loads lies
-    in ``conv(c, Q_n)``, whatever their sizes and whatever the (statically indeterminate) split
-    of the forces among supporters; ``c`` and ``Q_n`` lie in the support polygon (the convex
-    hull of the corners of ``S``: by (A), and by the quadrant test of step 5, or by (A) for the
-    square), so nonnegative contact forces at those corners balance ``n``. What ``n`` passes to
-    a supporter: with several supporters, forces at corners of ``S`` in ``R_k``, inside ``Q_k``
-    by (B); with one, the whole resultant, in ``conv(c, Q_n)``, inside ``Q_k`` by (B) and
-    ``Q_n`` within ``Q_k`` (step 5). So no accepted placement makes an already placed box
-    unstable, for any distribution of the loads, under the rigid-body static model (vertical
-    contact forces only, no friction, no tilt). Masses do not enter: the rule is
-    distribution-free, and so conservative for any densities. The margin keeps a square of
-    half-side ``m`` around each box's own centre inside its support polygon (placement error,
-    clearance), and keeps the safe rectangle ``m`` inside the sides of the supported region
-    that lie inside the footprint (where a box overhangs); it is left out of the safety
-    argument, which holds for ``m = 0`` too.
+    A fact used below: the cells of ``S`` with one ``top_id`` ``k`` are the whole overlap of
+    the footprints of ``n`` and ``k``, a rectangle (a column of the overlap that a later box
+    covered would be higher than ``k``'s top ``z``, and ``z`` is the footprint's maximum). So
+    with one supporter ``S`` is a rectangle and ``B`` always passes.
+
+    Why it is safe. Claim (by induction over the placements): each accepted box ``n`` *takes
+    every load through its safe rectangle*: for any force ``F >= 0`` put on ``n`` with its
+    resultant ``p`` in ``Q_n``, there are nonnegative vertical forces at points of ``n``'s
+    contact with the boxes below (or the floor) that balance ``n``'s weight ``w`` at ``c``
+    and ``F`` at ``p`` (force and both moments), such that the forces on each supporter ``k``
+    have their resultant in ``Q_k``. The resultant ``P`` of ``w`` at ``c`` and ``F`` at ``p``
+    lies on the segment from ``c`` to ``p``, in ``conv(c, Q_n)``; whatever the masses.
+
+    * On the floor, ``P`` is in the footprint, where the floor can push.
+    * One supporter ``k``: all of ``n``'s contact forces act on ``k``, so their resultant is
+      ``P`` whatever their split. ``c`` (by (A)) and ``Q_n`` (its grown or bounding rectangle
+      passes the quadrant test against ``S``) lie in the hull of ``S``, so ``P`` does, and
+      nonnegative forces at the corners of ``S`` balance ``n``; ``c`` is in ``Q_k`` (B) and
+      ``Q_n`` within ``Q_k`` (step 5), so ``P`` is in ``Q_k``.
+    * Several: ``c`` (B) and ``Q_n`` (step 5) lie in the hull of ``U``, so ``P`` is a convex
+      combination of corners of usable parts; forces in those proportions at those corners
+      balance ``n``. Each such corner lies in a cell of ``S`` (a contact with its supporter
+      ``k``) and in ``Q_k``, so the forces on ``k`` have their resultant in ``Q_k`` (a convex
+      set).
+
+    The loads on a box come from the boxes resting on it, each with its resultant in the box's
+    ``Q``, so their sum has its resultant there too. Taking the boxes from the last placed to
+    the first (a box rests only on earlier ones), the claim gives forces that hold every box:
+    no accepted placement makes an already placed box unstable, for any masses and any
+    distribution of them, under the rigid-body static model (vertical contact forces only, no
+    friction, no tilt). Masses do not enter, so the rule is conservative for any densities. The
+    margin keeps a square of half-side ``m`` around each box's own centre inside its support
+    polygon (and, with several supporters, inside the hull of the usable parts) and keeps the
+    safe rectangle ``m`` inside the sides of the support that lie inside the footprint (where
+    a box overhangs): against placement error and clearance; the argument holds for any
+    ``m >= 0``.
 
     Conservative spots: the quadrant test refuses points inside the hull near its diagonal
     edges (a 2 x 2 box centred on the inner corner of an L of three supported cells, or on two
-    diagonal ones); ``Q`` is a rectangle inside the hull (the bounding box, or the small square
-    around the centre when one of its corners fails), not the whole polygon; (B) asks each
-    whole contact ``R_k`` to lie in ``Q_k`` however little of the load may go there, and step 5
-    cuts ``Q_n`` to its one supporter's ``Q_k``; no weights are added up, so a light box is held
-    to the same rectangles as a heavy one; a box that the rule refused under another rule
-    carries nothing.
+    diagonal ones); ``Q`` is one rectangle inside the hull (the bounding box or a greedy
+    growth from the square), not the whole polygon, and ``top_safe`` is the same rectangle on
+    every column of a box; with several supporters only the parts of the contacts inside the
+    supporters' ``Q`` carry, however little of the load might go to the rest; with one, ``Q_n``
+    is cut to the supporter's ``Q_k`` and ``c`` must lie in it (a heavy enough load anywhere
+    else would tip ``k``); no weights are added up, so a light box is held to the same
+    rectangles as a heavy one; a box that the rule refused under another rule carries nothing.
 
 Waste
     The empty cells that a placement covers under the item, ``sum(z - heights[i, j])`` over
@@ -199,7 +234,6 @@ from .types import (
     OCCUPIED,
     PENALTY_OTHER_ORIENTATION,
     PENALTY_OTHER_POINT,
-    STABLE_MARGIN_TICKS,
     TICKS_PER_CELL,
     ContainerSpec,
 )
@@ -219,21 +253,47 @@ def centre_ticks(x: int, y: int, a: int, b: int) -> tuple[int, int]:
     return half * (2 * x + a), half * (2 * y + b)
 
 
-def cell_corners(cells: np.ndarray) -> np.ndarray:
-    """``(4 n, 2)`` tick corners of the cells ``(n, 2)`` (global ``(i, j)``)."""
+def cell_rects(cells: np.ndarray) -> np.ndarray:
+    """``(n, 4)`` tick rectangles ``(x0, y0, x1, y1)`` of the cells ``(n, 2)`` (global ``(i, j)``)."""
     T = TICKS_PER_CELL
     c = np.asarray(cells, dtype=np.int64).reshape(-1, 2) * T
-    return np.concatenate([c, c + (T, 0), c + (0, T), c + (T, T)])
+    return np.concatenate([c, c + T], axis=1)
 
 
-def quadrant_test(q, corners: np.ndarray) -> bool:
-    """Whether each closed quadrant of the point ``q`` (NE, NW, SW, SE) holds a point of
-    ``corners`` (``(n, 2)``): then ``q`` lies in their convex hull (module doc, stable)."""
-    qx, qy = q
-    px, py = corners[:, 0], corners[:, 1]
-    east, west, north, south = px >= qx, px <= qx, py >= qy, py <= qy
-    quadrants = (east & north, west & north, west & south, east & south)
-    return all(bool(q.any()) for q in quadrants)
+def clip_rects(rects: np.ndarray, safe: np.ndarray) -> np.ndarray:
+    """The nonempty intersections of the rectangles ``rects`` with ``safe`` (both ``(n, 4)``,
+    row by row): the *usable parts* of the stable rule (module doc, step 2)."""
+    r = np.concatenate([np.maximum(rects[:, :2], safe[:, :2]), np.minimum(rects[:, 2:], safe[:, 2:])], axis=1)
+    return r[(r[:, 0] <= r[:, 2]) & (r[:, 1] <= r[:, 3])]
+
+
+def quadrant_test(q, rects: np.ndarray) -> bool:
+    """Whether the rectangle ``q = (x0, y0, x1, y1)`` (a point: ``x0 == x1, y0 == y1``) passes
+    the quadrant test against the nonempty rectangles ``rects`` (``(n, 4)``): then ``q`` lies
+    in their convex hull (module doc, stable)."""
+    x0, y0, x1, y1 = q
+    r = np.asarray(rects).reshape(-1, 4)
+    east, west, north, south = r[:, 2] >= x1, r[:, 0] <= x0, r[:, 3] >= y1, r[:, 1] <= y0
+    return all(bool(v.any()) for v in (east & north, west & north, west & south, east & south))
+
+
+def grow_rect(q, rects: np.ndarray, bounds, axis: int) -> tuple[int, int, int, int]:
+    """``q`` (passing :func:`quadrant_test` against ``rects``) grown along ``axis`` (0: x, 1: y)
+    within ``bounds`` as far as the quadrant test allows (module doc, stable, step 5)."""
+    q = [int(v) for v in q]
+    lo, hi = axis, axis + 2  # the sides that move: x0, x1 or y0, y1
+    cross_lo, cross_hi = 1 - axis, 3 - axis  # the other sides, which stay
+    r = np.asarray(rects).reshape(-1, 4)
+    below = r[r[:, cross_lo] <= q[cross_lo]]  # rectangles reaching the side at cross_lo
+    above = r[r[:, cross_hi] >= q[cross_hi]]
+    new_lo = max(int(bounds[lo]), int(below[:, lo].min()), int(above[:, lo].min()))
+    new_hi = min(int(bounds[hi]), int(below[:, hi].max()), int(above[:, hi].max()))
+    q[lo], q[hi] = min(q[lo], new_lo), max(q[hi], new_hi)
+    return tuple(q)
+
+
+def rect_area(r) -> int:
+    return (r[2] - r[0]) * (r[3] - r[1])
 
 
 def rect_empty(r) -> bool:
@@ -394,58 +454,59 @@ class ReferenceBin:
 
     def stable_ok(self, x: int, y: int, a: int, b: int, z: int) -> bool:
         """The ``stable`` rule, steps 1-4 of the module doc (z is the footprint's maximum)."""
-        if z == 0:
-            return True
-        m = STABLE_MARGIN_TICKS
-        T = TICKS_PER_CELL
+        return z == 0 or self._stable_regions(x, y, a, b, z) is not None
+
+    def _stable_regions(self, x: int, y: int, a: int, b: int, z: int):
+        """``None`` where ``stable`` refuses the footprint at ``z > 0`` (steps 3-4), else
+        ``(regions, one)``: the rectangles ``G`` of step 5 and whether there is one supporter."""
+        m = self.spec.stable_margin_ticks
         cells = self._support_cells(x, y, a, b, z)
-        corners = cell_corners(cells)
+        rects = cell_rects(cells)
         cx, cy = centre_ticks(x, y, a, b)
+        square = (cx - m, cy - m, cx + m, cy + m)
         # (A) own balance: the square of half-side m around the centre
-        for sx in (-m, m):
-            for sy in (-m, m):
-                if not quadrant_test((cx + sx, cy + sy), corners):
-                    return False
+        if not quadrant_test(square, rects):
+            return None
         # (B) load path
         ids = self.top_id[cells[:, 0], cells[:, 1]]
-        supporters = list(dict.fromkeys(ids.tolist()))
-        if len(supporters) == 1:
-            i, j = cells[0]
-            return rect_inside((cx, cy, cx, cy), self.top_safe[i, j])
-        for k in supporters:
-            own = cells[ids == k]
-            lo, hi = own.min(axis=0), own.max(axis=0) + 1
-            r = (T * lo[0], T * lo[1], T * hi[0], T * hi[1])
-            if not rect_inside(r, self.top_safe[own[0, 0], own[0, 1]]):
-                return False
-        return True
+        safe = self.top_safe[cells[:, 0], cells[:, 1]].astype(np.int64)
+        if (ids == ids[0]).all():
+            return (rects, True) if rect_inside((cx, cy, cx, cy), safe[0]) else None
+        usable = clip_rects(rects, safe)
+        if len(usable) == 0 or not quadrant_test(square, usable):
+            return None
+        return usable, False
 
     def safe_rect(self, x: int, y: int, a: int, b: int, z: int) -> tuple[int, int, int, int]:
         """``Q_n`` (ticks) of a box placed at footprint ``(x, y, a, b)`` resting at ``z``
         (module doc, stable, step 5), computed before it is placed."""
         T = TICKS_PER_CELL
-        m = STABLE_MARGIN_TICKS
+        m = self.spec.stable_margin_ticks
         if z == 0:
             return (T * x, T * y, T * (x + a), T * (y + b))
-        if not self.stable_ok(x, y, a, b, z):
+        found = self._stable_regions(x, y, a, b, z)
+        if found is None:
             return EMPTY_SAFE_RECT
-        cells = self._support_cells(x, y, a, b, z)
-        corners = cell_corners(cells)
+        regions, one = found
         cx, cy = centre_ticks(x, y, a, b)
-        x0, y0 = T * int(cells[:, 0].min()), T * int(cells[:, 1].min())
-        x1, y1 = T * (int(cells[:, 0].max()) + 1), T * (int(cells[:, 1].max()) + 1)
+        x0, y0 = int(regions[:, 0].min()), int(regions[:, 1].min())
+        x1, y1 = int(regions[:, 2].max()), int(regions[:, 3].max())
         # shrink the sides inside the footprint (not on its boundary)
         x0 += m if x0 > T * x else 0
         y0 += m if y0 > T * y else 0
         x1 -= m if x1 < T * (x + a) else 0
         y1 -= m if y1 < T * (y + b) else 0
-        q = (x0, y0, x1, y1)
-        corners_pass = all(quadrant_test(p, corners) for p in ((x0, y0), (x1, y0), (x0, y1), (x1, y1)))
-        if rect_empty(q) or not corners_pass:
-            q = (cx - m, cy - m, cx + m, cy + m)
-        ids = self.top_id[cells[:, 0], cells[:, 1]]
-        if (ids == ids[0]).all():  # one supporter: within its safe rectangle
-            qk = self.top_safe[cells[0, 0], cells[0, 1]]
+        bounds = (x0, y0, x1, y1)
+        if not rect_empty(bounds) and quadrant_test(bounds, regions):
+            q = bounds
+        else:  # grow the square around the centre (it passed (A) or (B)) within the bounds
+            square = (cx - m, cy - m, cx + m, cy + m)
+            xy = grow_rect(grow_rect(square, regions, bounds, 0), regions, bounds, 1)
+            yx = grow_rect(grow_rect(square, regions, bounds, 1), regions, bounds, 0)
+            q = yx if rect_area(yx) > rect_area(xy) else xy
+        if one:  # within the safe rectangle of the one supporter
+            cell = self._support_cells(x, y, a, b, z)[0]
+            qk = self.top_safe[cell[0], cell[1]]
             q = (max(q[0], qk[0]), max(q[1], qk[1]), min(q[2], qk[2]), min(q[3], qk[3]))
         q = tuple(int(v) for v in q)
         return EMPTY_SAFE_RECT if rect_empty(q) else q

@@ -10,7 +10,8 @@ its options into a :class:`Setting` with :func:`resolve_setting` (or the contain
 - an item file needs a container: from ``container_dims`` or from a preset given with it
   (the preset then sets the container, rule and rotation; the file the items);
 - without a preset the rule is :data:`DEFAULT_SUPPORT_RULE` and rotation is on;
-- :data:`DEFAULT_MAX_EPS` extreme-point slots, :data:`DEFAULT_GRID_ACTIONS` grid actions.
+- :data:`DEFAULT_MAX_EPS` extreme-point slots, :data:`DEFAULT_GRID_ACTIONS` grid actions;
+- the ``stable`` rule's margin :data:`DEFAULT_STABLE_MARGIN_TICKS` (a preset does not set it).
 """
 
 from __future__ import annotations
@@ -19,13 +20,14 @@ import os
 from dataclasses import dataclass
 
 from .items import FileItemSource, ItemSource, Preset, get_preset, is_preset, load_source
-from .types import DEFAULT_MAX_EPS, ContainerSpec
+from .types import DEFAULT_MAX_EPS, STABLE_MARGIN_TICKS, ContainerSpec
 
 __all__ = [
     "DEFAULT_PRESET",
     "DEFAULT_SUPPORT_RULE",
     "DEFAULT_MAX_EPS",
     "DEFAULT_GRID_ACTIONS",
+    "DEFAULT_STABLE_MARGIN_TICKS",
     "ROBOT_SUPPORT_RULE",
     "Setting",
     "resolve_spec",
@@ -37,6 +39,11 @@ DEFAULT_PRESET = "paper-m1"
 
 DEFAULT_SUPPORT_RULE = "partial"
 """The support rule without a preset (paper Eq. 1-3; :data:`tibin.types.SUPPORT_RULES`)."""
+
+DEFAULT_STABLE_MARGIN_TICKS = STABLE_MARGIN_TICKS
+"""The ``stable`` rule's margin in ticks (20 per cell) when none is given
+(:attr:`tibin.types.ContainerSpec.stable_margin_ticks`; provisional, see
+:data:`tibin.types.STABLE_MARGIN_TICKS`)."""
 
 DEFAULT_GRID_ACTIONS = 128
 """Grid actions per bin by default. Measured along grid-priority packings: ``bottom-left``
@@ -67,10 +74,13 @@ def resolve_spec(
     allow_rotation: bool | None = None,
     max_eps: int = DEFAULT_MAX_EPS,
     default_support_rule: str | None = None,
+    stable_margin_ticks: int | None = None,
 ) -> tuple[ContainerSpec, Preset | None]:
     """The container spec of ``preset`` (``None``: only explicit options) with each given
     option overriding it, and the preset. ``default_support_rule`` replaces the preset's rule
-    when ``support_rule`` is None (the robot task plans with :data:`ROBOT_SUPPORT_RULE`)."""
+    when ``support_rule`` is None (the robot task plans with :data:`ROBOT_SUPPORT_RULE`).
+    ``stable_margin_ticks``: the ``stable`` rule's margin (``None``:
+    :data:`DEFAULT_STABLE_MARGIN_TICKS`)."""
     base = get_preset(preset) if preset is not None else None
     if base is None and container_dims is None:
         raise ValueError("give a preset or a container (container_dims / --container L W H)")
@@ -78,11 +88,14 @@ def resolve_spec(
         support_rule = default_support_rule or (base.support_rule if base else DEFAULT_SUPPORT_RULE)
     if allow_rotation is None:
         allow_rotation = base.allow_rotation if base else True
+    if stable_margin_ticks is None:
+        stable_margin_ticks = DEFAULT_STABLE_MARGIN_TICKS
     spec = ContainerSpec(
         tuple(container_dims) if container_dims is not None else base.container_dims,
         support_rule,
         allow_rotation=allow_rotation,
         max_eps=max_eps,
+        stable_margin_ticks=stable_margin_ticks,
     )
     return spec, base
 
@@ -99,13 +112,14 @@ def resolve_setting(
     last: int | None = None,
     default_support_rule: str | None = None,
     limit: int | None = None,
+    stable_margin_ticks: int | None = None,
 ) -> Setting:
     """The :class:`Setting` of these options (the rules in the module docstring).
 
     ``items``: an item file (``.jsonl``, ``.csv``, ``.pt``; ``first`` / ``last`` select its
     sequences, ``limit`` keeps at most that many), a preset name, or an
     :class:`~tibin.items.ItemSource`; ``None`` uses the preset's generator seeded with ``seed``.
-    Bad options raise ``ValueError`` (one line)."""
+    ``stable_margin_ticks``: as :func:`resolve_spec`. Bad options raise ``ValueError`` (one line)."""
     if items is not None and preset is None and container_dims is None:
         if is_preset(items):
             preset, items = items, None
@@ -114,7 +128,13 @@ def resolve_setting(
     if items is None and preset is None:
         preset = DEFAULT_PRESET
     spec, base = resolve_spec(
-        preset, container_dims, support_rule, allow_rotation, max_eps, default_support_rule
+        preset,
+        container_dims,
+        support_rule,
+        allow_rotation,
+        max_eps,
+        default_support_rule,
+        stable_margin_ticks,
     )
     if items is None:
         if first is not None or last is not None:

@@ -34,10 +34,14 @@ TICKS_PER_CELL = 20
 """Sub-cell units of the ``stable`` rule: cell boundary ``i`` is at ``20 * i`` ticks, so a box
 centre ``(x + a/2, y + b/2)`` is at ``(10 * (2x + a), 10 * (2y + b))`` ticks (integers)."""
 STABLE_MARGIN_TICKS = 2
-"""Margin of the ``stable`` rule in ticks (0.1 cell): a box's centre must stay this far inside
-its support polygon (a square of half-side 2 ticks around it), and the safe load rectangle of a
-box is shrunk by it on its sides inside the footprint. Provisional: the physics sweep of issue 16
-calibrates it (against the robot's clearance and placement error)."""
+"""Default margin of the ``stable`` rule in ticks (0.1 cell; :attr:`ContainerSpec.stable_margin_ticks`
+sets it per spec): a box's centre must stay this far inside its support polygon (a square of
+half-side 2 ticks around it), and the safe load rectangle of a box is shrunk by it on its sides
+inside the footprint. Provisional: the physics sweep of issue 16 calibrates it (against the
+robot's clearance and placement error)."""
+MAX_STABLE_MARGIN_TICKS = TICKS_PER_CELL // 2
+"""Largest margin accepted (half a cell): the square around a 1-cell box's centre then covers its
+whole footprint."""
 EMPTY_SAFE_RECT = (0, 0, -1, -1)
 """``top_safe`` of a box on which nothing may rest under ``stable`` (``x0 > x1``): a box that
 ``stable`` would have refused (placed under another rule). Every load is refused against it."""
@@ -78,12 +82,16 @@ class ContainerSpec:
         support_rule: one of :data:`SUPPORT_RULES` (default ``"partial"``, paper Eq. 1-3).
         allow_rotation: whether orientation 1 (``(w, l, h)``) may be used.
         max_eps: most extreme points kept per bin; overflow is counted in ``ep_overflow``.
+        stable_margin_ticks: the ``stable`` rule's margin ``m`` in ticks, an integer in
+            ``0 .. MAX_STABLE_MARGIN_TICKS`` (default :data:`STABLE_MARGIN_TICKS`); the other
+            rules ignore it, but every rule records the column tops (``top_safe``) with it.
     """
 
     container_dims: tuple[int, int, int] = (40, 30, 20)
     support_rule: str = "partial"
     allow_rotation: bool = True
     max_eps: int = DEFAULT_MAX_EPS
+    stable_margin_ticks: int = STABLE_MARGIN_TICKS
 
     def __post_init__(self) -> None:
         dims = tuple(self.container_dims)
@@ -117,6 +125,13 @@ class ContainerSpec:
                 f"extreme point per column): use at most {max_useful_eps(L, W)}"
             )
         object.__setattr__(self, "max_eps", int(self.max_eps))
+        m = self.stable_margin_ticks
+        if not _is_integral(m) or not 0 <= int(m) <= MAX_STABLE_MARGIN_TICKS:
+            raise SpecError(
+                f"stable_margin_ticks must be an integer in 0..{MAX_STABLE_MARGIN_TICKS} "
+                f"(ticks, {TICKS_PER_CELL} per cell), got {m!r}"
+            )
+        object.__setattr__(self, "stable_margin_ticks", int(m))
         object.__setattr__(self, "allow_rotation", bool(self.allow_rotation))
 
     @property

@@ -88,6 +88,7 @@ def evaluate_candidates(
     rule: ti.i32,
     allow_rotation: ti.i32,
     container_height: ti.i32,
+    margin: ti.i32,
 ):
     """Fill ``cand[b, e, o, :]`` = (feasible, z, waste, key, score) for every EP and orientation."""
     _keep(cand)
@@ -113,7 +114,7 @@ def evaluate_candidates(
                             zr = ti.max(zr, hv)
                             hsum += hv
                         if zr + c <= container_height:
-                            if _support_ok(heights, top_id, top_safe, b, x, y, a, bb, zr, rule):
+                            if _support_ok(heights, top_id, top_safe, b, x, y, a, bb, zr, rule, margin):
                                 feasible = 1
                                 waste = a * bb * zr - hsum
                                 for i, j in ti.ndrange(a, bb):

@@ -38,6 +38,7 @@ def footprint_heights(
     rule: ti.i32,
     allow_rotation: ti.i32,
     container_height: ti.i32,
+    margin: ti.i32,
 ):
     """``zmap[b, o, x, y]`` (``(B, 2, L, W)``): the resting height of the current item's
     footprint at ``(x, y)`` in orientation ``o`` where it is feasible (inside, under the lid,
@@ -53,7 +54,7 @@ def footprint_heights(
                 if x + a <= L and y + bb <= W:
                     z, _ = _footprint(heights, b, x, y, a, bb)
                     if z + c <= container_height:
-                        if _support_ok(heights, top_id, top_safe, b, x, y, a, bb, z, rule):
+                        if _support_ok(heights, top_id, top_safe, b, x, y, a, bb, z, rule, margin):
                             zr = z
             zmap[b, o, x, y] = zr
 

@@ -23,9 +23,8 @@ _FULL = 1
 _DRL2021 = 2
 _NONE = 3
 _STABLE = 4
-# the stable rule's integer geometry (tibin.types)
+# the stable rule's integer geometry (tibin.types; the margin is a kernel argument)
 _TICKS = _types.TICKS_PER_CELL
-_MARGIN = _types.STABLE_MARGIN_TICKS
 _EMPTY_SAFE = _types.EMPTY_SAFE_RECT
 
 # candidate record fields: cand[b, e, o, field]

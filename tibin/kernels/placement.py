@@ -109,6 +109,7 @@ def _commit(
     top_id: ti.template(),
     top_safe: ti.template(),
     placed: ti.template(),
+    margin,
 ):
     """Place a box of size (a, bb, c) at (x, y, z) in bin b: every state update of a placement
     (``top_id`` / ``top_safe`` of the stable rule whatever the rule)."""
@@ -119,7 +120,7 @@ def _commit(
     # insertion order of the new points: (items placed before + 1) * 3 + (0 front, 1 right, 2 up)
     birth0 = (stats[b, ST_NUM_ITEMS] + 1) * 3
     # column tops of the stable rule, from the heights before the placement
-    q0, q1, q2, q3 = _stable_safe(heights, top_id, top_safe, b, x, y, a, bb, z)
+    q0, q1, q2, q3 = _stable_safe(heights, top_id, top_safe, b, x, y, a, bb, z, margin)
     # grid and heights
     for i, j in ti.ndrange(a, bb):
         top_id[b, x + i, y + j] = stats[b, ST_NUM_ITEMS]
@@ -242,6 +243,7 @@ def place_items(
     top_id: I32_3,
     top_safe: I32_4,
     placed: I32_2,
+    margin: ti.i32,
 ):
     """Resolve each bin's action (fallback + Eq. 7 penalty) and place its item.
 
@@ -355,6 +357,7 @@ def place_items(
                 top_id,
                 top_safe,
                 placed,
+                margin,
             )
 
 
@@ -392,6 +395,7 @@ def _target_ok(
     rule,
     allow_rotation,
     H,
+    margin,
 ):
     """(feasible, x, y, ori, a, bb, c, z, hsum) of bin b's target placement."""
     L = heights.shape[1]
@@ -409,7 +413,7 @@ def _target_ok(
         z, hsum = _footprint(heights, b, x, y, a, bb)
         if z + c > H:
             ok = 0
-        elif not _support_ok(heights, top_id, top_safe, b, x, y, a, bb, z, rule):
+        elif not _support_ok(heights, top_id, top_safe, b, x, y, a, bb, z, rule, margin):
             ok = 0
     return ok, x, y, ori, a, bb, c, z, hsum
 
@@ -435,6 +439,7 @@ def place_at(
     num_bad: I32_1,
     rule: ti.i32,
     allow_rotation: ti.i32,
+    margin: ti.i32,
 ):
     """Place each masked bin's item at footprint ``target[b] = (x, y, orientation)``.
 
@@ -463,7 +468,7 @@ def place_at(
     for b in range(mask.shape[0]):
         if mask[b]:
             ok, x, y, ori, a, bb, c, z, hsum = _target_ok(
-                heights, top_id, top_safe, items, target, b, rule, allow_rotation, H
+                heights, top_id, top_safe, items, target, b, rule, allow_rotation, H, margin
             )
             placed[b, PL_SLOT] = -1
             if not ok:
@@ -472,7 +477,7 @@ def place_at(
     for b in range(mask.shape[0]):
         if mask[b] and num_bad[0] == 0:
             ok, x, y, ori, a, bb, c, z, hsum = _target_ok(
-                heights, top_id, top_safe, items, target, b, rule, allow_rotation, H
+                heights, top_id, top_safe, items, target, b, rule, allow_rotation, H, margin
             )
             s_score = 0
             for i, j in ti.ndrange(a, bb):
@@ -510,4 +515,5 @@ def place_at(
                 top_id,
                 top_safe,
                 placed,
+                margin,
             )

@@ -7,21 +7,55 @@ See :mod:`tibin.kernels` for the conventions (shapes, masks, no ``ti.init``).
 
 import taichi as ti
 
-from .layout import _DRL2021, _EMPTY_SAFE, _FULL, _MARGIN, _PARTIAL, _STABLE, _TICKS
+from .layout import _DRL2021, _EMPTY_SAFE, _FULL, _PARTIAL, _STABLE, _TICKS
+
+_HUGE = 1 << 30
 
 
 @ti.func
-def _stable_scan(heights: ti.template(), top_id: ti.template(), b, x, y, a, bb, z, qx0, qy0, qx1, qy1):
-    """One pass over the supported cells of footprint ``(x, y, a, bb)`` at ``z`` (> 0).
+def _region(top_safe: ti.template(), b, X, Y, clip):
+    """The tick rectangle of supported cell ``(X, Y)``, clipped to its column's ``top_safe``
+    when ``clip`` (empty: ``r0 > r2`` or ``r1 > r3``)."""
+    r0 = _TICKS * X
+    r1 = _TICKS * Y
+    r2 = r0 + _TICKS
+    r3 = r1 + _TICKS
+    if clip:
+        r0 = ti.max(r0, top_safe[b, X, Y, 0])
+        r1 = ti.max(r1, top_safe[b, X, Y, 1])
+        r2 = ti.min(r2, top_safe[b, X, Y, 2])
+        r3 = ti.min(r3, top_safe[b, X, Y, 3])
+    return r0, r1, r2, r3
+
+
+@ti.func
+def _stable_scan(
+    heights: ti.template(),
+    top_id: ti.template(),
+    top_safe: ti.template(),
+    b,
+    x,
+    y,
+    a,
+    bb,
+    z,
+    qx0,
+    qy0,
+    qx1,
+    qy1,
+    clip,
+):
+    """One pass over the supported cells of footprint ``(x, y, a, bb)`` at ``z`` (> 0), each
+    as its rectangle (:func:`_region`: clipped to its column's ``top_safe`` when ``clip``, the
+    usable parts of the reference).
 
     Returns ``(quad, multi, fx, fy, sx0, sy0, sx1, sy1)``: ``quad`` 1 when the four corners of
-    the rectangle ``(qx0, qy0, qx1, qy1)`` (ticks) pass the quadrant test against the supported
-    cells (its NE quadrant checked at ``(qx1, qy1)``, NW at ``(qx0, qy1)``, SW at ``(qx0, qy0)``,
-    SE at ``(qx1, qy0)``: a cell corner in the quadrant of the far corner is in that of all
-    four; and the corner of cell ``(X, Y)`` furthest into the NE quadrant is ``(T (X + 1),
-    T (Y + 1))``, ...), ``multi`` 1 when the cells have more than one ``top_id``, ``(fx, fy)``
-    the first supported cell in ``(i, j)`` order, ``(sx0, sy0, sx1, sy1)`` their bounding box
-    in ticks."""
+    the rectangle ``(qx0, qy0, qx1, qy1)`` (ticks) pass the quadrant test against the
+    rectangles (NE quadrant checked at ``(qx1, qy1)``, ...: a point of a rectangle in the
+    quadrant of the far corner is in that of all four), ``multi`` 1 when the cells have more
+    than one ``top_id``, ``(fx, fy)`` the first supported cell in ``(i, j)`` order,
+    ``(sx0, sy0, sx1, sy1)`` the bounding box of the nonempty rectangles (``sx0 > sx1`` if
+    none)."""
     ne = 0
     nw = 0
     sw = 0
@@ -31,55 +65,52 @@ def _stable_scan(heights: ti.template(), top_id: ti.template(), b, x, y, a, bb, 
     k0 = 0
     fx = 0
     fy = 0
-    sx0 = 0
-    sy0 = 0
-    sx1 = 0
-    sy1 = 0
+    sx0 = _HUGE
+    sy0 = _HUGE
+    sx1 = -_HUGE
+    sy1 = -_HUGE
     for i in range(a):
         for j in range(bb):
             X = x + i
             Y = y + j
             if heights[b, X, Y] == z:
                 k = top_id[b, X, Y]
-                lo_x = _TICKS * X
-                lo_y = _TICKS * Y
-                hi_x = lo_x + _TICKS
-                hi_y = lo_y + _TICKS
                 if first:
                     first = 0
                     k0 = k
                     fx = X
                     fy = Y
-                    sx0 = lo_x
-                    sy0 = lo_y
-                    sx1 = hi_x
-                    sy1 = hi_y
-                else:
-                    if k != k0:
-                        multi = 1
-                    sx0 = ti.min(sx0, lo_x)
-                    sy0 = ti.min(sy0, lo_y)
-                    sx1 = ti.max(sx1, hi_x)
-                    sy1 = ti.max(sy1, hi_y)
-                if hi_y >= qy1:
-                    if hi_x >= qx1:
-                        ne = 1
-                    if lo_x <= qx0:
-                        nw = 1
-                if lo_y <= qy0:
-                    if lo_x <= qx0:
-                        sw = 1
-                    if hi_x >= qx1:
-                        se = 1
+                elif k != k0:
+                    multi = 1
+                r0, r1, r2, r3 = _region(top_safe, b, X, Y, clip)
+                if r0 <= r2 and r1 <= r3:
+                    sx0 = ti.min(sx0, r0)
+                    sy0 = ti.min(sy0, r1)
+                    sx1 = ti.max(sx1, r2)
+                    sy1 = ti.max(sy1, r3)
+                    if r3 >= qy1:
+                        if r2 >= qx1:
+                            ne = 1
+                        if r0 <= qx0:
+                            nw = 1
+                    if r1 <= qy0:
+                        if r0 <= qx0:
+                            sw = 1
+                        if r2 >= qx1:
+                            se = 1
     return ne * nw * sw * se, multi, fx, fy, sx0, sy0, sx1, sy1
 
 
 @ti.func
-def _stable_ok(heights: ti.template(), top_id: ti.template(), top_safe: ti.template(), b, x, y, a, bb, z):
+def _stable_ok(
+    heights: ti.template(), top_id: ti.template(), top_safe: ti.template(), b, x, y, a, bb, z, margin
+):
     """The ``stable`` rule (:mod:`tibin.reference`, "The stable rule", steps 1-4).
 
-    Returns ``(ok, multi, fx, fy, sx0, sy0, sx1, sy1)`` (:func:`_stable_scan`'s, for the safe
-    rectangle of :func:`_stable_safe`; only ``ok`` is defined when ``z == 0``)."""
+    Returns ``(ok, multi, fx, fy, sx0, sy0, sx1, sy1)``: ``multi`` and ``(fx, fy)`` as
+    :func:`_stable_scan`'s, ``(sx0, ...)`` the bounding box of the regions of step 5 (the cells
+    with one supporter, the usable parts with several), for :func:`_stable_safe`; only ``ok``
+    is defined when ``z == 0``."""
     ok = 1
     multi = 0
     fx = 0
@@ -92,28 +123,21 @@ def _stable_ok(heights: ti.template(), top_id: ti.template(), top_safe: ti.templ
         half = _TICKS // 2
         cx = half * (2 * x + a)
         cy = half * (2 * y + bb)
-        # (A): the square of half-side m around the centre passes the quadrant test
+        e0 = cx - margin  # the square of half-side m around the centre
+        e1 = cy - margin
+        e2 = cx + margin
+        e3 = cy + margin
+        # (A): the square passes the quadrant test against the supported cells
         ok, multi, fx, fy, sx0, sy0, sx1, sy1 = _stable_scan(
-            heights, top_id, b, x, y, a, bb, z, cx - _MARGIN, cy - _MARGIN, cx + _MARGIN, cy + _MARGIN
+            heights, top_id, top_safe, b, x, y, a, bb, z, e0, e1, e2, e3, 0
         )
         if ok:
-            # (B): one supporter: the centre in its safe rectangle; several: every supported
-            # cell in the safe rectangle of its column (= each R_k inside its Q_k)
             if multi:
-                for i in range(a):
-                    for j in range(bb):
-                        X = x + i
-                        Y = y + j
-                        if heights[b, X, Y] == z:
-                            if top_safe[b, X, Y, 0] > _TICKS * X:
-                                ok = 0
-                            if top_safe[b, X, Y, 1] > _TICKS * Y:
-                                ok = 0
-                            if top_safe[b, X, Y, 2] < _TICKS * (X + 1):
-                                ok = 0
-                            if top_safe[b, X, Y, 3] < _TICKS * (Y + 1):
-                                ok = 0
-            else:
+                # (B), several supporters: the square against the usable parts
+                ok, _m, _fx, _fy, sx0, sy0, sx1, sy1 = _stable_scan(
+                    heights, top_id, top_safe, b, x, y, a, bb, z, e0, e1, e2, e3, 1
+                )
+            else:  # (B), one supporter: the centre in its safe rectangle
                 if top_safe[b, fx, fy, 0] > cx or cx > top_safe[b, fx, fy, 2]:
                     ok = 0
                 if top_safe[b, fx, fy, 1] > cy or cy > top_safe[b, fx, fy, 3]:
@@ -122,7 +146,57 @@ def _stable_ok(heights: ti.template(), top_id: ti.template(), top_safe: ti.templ
 
 
 @ti.func
-def _stable_safe(heights: ti.template(), top_id: ti.template(), top_safe: ti.template(), b, x, y, a, bb, z):
+def _grow_x(heights: ti.template(), top_safe: ti.template(), b, x, y, a, bb, z, clip, x0, y0, x1, y1, lo, hi):
+    """The widest ``(x0', x1')`` (``lo <= x0' <= x0``, ``x1 <= x1' <= hi``) keeping the quadrant
+    test of the rectangle's corners against the regions (the cells, clipped to their
+    ``top_safe`` when ``clip``) at the rows ``y0``, ``y1`` (:mod:`tibin.reference`, step 5)."""
+    a_sw = _HUGE
+    a_nw = _HUGE
+    b_ne = -_HUGE
+    b_se = -_HUGE
+    for i in range(a):
+        for j in range(bb):
+            X = x + i
+            Y = y + j
+            if heights[b, X, Y] == z:
+                r0, r1, r2, r3 = _region(top_safe, b, X, Y, clip)
+                if r0 <= r2 and r1 <= r3:
+                    if r1 <= y0:
+                        a_sw = ti.min(a_sw, r0)
+                        b_se = ti.max(b_se, r2)
+                    if r3 >= y1:
+                        a_nw = ti.min(a_nw, r0)
+                        b_ne = ti.max(b_ne, r2)
+    return ti.min(x0, ti.max(lo, ti.max(a_sw, a_nw))), ti.max(x1, ti.min(hi, ti.min(b_se, b_ne)))
+
+
+@ti.func
+def _grow_y(heights: ti.template(), top_safe: ti.template(), b, x, y, a, bb, z, clip, x0, y0, x1, y1, lo, hi):
+    """:func:`_grow_x` along y: the tallest ``(y0', y1')`` at the columns ``x0``, ``x1``."""
+    a_sw = _HUGE
+    a_se = _HUGE
+    b_nw = -_HUGE
+    b_ne = -_HUGE
+    for i in range(a):
+        for j in range(bb):
+            X = x + i
+            Y = y + j
+            if heights[b, X, Y] == z:
+                r0, r1, r2, r3 = _region(top_safe, b, X, Y, clip)
+                if r0 <= r2 and r1 <= r3:
+                    if r0 <= x0:
+                        a_sw = ti.min(a_sw, r1)
+                        b_nw = ti.max(b_nw, r3)
+                    if r2 >= x1:
+                        a_se = ti.min(a_se, r1)
+                        b_ne = ti.max(b_ne, r3)
+    return ti.min(y0, ti.max(lo, ti.max(a_sw, a_se))), ti.max(y1, ti.min(hi, ti.min(b_nw, b_ne)))
+
+
+@ti.func
+def _stable_safe(
+    heights: ti.template(), top_id: ti.template(), top_safe: ti.template(), b, x, y, a, bb, z, margin
+):
     """``Q_n`` = (x0, y0, x1, y1) in ticks of a box placed at footprint ``(x, y, a, bb)``
     resting at ``z``, from the state before it is placed (:mod:`tibin.reference`, "The stable
     rule", step 5; :data:`~tibin.types.EMPTY_SAFE_RECT` where ``stable`` refuses it)."""
@@ -131,35 +205,50 @@ def _stable_safe(heights: ti.template(), top_id: ti.template(), top_safe: ti.tem
     q2 = _TICKS * (x + a)
     q3 = _TICKS * (y + bb)
     if z > 0:
-        ok, multi, fx, fy, sx0, sy0, sx1, sy1 = _stable_ok(heights, top_id, top_safe, b, x, y, a, bb, z)
+        ok, multi, fx, fy, sx0, sy0, sx1, sy1 = _stable_ok(
+            heights, top_id, top_safe, b, x, y, a, bb, z, margin
+        )
         if ok:
-            # bbox(S), shrunk by m on its sides inside the footprint
+            # the bounding box of the regions, shrunk by m on its sides inside the footprint
             if sx0 > q0:
-                sx0 += _MARGIN
+                sx0 += margin
             if sy0 > q1:
-                sy0 += _MARGIN
+                sy0 += margin
             if sx1 < q2:
-                sx1 -= _MARGIN
+                sx1 -= margin
             if sy1 < q3:
-                sy1 -= _MARGIN
+                sy1 -= margin
             quad = 0
             if sx0 <= sx1 and sy0 <= sy1:
                 quad, _m, _fx, _fy, _x0, _y0, _x1, _y1 = _stable_scan(
-                    heights, top_id, b, x, y, a, bb, z, sx0, sy0, sx1, sy1
+                    heights, top_id, top_safe, b, x, y, a, bb, z, sx0, sy0, sx1, sy1, multi
                 )
             if quad:
                 q0 = sx0
                 q1 = sy0
                 q2 = sx1
                 q3 = sy1
-            else:  # the square of half-side m around the centre (it passed (A))
+            else:  # grown from the square around the centre (it passed (A) or (B))
                 half = _TICKS // 2
-                cx = half * (2 * x + a)
-                cy = half * (2 * y + bb)
-                q0 = cx - _MARGIN
-                q1 = cy - _MARGIN
-                q2 = cx + _MARGIN
-                q3 = cy + _MARGIN
+                e0 = half * (2 * x + a) - margin
+                e1 = half * (2 * y + bb) - margin
+                e2 = e0 + 2 * margin
+                e3 = e1 + 2 * margin
+                # x then y
+                ax0, ax1 = _grow_x(heights, top_safe, b, x, y, a, bb, z, multi, e0, e1, e2, e3, sx0, sx1)
+                ay0, ay1 = _grow_y(heights, top_safe, b, x, y, a, bb, z, multi, ax0, e1, ax1, e3, sy0, sy1)
+                # y then x
+                by0, by1 = _grow_y(heights, top_safe, b, x, y, a, bb, z, multi, e0, e1, e2, e3, sy0, sy1)
+                bx0, bx1 = _grow_x(heights, top_safe, b, x, y, a, bb, z, multi, e0, by0, e2, by1, sx0, sx1)
+                q0 = ax0
+                q1 = ay0
+                q2 = ax1
+                q3 = ay1
+                if (bx1 - bx0) * (by1 - by0) > (ax1 - ax0) * (ay1 - ay0):  # the larger; x then y on a tie
+                    q0 = bx0
+                    q1 = by0
+                    q2 = bx1
+                    q3 = by1
             if not multi:  # within the safe rectangle of the one supporter
                 q0 = ti.max(q0, top_safe[b, fx, fy, 0])
                 q1 = ti.max(q1, top_safe[b, fx, fy, 1])
@@ -176,11 +265,13 @@ def _stable_safe(heights: ti.template(), top_id: ti.template(), top_safe: ti.tem
 
 @ti.func
 def _support_ok(
-    heights: ti.template(), top_id: ti.template(), top_safe: ti.template(), b, x, y, a, bb, z, rule
+    heights: ti.template(), top_id: ti.template(), top_safe: ti.template(), b, x, y, a, bb, z, rule, margin
 ) -> ti.i32:
     ok = 1
     if rule == _STABLE:
-        ok, _m, _fx, _fy, _x0, _y0, _x1, _y1 = _stable_ok(heights, top_id, top_safe, b, x, y, a, bb, z)
+        ok, _m, _fx, _fy, _x0, _y0, _x1, _y1 = _stable_ok(
+            heights, top_id, top_safe, b, x, y, a, bb, z, margin
+        )
     elif rule == _FULL:
         for i, j in ti.ndrange(a, bb):
             if heights[b, x + i, y + j] != z:
