@@ -46,7 +46,12 @@ File formats (chosen by the suffix, case-insensitive; details: :mod:`tibin.items
 ``i + 1``. ``.csv``: one sequence per file, one item ``l,w,h`` per row, with an optional
 header row. ``.pt``: the torch pickles of Zhao et al. 2021 and PCT (a list of sequences or one
 ``(N, n, 3)`` tensor), read with ``torch.load(path, weights_only=True)`` only, so loading a file
-never runs code from it.
+never runs code from it. An item may give its mass in kg as a 4th value (``[l, w, h, mass_kg]``,
+rows ``l,w,h,mass_kg``, ``(n, 4)`` tensors), for every item of the file or none, ``> 0`` and at
+most :data:`MAX_MASS_KG`; without masses boxes have uniform density.
+:meth:`ItemSource.masses` gives a sequence's masses (None: uniform density); the engine never
+sees them (``sequence`` and ``prefix`` are the same ``(n, 3)`` sizes), results files record them
+(``mass_kg``) and the physics audit simulates them.
 
 Presets and their provenance
 ----------------------------
@@ -80,11 +85,13 @@ from .files import FILE_SUFFIXES, FileItemSource
 from .generators import CUT_ORDERS, CutItemGenerator, MixedGenerator, UniformItemGenerator
 from .presets import PRESET_GENERATORS, PRESETS, Preset, get_preset, is_preset, load_source
 from .sources import ItemSource, SeededGenerator
-from .validation import ItemError, validate_items
+from .validation import MAX_MASS_KG, ItemError, validate_items, validate_massed_items
 
 __all__ = [
     "ItemError",
     "validate_items",
+    "validate_massed_items",
+    "MAX_MASS_KG",
     "ItemSource",
     "SeededGenerator",
     "UniformItemGenerator",

@@ -3,9 +3,11 @@
 An :class:`ItemSource` hands out ``(n, 3)`` ``int32`` item sequences by a 0-based *index*;
 ``sequence(i)`` is a pure function of the source's configuration and ``i`` (the same index
 always gives the same array, whatever was asked before), so episode ``i`` of any run is
-reproducible on its own. A :class:`SeededGenerator` is an unlimited source whose sequences are
-a function of ``(seed, i)``, and ``reseeded(seed)`` gives the same generator with another seed.
-The sources themselves: :mod:`tibin.items.generators` and :mod:`tibin.items.files`.
+reproducible on its own; ``masses(i)`` gives its items' masses in kg when the source has them
+(item files may), None otherwise (uniform density). A :class:`SeededGenerator` is an unlimited
+source whose sequences are a function of ``(seed, i)``, and ``reseeded(seed)`` gives the same
+generator with another seed. The sources themselves: :mod:`tibin.items.generators` and
+:mod:`tibin.items.files`.
 """
 
 from __future__ import annotations
@@ -48,6 +50,13 @@ class ItemSource(abc.ABC):
     def prefix(self, index: int, n: int) -> np.ndarray:
         """The first ``n`` items of sequence ``index`` (all of it when it is shorter)."""
         return self.sequence(index)[:n]
+
+    def masses(self, index: int) -> np.ndarray | None:
+        """The masses in kg of sequence ``index``'s items, a float64 ``(n,)`` array parallel to
+        :meth:`sequence`, or None: boxes of uniform density (what this default says; an item
+        file that gives masses overrides it, :meth:`tibin.items.FileItemSource.masses`).
+        The engine never sees masses; results files and the physics audit use them."""
+        return None
 
     def indices(self) -> list[int]:
         """All valid indices of a finite source (TypeError for an unlimited one)."""
