@@ -75,6 +75,13 @@ def build_parser() -> OneLineParser:
         help="the engine's support rule (default full; partial topples with robot clearances)",
     )
     ap.add_argument(
+        "--stable-margin",
+        type=int,
+        default=None,
+        metavar="TICKS",
+        help="the stable rule's margin in 1/20 cell (0..10; default tibin.types.STABLE_MARGIN_TICKS)",
+    )
+    ap.add_argument(
         "--clearance",
         type=float,
         default=None,
@@ -266,6 +273,7 @@ def _main(argv: list[str]) -> int:
             items=items,
             container_dims=args.container,
             support_rule=args.support,
+            stable_margin_ticks=args.stable_margin,
             clearance_m=None if args.clearance is None else args.clearance * args.cell_size,
             cell_size_m=args.cell_size,
             num_boxes=args.boxes,
@@ -324,6 +332,7 @@ def _main(argv: list[str]) -> int:
     s = _summary(u, wall)
     s["make_s"] = make_s
     s["support_rule"] = u.container_spec.support_rule
+    s["stable_margin_ticks"] = u.container_spec.stable_margin_ticks
     s["clearance_mm"] = 1e3 * u.clearance_m
     if error:
         s["error"] = error
@@ -338,6 +347,7 @@ def _main(argv: list[str]) -> int:
         "items": items,
         "container": list(u.container_spec.container_dims),
         "support_rule": u.container_spec.support_rule,
+        "stable_margin_ticks": u.container_spec.stable_margin_ticks,
         "cell_size_m": u.cell_size_m,
         "clearance_m": u.clearance_m,
         "seed": args.seed,

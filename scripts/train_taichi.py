@@ -93,8 +93,10 @@ class Args:
     """item file (.jsonl, .csv, .pt) instead of a preset; needs ``--container``"""
     container: tuple[int, int, int] | None = None
     """container cells L W H (default: the preset's)"""
-    support: str | None = None
-    """support rule: partial, full, drl2021, none (default: the preset's)"""
+    support: Literal["partial", "stable", "full", "drl2021", "none"] | None = None
+    """support rule (default: the preset's)"""
+    stable_margin: int | None = None
+    """the stable rule's margin in ticks of 1/20 cell, 0..10 (default: tibin.types.STABLE_MARGIN_TICKS)"""
     no_rotation: bool = False
     """forbid orientation 1"""
     reward: Literal["paper", "utilization", "space"] = "paper"
@@ -207,6 +209,7 @@ def make_env(args: Args, seed: int, num_bins: int) -> BinPackVectorEnv:
         items=args.items,
         container_dims=args.container,
         support_rule=args.support,
+        stable_margin_ticks=args.stable_margin,
         allow_rotation=False if args.no_rotation else None,
         invalid_action=args.invalid_action,
         reward_fn=REWARDS[args.reward](),

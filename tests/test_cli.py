@@ -210,6 +210,7 @@ def test_results_memory_is_estimated_from_the_sequences_without_a_list_of_episod
         preset="paper-m1",
         container=None,
         support=None,
+        stable_margin=None,
         no_rotation=False,
         max_eps=256,
         first=None,

@@ -22,7 +22,13 @@ import os
 import sys
 
 from ._io import OneLineParser, check_writable, run_cli
-from .types import DEFAULT_MAX_EPS, SUPPORT_RULES
+from .types import (
+    DEFAULT_MAX_EPS,
+    MAX_STABLE_MARGIN_TICKS,
+    STABLE_MARGIN_TICKS,
+    SUPPORT_RULES,
+    TICKS_PER_CELL,
+)
 
 
 def _setting(args):
@@ -43,6 +49,7 @@ def _setting(args):
         support_rule=args.support,
         allow_rotation=False if args.no_rotation else None,
         max_eps=args.max_eps,
+        stable_margin_ticks=args.stable_margin,
         seed=args.seed,
         first=args.first,
         last=args.last,
@@ -52,6 +59,13 @@ def _setting(args):
         return setting.spec, setting.source, setting.name, setting.source.indices()
     episodes = 100 if args.episodes is None else args.episodes
     return setting.spec, setting.source, setting.name, range(episodes)
+
+
+def _rule_name(spec) -> str:
+    """The support rule, with the stable rule's margin (``stable (margin 2 ticks)``)."""
+    if spec.support_rule == "stable":
+        return f"stable (margin {spec.stable_margin_ticks} ticks)"
+    return spec.support_rule
 
 
 def _run_eval(args, policy_name: str, spec, source, indices):
@@ -117,7 +131,7 @@ def _eval(args) -> int:
     _check_results_memory(args, spec, source, indices)
     print(
         f"tibin eval: {args.policy} on {source_name}, container "
-        f"{' x '.join(map(str, spec.container_dims))}, support {spec.support_rule}, "
+        f"{' x '.join(map(str, spec.container_dims))}, support {_rule_name(spec)}, "
         f"rotation {'on' if spec.allow_rotation else 'off'}, {len(indices)} episodes, "
         f"{min(args.bins, len(indices))} bins in parallel"
     )
@@ -212,6 +226,14 @@ def _add_eval_arguments(p: argparse.ArgumentParser, default_policy: str) -> None
     p.add_argument("--container", type=int, nargs=3, metavar=("L", "W", "H"), help="container cells")
     p.add_argument(
         "--support", default=None, choices=SUPPORT_RULES, help="support rule (default: the preset's)"
+    )
+    p.add_argument(
+        "--stable-margin",
+        type=int,
+        default=None,
+        metavar="TICKS",
+        help=f"the stable rule's margin in 1/{TICKS_PER_CELL} cell (0..{MAX_STABLE_MARGIN_TICKS}; "
+        f"default {STABLE_MARGIN_TICKS})",
     )
     p.add_argument("--no-rotation", action="store_true", help="forbid orientation 1")
     p.add_argument(

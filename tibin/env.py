@@ -116,6 +116,7 @@ class BinPackVectorEnv(VectorEnv):
         grid_actions: int = DEFAULT_GRID_ACTIONS,
         grid_selection: str = "bottom-left",
         final_obs: bool = True,
+        stable_margin_ticks: int | None = None,
     ):
         if invalid_action not in INVALID_ACTION_MODES:
             raise ValueError(f"invalid_action must be one of {INVALID_ACTION_MODES}, got {invalid_action!r}")
@@ -129,7 +130,14 @@ class BinPackVectorEnv(VectorEnv):
         max_eps = int_arg(max_eps, "max_eps", 4)
         seed = None if seed is None else int_arg(seed, "seed")
         setting = resolve_setting(
-            preset, items, container_dims, support_rule, allow_rotation, max_eps, 0 if seed is None else seed
+            preset,
+            items,
+            container_dims,
+            support_rule,
+            allow_rotation,
+            max_eps,
+            0 if seed is None else seed,
+            stable_margin_ticks=stable_margin_ticks,
         )
         self.container, self.source = setting.spec, setting.source
         grid_mode = action_mode == "grid"

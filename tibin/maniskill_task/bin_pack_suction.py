@@ -148,7 +148,7 @@ def _rot_angle_deg(q) -> float:
     return math.degrees(2 * math.acos(w))
 
 
-def _parse_items(items, container_dims, support_rule, allow_rotation):
+def _parse_items(items, container_dims, support_rule, allow_rotation, stable_margin_ticks=None):
     """(spec, source or array, name) from a preset name, an item file or an (n, 3) list: the
     container of the preset (``paper-m1``'s for a file or a list without ``container_dims``),
     planned with :data:`tibin.setting.ROBOT_SUPPORT_RULE` unless ``support_rule`` is given."""
@@ -163,11 +163,17 @@ def _parse_items(items, container_dims, support_rule, allow_rotation):
             support_rule,
             allow_rotation,
             default_support_rule=ROBOT_SUPPORT_RULE,
+            stable_margin_ticks=stable_margin_ticks,
         )
         return s.spec, s.source, items
     preset = DEFAULT_PRESET if container_dims is None else None
     spec, _ = resolve_spec(
-        preset, container_dims, support_rule, allow_rotation, default_support_rule=ROBOT_SUPPORT_RULE
+        preset,
+        container_dims,
+        support_rule,
+        allow_rotation,
+        default_support_rule=ROBOT_SUPPORT_RULE,
+        stable_margin_ticks=stable_margin_ticks,
     )
     return spec, validate_items(items, spec, "items"), "items"
 
@@ -187,6 +193,7 @@ class BinPackSuctionEnv(BaseEnv):
         container_dims=None,
         support_rule: str | None = None,
         allow_rotation: bool | None = None,
+        stable_margin_ticks: int | None = None,
         cell_size_m: float = 0.01,
         container_origin_m=(0.22, -0.23, WALL_M),
         clearance_m: float | None = None,
@@ -211,7 +218,7 @@ class BinPackSuctionEnv(BaseEnv):
         if num_boxes is not None and (isinstance(num_boxes, bool) or int(num_boxes) < 1):
             raise ValueError(f"num_boxes must be >= 1, got {num_boxes!r}")
         self.container_spec, self._source, self.source_name = _parse_items(
-            items, container_dims, support_rule, allow_rotation
+            items, container_dims, support_rule, allow_rotation, stable_margin_ticks
         )
         self.cell_size_m = float(cell_size_m)
         self.container_origin_m = np.asarray(container_origin_m, dtype=np.float64).reshape(3)

@@ -26,7 +26,13 @@ from pathlib import Path
 import torch
 
 from .._io import atomic_write
-from ..types import GRID_SELECTIONS, NUM_ACTIONS, SUPPORT_RULES
+from ..types import (
+    GRID_SELECTIONS,
+    MAX_STABLE_MARGIN_TICKS,
+    NUM_ACTIONS,
+    STABLE_MARGIN_TICKS,
+    SUPPORT_RULES,
+)
 from .model import ENCODERS, PRIOR_RULES, ActorCritic
 
 CHECKPOINT_FORMAT = "tibin-hhppo/1"
@@ -44,6 +50,7 @@ def setting_of(spec, source_name: str) -> dict:
     return {
         "container_dims": list(spec.container_dims),
         "support_rule": spec.support_rule,
+        "stable_margin_ticks": int(spec.stable_margin_ticks),
         "allow_rotation": bool(spec.allow_rotation),
         "max_eps": int(spec.max_eps),
         "items": source_name,
@@ -114,6 +121,12 @@ def _check_schema(data: dict, where: str) -> None:
         s.get("support_rule") in SUPPORT_RULES, where, f"setting 'support_rule' not one of {SUPPORT_RULES}"
     )
     _require(isinstance(s.get("allow_rotation"), bool), where, "setting 'allow_rotation' must be a bool")
+    _require(
+        _is_int(s.get("stable_margin_ticks", STABLE_MARGIN_TICKS), 0)
+        and s.get("stable_margin_ticks", STABLE_MARGIN_TICKS) <= MAX_STABLE_MARGIN_TICKS,
+        where,
+        f"setting 'stable_margin_ticks' must be an integer in 0..{MAX_STABLE_MARGIN_TICKS}",
+    )
     _require(isinstance(s.get("items"), str), where, "setting 'items' must be a string")
     for key in ("hidden", "channels"):
         _require(_is_int(a.get(key), 1), where, f"args {key!r} must be a positive integer")
@@ -223,6 +236,13 @@ def check_setting(data: dict, spec, where: str) -> None:
                 f"{where} was trained for {key} {s[key]}, not {mine[key]} "
                 f"(container {s['container_dims']}, {s['support_rule']}, rotation {s['allow_rotation']})"
             )
+    # checkpoints written before the margin existed were never trained under stable
+    theirs = s.get("stable_margin_ticks", STABLE_MARGIN_TICKS)
+    if spec.support_rule == "stable" and theirs != mine["stable_margin_ticks"]:
+        raise CheckpointError(
+            f"{where} was trained for the stable rule's margin {theirs} ticks, not "
+            f"{mine['stable_margin_ticks']} (--stable-margin)"
+        )
 
 
 def build_model(args: dict, container_dims) -> ActorCritic:
