@@ -31,7 +31,7 @@ from tibin._io import atomic_write, check_writable, write_json_atomic
 from tibin.evaluate import evaluate, results_dict, summary
 from tibin.policies import make_policy
 from tibin.setting import resolve_setting
-from tibin.types import SUPPORT_RULES
+from tibin.types import STABLE_MARGIN_TICKS, SUPPORT_RULES, TICKS_PER_CELL
 
 DEFAULT_OUT = Path("benchmarks/results/stability_sweep.json")
 DEFAULT_MARKDOWN = Path("benchmarks/results/stability_sweep.md")
@@ -61,8 +61,10 @@ def _audit(job: tuple) -> dict:
     }
 
 
-def _plan(setting: str, rule: str, policy: str, episodes: int, seed: int) -> tuple[dict, float]:
-    s = resolve_setting(preset=setting, support_rule=rule, seed=seed)
+def _plan(
+    setting: str, rule: str, policy: str, episodes: int, seed: int, margin: int | None
+) -> tuple[dict, float]:
+    s = resolve_setting(preset=setting, support_rule=rule, seed=seed, stable_margin_ticks=margin)
     res = evaluate(
         s.spec, s.source, make_policy(policy, s.spec), range(episodes), num_bins=episodes, seed=seed
     )
@@ -72,13 +74,15 @@ def _plan(setting: str, rule: str, policy: str, episodes: int, seed: int) -> tup
 
 def _table(rows: list[dict]) -> str:
     head = (
-        "| setting | rule | policy | gap mm | episodes | utilization % | boxes | moved > 1 cm | "
-        "tilted > 5 deg | failed episodes |\n"
-        "| --- | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n"
+        "| setting | rule | margin ticks | policy | gap mm | episodes | utilization % | boxes | "
+        "moved > 1 cm | tilted > 5 deg | failed episodes | yawed > 5 deg |\n"
+        "| --- | --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n"
     )
     lines = [
-        f"| {r['setting']} | `{r['rule']}` | `{r['policy']}` | {r['gap_mm']:g} | {r['episodes']} | "
-        f"{r['utilization']:.1f} | {r['boxes']} | {r['moved']} | {r['tilted']} | {r['failed_episodes']} |"
+        f"| {r['setting']} | `{r['rule']}` | {'' if r['margin_ticks'] is None else r['margin_ticks']} "
+        f"| `{r['policy']}` | {r['gap_mm']:g} | {r['episodes']} | "
+        f"{r['utilization']:.1f} | {r['boxes']} | {r['moved']} | {r['tilted']} | {r['failed_episodes']} | "
+        f"{r['yawed']} |"
         for r in rows
     ]
     return head + "\n".join(lines) + "\n"
@@ -89,6 +93,14 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="2 paper-m1 + 5 pct episodes, 3 mm only")
     ap.add_argument("--settings", nargs="+", choices=SETTINGS, default=list(SETTINGS))
     ap.add_argument("--rules", nargs="+", choices=SUPPORT_RULES, default=list(SUPPORT_RULES))
+    ap.add_argument(
+        "--stable-margins",
+        nargs="+",
+        type=int,
+        default=None,
+        help=f"margins of the stable rule, in ticks of 1/{TICKS_PER_CELL} cell "
+        f"(default: {STABLE_MARGIN_TICKS}); every one is swept",
+    )
     ap.add_argument("--policies", nargs="+", default=list(POLICIES))
     ap.add_argument("--gaps-mm", nargs="+", type=float, default=None, help="clearances (0.1 1 3)")
     ap.add_argument("--episodes", type=int, default=None, help="episodes per setting (20 paper-m1, 50 pct)")
@@ -106,26 +118,32 @@ def main(argv=None) -> int:
         print(f"stability_sweep.py: error: {exc}", file=sys.stderr)
         return 2
     gaps = args.gaps_mm or ([3.0] if args.quick else list(GAPS_MM))
+    margins = args.stable_margins or [STABLE_MARGIN_TICKS]
     t0 = time.perf_counter()
     start_load = load_average()
     plans, utils, jobs = {}, {}, []
     for setting in args.settings:
         n = args.episodes or (EPISODES_QUICK if args.quick else EPISODES)[setting]
         for rule in args.rules:
-            for policy in args.policies:
-                key = (setting, rule, policy)
-                plans[key], utils[key] = _plan(setting, rule, policy, n, args.seed)
-                jobs += [(key, plans[key], g) for g in gaps]
-                print(f"planned {setting} {rule} {policy}: {utils[key]:.1f} % over {n} episodes", flush=True)
+            for margin in margins if rule == "stable" else [None]:
+                for policy in args.policies:
+                    key = (setting, rule, margin, policy)
+                    plans[key], utils[key] = _plan(setting, rule, policy, n, args.seed, margin)
+                    jobs += [(key, plans[key], g) for g in gaps]
+                    tag = rule if margin is None else f"{rule}(m={margin})"
+                    print(
+                        f"planned {setting} {tag} {policy}: {utils[key]:.1f} % over {n} episodes", flush=True
+                    )
     rows, raw = [], []
     pool = ProcessPoolExecutor(max_workers=args.jobs) if args.jobs > 1 else None
     with pool or contextlib.nullcontext():
         for done in (pool.map if pool else map)(_audit, jobs):
-            setting, rule, policy = done["key"]
+            setting, rule, margin, policy = done["key"]
             eps = done["episodes"]
             row = {
                 "setting": setting,
                 "rule": rule,
+                "margin_ticks": margin,
                 "policy": policy,
                 "gap_mm": done["gap_mm"],
                 "episodes": len(eps),
@@ -133,15 +151,16 @@ def main(argv=None) -> int:
                 "boxes": sum(e["num_boxes"] for e in eps),
                 "moved": sum(e["moved"] for e in eps),
                 "tilted": sum(e["tilted"] for e in eps),
+                "yawed": sum(e["yawed"] for e in eps),
                 "failed_episodes": sum(not e["stable"] for e in eps),
                 "seconds": done["seconds"],
             }
             rows.append(row)
             raw.append({**row, "audits": eps})
             print(
-                f"{setting:8s} {rule:8s} {policy:12s} gap {done['gap_mm']:g} mm: {row['failed_episodes']}/"
-                f"{row['episodes']} episodes failed, {row['moved']} moved, {row['tilted']} tilted "
-                f"({done['seconds']:.0f} s)",
+                f"{setting:8s} {rule:8s} m={margin} {policy:12s} gap {done['gap_mm']:g} mm: "
+                f"{row['failed_episodes']}/{row['episodes']} episodes failed, {row['moved']} moved, "
+                f"{row['tilted']} tilted, {row['yawed']} yawed ({done['seconds']:.0f} s)",
                 flush=True,
             )
     total = time.perf_counter() - t0

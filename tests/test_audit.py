@@ -239,17 +239,54 @@ def test_stability_sweep_benchmark_tiny_run(sapien, tmp_path, monkeypatch, capsy
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     out, md = tmp_path / "sweep.json", tmp_path / "sweep.md"
-    argv = ["--settings", "pct", "--rules", "full", "none", "--policies", "grid-flat", "--episodes", "2"]
+    argv = ["--settings", "pct", "--rules", "full", "none", "stable", "--stable-margins", "0", "4"]
+    argv += ["--policies", "grid-flat", "--episodes", "2"]
     argv += ["--gaps-mm", "1", "--jobs", "1", "--out", str(out), "--markdown", str(md)]
     assert mod.main(argv) == 0
     rows = json.loads(out.read_text())["rows"]
-    assert [(r["rule"], r["policy"], r["gap_mm"], r["episodes"]) for r in rows] == [
-        ("full", "grid-flat", 1.0, 2),
-        ("none", "grid-flat", 1.0, 2),
+    assert [(r["rule"], r["margin_ticks"], r["policy"], r["gap_mm"], r["episodes"]) for r in rows] == [
+        ("full", None, "grid-flat", 1.0, 2),
+        ("none", None, "grid-flat", 1.0, 2),
+        ("stable", 0, "grid-flat", 1.0, 2),
+        ("stable", 4, "grid-flat", 1.0, 2),
     ]
-    full, none = rows
+    full, none = rows[:2]
     assert full["failed_episodes"] == 0 and full["boxes"] == sum(a["num_boxes"] for a in full["audits"])
     assert 0 < full["utilization"] <= 100
-    assert "| pct | `none` | `grid-flat` | 1 | 2 |" in md.read_text()
+    assert "| pct | `none` |  | `grid-flat` | 1 | 2 |" in md.read_text()
+    assert "| pct | `stable` | 4 | `grid-flat` | 1 | 2 |" in md.read_text()
     assert mod.main([*argv[:-2], "--markdown", str(tmp_path)]) == 2  # a folder: refused first
     assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_tilt_and_yaw_split_a_rotation():
+    """The audit's tilt (tipping) and yaw (turn about the vertical) of a pose's quaternion: a
+    pure yaw has no tilt, a pure tip no yaw, and a tip after a yaw keeps both."""
+    import math
+
+    from tibin.audit import _rotation_deg, _tilt_deg, _yaw_deg
+
+    def about(axis, deg):
+        h = math.radians(deg) / 2
+        return [math.cos(h), *(math.sin(h) * v for v in axis)]
+
+    def mul(q, r):  # Hamilton product q * r (w, x, y, z)
+        w1, x1, y1, z1 = q
+        w2, x2, y2, z2 = r
+        return [
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+        ]
+
+    yaw = about((0, 0, 1), 15.5)
+    assert _tilt_deg(yaw) == pytest.approx(0.0, abs=1e-9) and _yaw_deg(yaw) == pytest.approx(15.5)
+    assert _rotation_deg(yaw) == pytest.approx(15.5)
+    tip = about((1, 0, 0), 30.0)
+    assert _tilt_deg(tip) == pytest.approx(30.0) and _yaw_deg(tip) == pytest.approx(0.0, abs=1e-9)
+    both = mul(about((0, 1, 0), 20.0), about((0, 0, 1), 40.0))  # yaw 40 deg, then tip 20 deg
+    assert _tilt_deg(both) == pytest.approx(20.0) and _yaw_deg(both) == pytest.approx(40.0)
+    assert _tilt_deg([-w for w in both]) == pytest.approx(20.0)  # -q is the same rotation
+    assert _yaw_deg([-w for w in both]) == pytest.approx(40.0)
+    assert _tilt_deg(about((0, 1, 0), 180.0)) == pytest.approx(180.0)  # upside down

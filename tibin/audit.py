@@ -23,7 +23,10 @@ The container
 The boxes
     Each placement becomes one dynamic box of uniform ``density_kg_m3`` (default 200 kg/m^3,
     cardboard-like; the masses cancel out of stability questions among boxes of one density,
-    but they set contact forces against friction). Every box is shrunk by ``gap_m`` (default
+    but they set contact forces against friction). A placement with a ``mass_kg`` (from an
+    item file with masses) gets that mass instead: its box's uniform density is ``mass_kg``
+    over the box's simulated volume (the gap included, :func:`_densities`), so PhysX gives
+    it exactly that mass. Every box is shrunk by ``gap_m`` (default
     1 % of a cell: 0.1 mm at 1 cm cells) along ``x`` and ``y`` and spawned ``gap_m`` above its
     planned pose, so that no box starts in contact with or inside another (float rounding of
     exactly touching faces would otherwise pre-stress the pack); it then drops that distance
@@ -46,16 +49,23 @@ Contacts
 
 What is reported
     For every box, its *displacement* (distance between its final centre and its planned
-    centre) and its *rotation* (the angle of the rotation from the planned orientation to the
-    final one, whatever its axis: tipping and yawing both count). A box *moved* when its
-    displacement exceeds ``move_tol_m`` (default 0.01 m = 1 cell at the default scale) and
-    *tilted* when its rotation exceeds ``tilt_tol_deg`` (default 5 degrees). An episode is
-    ``stable`` when no box moved or tilted. ``first_failure`` is the placement number (0-based,
-    in placement order) of the first box seen out of tolerance while the stack was being built
-    (checked after every spawn's settling) and ``failed_after`` how many boxes had been spawned
-    then: a collapse usually starts at one badly loaded box and takes its neighbours with it.
-    A box that strays and comes back (pushed upright by a later box) sets ``first_failure``
-    in an episode that still ends ``stable``.
+    centre), its *tilt* (the angle between its final and its planned vertical axis: tipping)
+    and its *yaw* (the turn about the vertical of the rotation from the planned orientation to
+    the final one), with their total *rotation* (the rotation's angle, whatever its axis). A box
+    *moved* when its displacement exceeds ``move_tol_m`` (default 0.01 m = 1 cell at the
+    default scale), *tilted* when its tilt exceeds ``tilt_tol_deg`` (default 5 degrees) and
+    *yawed* when its yaw exceeds ``yaw_tol_deg`` (default 5 degrees). An episode is ``stable``
+    when no box moved or tilted: a box that turned about the vertical while flat on its
+    supports did not fall. Yaw is counted apart because it is, in this simulator, a creep of
+    boxes resting on two or more supporters that nothing touches: in ``paper-m1`` episode 1
+    of ``ep-priority`` under ``stable`` (3 mm gap) boxes 77 and 83 turn 0.5, 1.4, 2.2, 2.8 deg
+    after 90, 110, 125, 138 spawns and 15.5 deg by the end while tilted 0.03 deg; at 20
+    solver iterations the same plan has no box past 4.4 deg (docs/robot.md). ``first_failure``
+    is the placement number (0-based, in placement order) of the first box seen moved or
+    tilted while the stack was being built (checked after every spawn's settling) and
+    ``failed_after`` how many boxes had been spawned then: a collapse usually starts at one
+    badly loaded box and takes its neighbours with it. A box that strays and comes back (pushed
+    upright by a later box) sets ``first_failure`` in an episode that still ends ``stable``.
 
 Determinism
     The PhysX scene runs single-threaded with enhanced determinism and is built in the same
@@ -98,9 +108,16 @@ DEFAULTS: dict[str, Any] = {
     "friction": 0.6,
     "move_tol_m": 0.01,
     "tilt_tol_deg": 5.0,
+    "yaw_tol_deg": 5.0,
     "gap_m": None,  # 1 % of a cell
     "wall_cells": 1.0,
-    "solver_iterations": 10,
+    # PhysX TGS position iterations. At 10 (the first audits) a box landing on a partial
+    # support is not converged: paper-m1 episode 3 of `random` under `stable` (3 mm gap):
+    # box 10, a 5-cell cube on 3/5 of its base with its centre 3.5 mm inside the real edge,
+    # tips over 90 deg at 10 iterations and stands (under 1.4 deg) at 20 and 40, at 1/960 s
+    # steps, with friction 0.3 or with 0.5 s settling; 40 is the robot task's value
+    # (tibin.maniskill_task.bin_pack_suction.SOLVER_POSITION_ITERATIONS) and costs 1.4-2x.
+    "solver_iterations": 40,
     "sleep_threshold": None,  # 0.005 * cell_size_m
 }
 
@@ -121,15 +138,21 @@ class AuditResult:
     failed: int
     max_displacement_m: float
     max_rotation_deg: float
+    yawed: int
+    max_tilt_deg: float
+    max_yaw_deg: float
     first_failure: int | None
     failed_after: int | None
     seconds: float
     displacement_m: list[float] = field(default_factory=list, repr=False)
     rotation_deg: list[float] = field(default_factory=list, repr=False)
+    tilt_deg: list[float] = field(default_factory=list, repr=False)
+    yaw_deg: list[float] = field(default_factory=list, repr=False)
 
     @property
     def stable(self) -> bool:
-        """No box moved more than ``move_tol_m`` or rotated more than ``tilt_tol_deg``."""
+        """No box moved more than ``move_tol_m`` or tilted more than ``tilt_tol_deg`` (yaw is
+        counted in ``yawed``, not here: see the module docstring)."""
         return self.moved == 0 and self.tilted == 0
 
     @property
@@ -144,8 +167,8 @@ class AuditResult:
         """JSON-ready; with ``per_box`` the per-box displacements and rotations too."""
         d = asdict(self)
         if not per_box:
-            d.pop("displacement_m")
-            d.pop("rotation_deg")
+            for key in ("displacement_m", "rotation_deg", "tilt_deg", "yaw_deg"):
+                d.pop(key)
         d["stable"] = self.stable
         d["moved_fraction"] = self.moved_fraction
         d["tilted_fraction"] = self.tilted_fraction
@@ -181,7 +204,15 @@ def _params(kwargs: dict) -> dict:
             raise ValueError(f"{name} must be {'>' if strict else '>='} {low:g}, got {v!r}")
         return float(v)
 
-    for name in ("cell_size_m", "timestep", "density_kg_m3", "move_tol_m", "tilt_tol_deg", "wall_cells"):
+    for name in (
+        "cell_size_m",
+        "timestep",
+        "density_kg_m3",
+        "move_tol_m",
+        "tilt_tol_deg",
+        "yaw_tol_deg",
+        "wall_cells",
+    ):
         p[name] = number(name, 0.0, strict=True)
     for name in ("settle_s", "spawn_settle_s", "friction"):
         p[name] = number(name, 0.0, strict=False)
@@ -208,6 +239,26 @@ def _find_episode(results: dict, episode_index: int) -> dict:
     have = [ep["index"] for ep in results["episodes"]]
     shown = ", ".join(map(str, have[:10])) + (", ..." if len(have) > 10 else "")
     raise ValueError(f"no episode with index {episode_index!r} (the file has {shown})")
+
+
+def _masses(ep: dict) -> np.ndarray:
+    """Each placement's ``mass_kg`` (NaN where it has none: ``density_kg_m3`` then)."""
+    return np.array([pl.get("mass_kg", math.nan) for pl in ep["placements"]], dtype=np.float64)
+
+
+def _half_sizes(size: np.ndarray, p: dict) -> np.ndarray:
+    """Half sizes in metres of the simulated boxes of ``size`` cells: ``gap_m`` narrower in x
+    and y (clearance to the neighbours), heights exact."""
+    half = size * p["cell_size_m"] / 2.0
+    half[:, :2] -= p["gap_m"] / 2.0
+    return half
+
+
+def _densities(half: np.ndarray, mass_kg: np.ndarray, p: dict) -> np.ndarray:
+    """Each box's density in kg/m^3: ``mass_kg`` over its simulated volume ``8 * prod(half)``
+    where a mass is given, ``density_kg_m3`` where it is NaN (none given)."""
+    volume_m3 = 8.0 * np.prod(half, axis=1)
+    return np.where(np.isnan(mass_kg), p["density_kg_m3"], mass_kg / volume_m3)
 
 
 def _boxes(ep: dict) -> tuple[np.ndarray, np.ndarray]:
@@ -267,7 +318,21 @@ def _rotation_deg(q) -> float:
     return math.degrees(2.0 * math.acos(w))
 
 
-def _simulate(sapien, container, lo, size, p: dict, episode_index: int) -> AuditResult:
+def _tilt_deg(q) -> float:
+    """The angle between the vertical axis turned by ``q`` (w, x, y, z) and the vertical."""
+    _, x, y, _ = (float(v) for v in q)
+    return math.degrees(math.acos(min(1.0, max(-1.0, 1.0 - 2.0 * (x * x + y * y)))))
+
+
+def _yaw_deg(q) -> float:
+    """The turn of ``q`` about the vertical (swing-twist: the twist about z), in 0..180."""
+    w, _, _, z = (float(v) for v in q)
+    return math.degrees(2.0 * math.atan2(abs(z), abs(w))) if (w or z) else 180.0
+
+
+def _simulate(
+    sapien, container, lo, size, p: dict, episode_index: int, mass_kg: np.ndarray | None = None
+) -> AuditResult:
     physx = sapien.physx
     t0 = time.perf_counter()
     cell = p["cell_size_m"]
@@ -276,9 +341,9 @@ def _simulate(sapien, container, lo, size, p: dict, episode_index: int) -> Audit
     mat = scene.create_physical_material(p["friction"], p["friction"], 0.0)
     contact_offset = 0.2 * cell
 
-    def build(half, centre, name, dynamic):
+    def build(half, centre, name, dynamic, density=p["density_kg_m3"]):
         b = scene.create_actor_builder()
-        b.add_box_collision(half_size=[float(v) for v in half], material=mat, density=p["density_kg_m3"])
+        b.add_box_collision(half_size=[float(v) for v in half], material=mat, density=float(density))
         b.set_physx_body_type("dynamic" if dynamic else "static")
         b.set_name(name)
         entity = b.build_entity()
@@ -309,35 +374,38 @@ def _simulate(sapien, container, lo, size, p: dict, episode_index: int) -> Audit
 
     n = len(lo)
     planned = (lo + size / 2.0) * cell  # (n, 3) planned centres, metres
-    half = size * cell / 2.0
-    half[:, :2] -= gap / 2.0  # clearance to the neighbours; heights exact
+    half = _half_sizes(size, p)  # clearance to the neighbours; heights exact
+    density = _densities(half, np.full(n, math.nan) if mass_kg is None else mass_kg, p)
     spawn_steps = int(round(p["spawn_settle_s"] / p["timestep"]))
     settle_steps = int(round(p["settle_s"] / p["timestep"]))
     entities = []
     first_failure = failed_after = None
 
-    def measure(count: int) -> tuple[np.ndarray, np.ndarray]:
+    def measure(count: int) -> tuple[np.ndarray, ...]:
         poses = [e.pose for e in entities[:count]]
         pos = np.array([ps.p for ps in poses], dtype=np.float64).reshape(count, 3)
         disp = np.linalg.norm(pos - planned[:count], axis=1)
-        rot = np.array([_rotation_deg(ps.q) for ps in poses], dtype=np.float64)
-        return disp, rot
+        rot, tilt, yaw = (
+            np.array([f(ps.q) for ps in poses], dtype=np.float64)
+            for f in (_rotation_deg, _tilt_deg, _yaw_deg)
+        )
+        return disp, rot, tilt, yaw
 
     for i in range(n):
         centre = planned[i] + np.array([0.0, 0.0, gap])
-        entities.append(build(half[i], centre, f"box{i}", True))
+        entities.append(build(half[i], centre, f"box{i}", True, density[i]))
         for _ in range(spawn_steps):
             scene.step()
         if first_failure is None:
-            disp, rot = measure(i + 1)
-            bad = np.flatnonzero((disp > p["move_tol_m"]) | (rot > p["tilt_tol_deg"]))
+            disp, _, tilt, _ = measure(i + 1)
+            bad = np.flatnonzero((disp > p["move_tol_m"]) | (tilt > p["tilt_tol_deg"]))
             if bad.size:
                 first_failure, failed_after = int(bad[0]), i + 1
     for _ in range(settle_steps):
         scene.step()
-    disp, rot = measure(n)
+    disp, rot, tilt, yaw = measure(n)
     moved = disp > p["move_tol_m"]
-    tilted = rot > p["tilt_tol_deg"]
+    tilted = tilt > p["tilt_tol_deg"]
     if first_failure is None and (moved | tilted).any():  # failed during the final settling
         first_failure, failed_after = int(np.flatnonzero(moved | tilted)[0]), n
     return AuditResult(
@@ -348,11 +416,16 @@ def _simulate(sapien, container, lo, size, p: dict, episode_index: int) -> Audit
         failed=int((moved | tilted).sum()),
         max_displacement_m=float(disp.max()) if n else 0.0,
         max_rotation_deg=float(rot.max()) if n else 0.0,
+        yawed=int((yaw > p["yaw_tol_deg"]).sum()),
+        max_tilt_deg=float(tilt.max()) if n else 0.0,
+        max_yaw_deg=float(yaw.max()) if n else 0.0,
         first_failure=first_failure,
         failed_after=failed_after,
         seconds=time.perf_counter() - t0,
         displacement_m=[float(v) for v in disp],
         rotation_deg=[float(v) for v in rot],
+        tilt_deg=[float(v) for v in tilt],
+        yaw_deg=[float(v) for v in yaw],
     )
 
 
@@ -369,7 +442,7 @@ def audit_episode(
     results = _validated(results)
     ep = _find_episode(results, episode_index)
     lo, size = _boxes(ep)
-    return _simulate(_import_sapien(), results["container"], lo, size, p, ep["index"])
+    return _simulate(_import_sapien(), results["container"], lo, size, p, ep["index"], _masses(ep))
 
 
 def audit_results(
@@ -396,7 +469,7 @@ def audit_results(
     sapien = _import_sapien()
     out = []
     for ep, (lo, size) in zip(chosen, boxes):
-        r = _simulate(sapien, results["container"], lo, size, p, ep["index"])
+        r = _simulate(sapien, results["container"], lo, size, p, ep["index"], _masses(ep))
         out.append(r)
         if progress is not None:
             progress(r)
@@ -433,7 +506,16 @@ def _build_parser() -> OneLineParser:
     ap.add_argument("--density", type=float, default=DEFAULTS["density_kg_m3"], help="kg/m^3 (200)")
     ap.add_argument("--friction", type=float, default=DEFAULTS["friction"], help="friction coefficient (0.6)")
     ap.add_argument("--move-tol", type=float, default=DEFAULTS["move_tol_m"], help="metres (0.01)")
-    ap.add_argument("--tilt-tol", type=float, default=DEFAULTS["tilt_tol_deg"], help="degrees (5)")
+    ap.add_argument("--tilt-tol", type=float, default=DEFAULTS["tilt_tol_deg"], help="degrees of tipping (5)")
+    ap.add_argument(
+        "--yaw-tol", type=float, default=DEFAULTS["yaw_tol_deg"], help="degrees about the vertical (5)"
+    )
+    ap.add_argument(
+        "--solver-iterations",
+        type=int,
+        default=DEFAULTS["solver_iterations"],
+        help=f"PhysX position iterations ({DEFAULTS['solver_iterations']})",
+    )
     ap.add_argument("--out", default=None, help="write the audit as JSON (audit.json)")
     return ap
 
@@ -442,14 +524,15 @@ def _row(r: AuditResult) -> str:
     first = "-" if r.first_failure is None else f"{r.first_failure}@{r.failed_after}"
     return (
         f"{r.index:>7d} {r.num_boxes:>6d} {r.moved:>6d} {100 * r.moved_fraction:>7.1f} {r.tilted:>6d} "
-        f"{1e3 * r.max_displacement_m:>9.1f} {r.max_rotation_deg:>8.1f} {first:>11s} "
+        f"{r.yawed:>6d} {1e3 * r.max_displacement_m:>9.1f} {r.max_tilt_deg:>8.1f} {r.max_yaw_deg:>7.1f} "
+        f"{first:>11s} "
         f"{'yes' if r.stable else 'NO':>6s} {r.seconds:>6.1f}"
     )
 
 
 _HEADER = (
-    f"{'episode':>7s} {'boxes':>6s} {'moved':>6s} {'moved%':>7s} {'tilted':>6s} "
-    f"{'maxdisp_mm':>9s} {'maxrot°':>8s} {'first_fail':>11s} {'stable':>6s} {'wall_s':>6s}"
+    f"{'episode':>7s} {'boxes':>6s} {'moved':>6s} {'moved%':>7s} {'tilted':>6s} {'yawed':>6s} "
+    f"{'maxdisp_mm':>9s} {'maxtilt°':>8s} {'maxyaw°':>7s} {'first_fail':>11s} {'stable':>6s} {'wall_s':>6s}"
 )
 
 
@@ -461,6 +544,7 @@ def summarize(audits: Sequence[AuditResult]) -> dict:
         "boxes": int(sum(r.num_boxes for r in audits)),
         "mean_moved_fraction": float(np.mean([r.moved_fraction for r in audits])) if n else 0.0,
         "mean_tilted_fraction": float(np.mean([r.tilted_fraction for r in audits])) if n else 0.0,
+        "yawed_boxes": int(sum(r.yawed for r in audits)),
         "collapsed_episodes": int(sum(not r.stable for r in audits)),
         "seconds": float(sum(r.seconds for r in audits)),
     }
@@ -496,6 +580,8 @@ def _main_audit(argv: list[str]) -> int:
         "friction": args.friction,
         "move_tol_m": args.move_tol,
         "tilt_tol_deg": args.tilt_tol,
+        "yaw_tol_deg": args.yaw_tol,
+        "solver_iterations": args.solver_iterations,
     }
     shown = []
 
@@ -506,7 +592,8 @@ def _main_audit(argv: list[str]) -> int:
                 f"{results.get('support_rule', '?')}, policy {results.get('policy', '?')}; "
                 f"cell {args.cell_size:g} m, gap {1e3 * _params(params)['gap_m']:g} mm, "
                 f"moved > {1e3 * args.move_tol:g} mm, "
-                f"rotated > {args.tilt_tol:g} deg"
+                f"tilted > {args.tilt_tol:g} deg (yawed > {args.yaw_tol:g} deg apart), "
+                f"{args.solver_iterations} solver iterations"
             )
             print(_HEADER)
         shown.append(r)
@@ -517,7 +604,8 @@ def _main_audit(argv: list[str]) -> int:
     print(
         f"audited {s['episodes']} episodes ({s['boxes']} boxes, {s['seconds']:.1f} s): "
         f"mean {100 * s['mean_moved_fraction']:.1f} % of boxes moved > {1e3 * args.move_tol:g} mm, "
-        f"mean {100 * s['mean_tilted_fraction']:.1f} % rotated > {args.tilt_tol:g} deg; "
+        f"mean {100 * s['mean_tilted_fraction']:.1f} % tilted > {args.tilt_tol:g} deg "
+        f"({s['yawed_boxes']} boxes yawed > {args.yaw_tol:g} deg); "
         f"{s['collapsed_episodes']}/{s['episodes']} episodes with a collapse"
     )
     if args.out is not None:

@@ -60,6 +60,10 @@ def evaluate(
     An episode ends when the current item fits nowhere (for this policy) or the sequence ends;
     its bin then starts the next pending sequence. ``progress(n)`` is called as episodes end.
     ``indices`` may be a ``range`` (it is not copied into a list then).
+
+    Placement ``j`` of an episode is item ``j`` of its sequence (an episode places a prefix of
+    it, in order); when ``source.masses(k)`` gives masses (an item file with masses), each
+    placement records its item's ``mass_kg`` too. The engine never sees masses.
     """
     from .engine import PackingEngine
 
@@ -71,6 +75,8 @@ def evaluate(
     policy.reset(B, seed)
     started = [0]  # episodes indices[: started[0]] have been started
     seqs: list[np.ndarray | None] = [None] * B
+    masses_of = getattr(source, "masses", None)  # sources outside tibin.items may lack it
+    masses: list[np.ndarray | None] = [None] * B  # kg, parallel to ``seqs``; None: uniform density
     ptr = [0] * B
     episode_of = [-1] * B
     records: dict[int, EpisodeRecord] = {}
@@ -86,6 +92,12 @@ def evaluate(
             k = indices[started[0]]
             started[0] += 1
             seqs[b] = source.sequence(k)
+            masses[b] = None if masses_of is None else masses_of(k)
+            if masses[b] is not None and np.shape(masses[b]) != (len(seqs[b]),):
+                raise ValueError(
+                    f"{getattr(source, 'name', 'source')}: sequence {k}: {np.shape(masses[b])} masses "
+                    f"for {len(seqs[b])} items"
+                )
             ptr[b] = 0
             episode_of[b] = k
             records[k] = EpisodeRecord(k, 0.0, 0)
@@ -129,14 +141,15 @@ def evaluate(
                 for b in np.flatnonzero(live):
                     r = rows[b]
                     ori = int(r[kernels.PL_ORI])
-                    records[episode_of[b]].placements.append(
-                        {
-                            "item": [int(v) for v in items[b]],
-                            "orientation": ori,
-                            "position": [int(r[kernels.PL_X]), int(r[kernels.PL_Y]), int(r[kernels.PL_Z])],
-                            "size": [int(r[kernels.PL_A]), int(r[kernels.PL_B]), int(r[kernels.PL_C])],
-                        }
-                    )
+                    placement = {
+                        "item": [int(v) for v in items[b]],
+                        "orientation": ori,
+                        "position": [int(r[kernels.PL_X]), int(r[kernels.PL_Y]), int(r[kernels.PL_Z])],
+                        "size": [int(r[kernels.PL_A]), int(r[kernels.PL_B]), int(r[kernels.PL_C])],
+                    }
+                    if masses[b] is not None:  # item ptr[b] of the sequence is the one placed
+                        placement["mass_kg"] = float(masses[b][ptr[b]])
+                    records[episode_of[b]].placements.append(placement)
                     ptr[b] += 1
                     num_placements += 1
         idle = [int(b) for b in np.flatnonzero(~live)]
@@ -202,10 +215,12 @@ def paired_difference(result: EvalResult, other: EvalResult) -> tuple[float, flo
 
 
 def results_dict(spec: ContainerSpec, source_name: str, result: EvalResult, seed: int) -> dict:
-    """The ``tibin eval --out`` schema (see docs/usage.md)."""
+    """The ``tibin eval --out`` schema (see docs/usage.md). Placements carry ``mass_kg`` when
+    :func:`evaluate` recorded it (a source with masses); nothing to pass for it here."""
     return {
         "container": list(spec.container_dims),
         "support_rule": spec.support_rule,
+        "stable_margin_ticks": spec.stable_margin_ticks,
         "allow_rotation": spec.allow_rotation,
         "policy": result.policy,
         "source": source_name,

@@ -9,13 +9,16 @@ What is checked (every problem is one ``ValueError`` line that starts with the f
 names the field, e.g. ``r.json: container[0]: must be a whole number of cells, got 10.5``):
 
 * ``container``: 3 whole numbers of cells in ``1..MAX_CONTAINER_SIDE`` (1024);
-* ``support_rule``, ``policy``, ``source``: strings, ``allow_rotation``: a bool (each optional);
+* ``support_rule``, ``policy``, ``source``: strings, ``allow_rotation``: a bool,
+  ``stable_margin_ticks``: an integer in ``0..MAX_STABLE_MARGIN_TICKS`` (each optional);
 * ``episodes``: a non-empty list; each with an integer ``index`` in ``0..2**53 - 1`` (unique),
   ``utilization`` a finite fraction in ``[0, 1]``, ``num_items`` the number of placements,
   ``unplaced_item`` null or 3 positive whole numbers;
 * each placement: ``item`` 3 positive whole numbers, ``orientation`` 0 or 1, ``size`` the item
   turned by its orientation (or the other way: both are accepted), ``position`` 3 whole numbers
-  ``>= 0``, and the box inside the container.
+  ``>= 0``, and the box inside the container; ``mass_kg`` (optional: an item file's mass of the
+  box) a finite number of kg, ``> 0`` and at most
+  :data:`~tibin.items.validation.MAX_MASS_KG` (``1e4``, as in item files).
 
 Whole numbers may be written ``2.0``; booleans, strings, NaN and infinities are refused.
 Unknown keys are ignored; overlapping boxes are *not* checked (the audit refuses them).
@@ -32,7 +35,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from .types import MAX_CONTAINER_SIDE
+from .items.validation import MAX_MASS_KG
+from .types import MAX_CONTAINER_SIDE, MAX_STABLE_MARGIN_TICKS
 
 __all__ = ["load_results", "validate_results", "MAX_EPISODE_INDEX", "JSON_MEMORY_FACTOR"]
 
@@ -141,6 +145,9 @@ def validate_results(results: Any, name: str = "results") -> dict:
         for key, typ in _META_TYPES.items():
             if key in results and results[key] is not None and not isinstance(results[key], typ):
                 fail(f"{key!r} must be {typ.__name__}, got {_short(results[key])}")
+        m = results.get("stable_margin_ticks")
+        if m is not None and not (_is_int(m) and 0 <= m <= MAX_STABLE_MARGIN_TICKS):
+            fail(f"'stable_margin_ticks' must be an integer in 0..{MAX_STABLE_MARGIN_TICKS}, got {_short(m)}")
         episodes = results["episodes"]
         if not isinstance(episodes, list):
             fail(f"'episodes' must be a list, got {type(episodes).__name__}")
@@ -208,6 +215,12 @@ def _validate_episode(ep: Any, e: int, cont: Sequence, seen: dict[int, int]) -> 
                 f"{pw}: box at position {_fmt(pos)} with size {_fmt(size)} "
                 f"lies outside the container {_fmt(cont)}"
             )
+        if "mass_kg" in pl:
+            m = pl["mass_kg"]
+            if not _is_num(m):
+                raise ValueError(f"{pw}.mass_kg: must be a finite number of kg, got {_short(m)}")
+            if not 0 < m <= MAX_MASS_KG:
+                raise ValueError(f"{pw}.mass_kg: must be > 0 and at most {MAX_MASS_KG:g} kg, got {_num(m)}")
 
 
 def load_results(path: str | os.PathLike) -> dict:
