@@ -12,8 +12,9 @@ that good heuristics avoid.
     python benchmarks/stability_sweep.py --rules partial stable --policies random --gaps-mm 3
 
 Writes ``benchmarks/results/stability_sweep.json`` (every episode's audit) and a markdown table
-(``--markdown``). Physics costs 20-50 s per 450-box ``paper-m1`` episode on one core; ``--jobs``
-runs that many simulations at once.
+(``--markdown``), after every finished row (``"finished": false`` until the end). Physics costs
+20-80 s per 450-box ``paper-m1`` episode on one core at the audit's 40 solver iterations;
+``--jobs`` runs that many simulations at once (one episode each).
 """
 
 from __future__ import annotations
@@ -47,17 +48,17 @@ CELL_M = {"paper-m1": 0.01, "pct": 0.04}
 
 
 def _audit(job: tuple) -> dict:
-    """One plan built in physics at one gap (runs in a worker process)."""
+    """One episode of a plan built in physics at one gap (runs in a worker process)."""
     from tibin.audit import audit_results
 
-    key, results, gap_mm = job
+    key, results, gap_mm, index = job
     t0 = time.perf_counter()
-    audits = audit_results(results, cell_size_m=CELL_M[key[0]], gap_m=gap_mm / 1000.0)
+    (audit,) = audit_results(results, [index], cell_size_m=CELL_M[key[0]], gap_m=gap_mm / 1000.0)
     return {
         "key": key,
         "gap_mm": gap_mm,
         "seconds": time.perf_counter() - t0,
-        "episodes": [a.to_dict(per_box=False) for a in audits],
+        "episode": audit.to_dict(per_box=False),
     }
 
 
@@ -134,12 +135,42 @@ def main(argv=None) -> int:
                     print(
                         f"planned {setting} {tag} {policy}: {utils[key]:.1f} % over {n} episodes", flush=True
                     )
-    rows, raw = [], []
+    command = "python benchmarks/stability_sweep.py " + " ".join(sys.argv[1:] if argv is None else argv)
+
+    def write(rows: list[dict], finished: bool) -> None:
+        """The JSON and the markdown of the rows done so far (after each row: a long sweep that
+        is stopped keeps what it measured)."""
+        total = time.perf_counter() - t0
+        data = {
+            "machine": machine_info(),
+            "load_average_start": start_load,
+            "load_average_end": load_average(),
+            "command": command,
+            "cell_size_m": CELL_M,
+            "seed": args.seed,
+            "finished": finished,
+            "total_seconds": total,
+            "rows": rows,
+        }
+        write_json_atomic(out, data)
+        state = "" if finished else f", unfinished: {len(rows)} of {len(pending)} rows"
+        text = f"# Stability sweep\n\n{data['machine'].get('date', '')}, total {total:.0f} s{state}\n\n"
+        atomic_write(md, lambda tmp: Path(tmp).write_text(text + _table(rows)))
+
+    # one job per episode (both cores busy to the end); a row is done when all its episodes are
+    pending: dict[tuple, list] = {(key, gap): [] for key, _, gap in jobs}
+    episode_jobs = [
+        (key, results, gap, ep["index"]) for key, results, gap in jobs for ep in results["episodes"]
+    ]
+    rows: list[dict] = []
     pool = ProcessPoolExecutor(max_workers=args.jobs) if args.jobs > 1 else None
     with pool or contextlib.nullcontext():
-        for done in (pool.map if pool else map)(_audit, jobs):
+        for done in (pool.map if pool else map)(_audit, episode_jobs):
+            eps = pending[(done["key"], done["gap_mm"])]
+            eps.append({**done["episode"], "seconds": done["seconds"]})
+            if len(eps) < len(plans[done["key"]]["episodes"]):
+                continue
             setting, rule, margin, policy = done["key"]
-            eps = done["episodes"]
             row = {
                 "setting": setting,
                 "rule": rule,
@@ -153,32 +184,20 @@ def main(argv=None) -> int:
                 "tilted": sum(e["tilted"] for e in eps),
                 "yawed": sum(e["yawed"] for e in eps),
                 "failed_episodes": sum(not e["stable"] for e in eps),
-                "seconds": done["seconds"],
+                "seconds": sum(e["seconds"] for e in eps),
+                "audits": eps,
             }
             rows.append(row)
-            raw.append({**row, "audits": eps})
+            write(rows, finished=False)
             print(
                 f"{setting:8s} {rule:8s} m={margin} {policy:12s} gap {done['gap_mm']:g} mm: "
                 f"{row['failed_episodes']}/{row['episodes']} episodes failed, {row['moved']} moved, "
-                f"{row['tilted']} tilted, {row['yawed']} yawed ({done['seconds']:.0f} s)",
+                f"{row['tilted']} tilted, {row['yawed']} yawed ({row['seconds']:.0f} s)",
                 flush=True,
             )
-    total = time.perf_counter() - t0
-    data = {
-        "machine": machine_info(),
-        "load_average_start": start_load,
-        "load_average_end": load_average(),
-        "command": "python benchmarks/stability_sweep.py " + " ".join(sys.argv[1:] if argv is None else argv),
-        "cell_size_m": CELL_M,
-        "seed": args.seed,
-        "total_seconds": total,
-        "rows": raw,
-    }
-    write_json_atomic(out, data)
-    text = f"# Stability sweep\n\n{data['machine'].get('date', '')}, total {total:.0f} s\n\n" + _table(rows)
-    atomic_write(md, lambda tmp: Path(tmp).write_text(text))
+    write(rows, finished=True)
     print(_table(rows))
-    print(f"wrote {out} and {md} ({total:.0f} s)")
+    print(f"wrote {out} and {md} ({time.perf_counter() - t0:.0f} s)")
     return 0
 
 

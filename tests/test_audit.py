@@ -243,7 +243,9 @@ def test_stability_sweep_benchmark_tiny_run(sapien, tmp_path, monkeypatch, capsy
     argv += ["--policies", "grid-flat", "--episodes", "2"]
     argv += ["--gaps-mm", "1", "--jobs", "1", "--out", str(out), "--markdown", str(md)]
     assert mod.main(argv) == 0
-    rows = json.loads(out.read_text())["rows"]
+    data = json.loads(out.read_text())
+    assert data["finished"] is True
+    rows = data["rows"]
     assert [(r["rule"], r["margin_ticks"], r["policy"], r["gap_mm"], r["episodes"]) for r in rows] == [
         ("full", None, "grid-flat", 1.0, 2),
         ("none", None, "grid-flat", 1.0, 2),
