@@ -303,8 +303,8 @@ def _main(argv: list[str]) -> int:
     error = None
     try:
         while not u._done:
-            action = u.policy_action(policy)
-            _, _, terminated, _, info = env.step(action)
+            action = u.policy_action(policy)  # (x, y, orientation), or None: close the bin
+            _, _, terminated, _, info = env.step(action) if action is not None else u.close_bin()
             if u.records and (not u.records[-1].get("_logged")):
                 r = u.records[-1]
                 r["_logged"] = True

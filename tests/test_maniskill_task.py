@@ -41,6 +41,7 @@ import tibin.maniskill_task  # noqa: E402,F401
 from tibin.items import ItemError  # noqa: E402
 from tibin.maniskill_task.motion import UnreachableError  # noqa: E402
 from tibin.policies import make_policy  # noqa: E402
+from tibin.setting import ROBOT_SUPPORT_RULE  # noqa: E402
 
 ITEMS = [[4, 3, 3], [3, 2, 2], [2, 2, 4], [5, 4, 2]]
 KW = dict(sim_backend="cpu", render_backend="cpu")
@@ -64,7 +65,8 @@ def test_registers_resets_and_observes(env):
     obs, info = env.reset(seed=0)
     L, W, H = u.container_spec.container_dims
     assert (L, W, H) == (40, 30, 20)
-    assert u.container_spec.support_rule == "full"  # the robot's default: partial topples (README)
+    # the robot's default (full, or stable): partial topples with robot clearances (README)
+    assert u.container_spec.support_rule == ROBOT_SUPPORT_RULE != "partial"
     extra = obs["extra"]
     assert tuple(extra["heightmap"].shape) == (1, L, W) and float(extra["heightmap"].sum()) == 0
     assert tuple(extra["voxels"].shape) == (1, L, W, H)
@@ -130,7 +132,7 @@ def test_pick_place_release_at_the_planned_pose(env, monkeypatch):
     d = (_box_yaw_deg(actor) - 90.0) % 180.0  # its long (4-cell) side now along y
     assert min(d, 180.0 - d) < 5.0
     assert float(info["placement_error_xy_m"][0]) < 0.005 and bool(info["placed_as_planned"][0])
-    assert float(reward[0]) == pytest.approx(36 / 24000)
+    assert float(reward[0]) == pytest.approx(100 * 36 / 24000)  # dense: percentage points of the bin
     assert u.engine.state.heights[0, 10:13, 12:16].tolist() == [[3] * 4] * 3
     assert info["next_box_true_cells"][0].tolist() == [3, 2, 2]  # the next box is waiting
 
@@ -212,16 +214,24 @@ def test_a_box_knocked_out_of_place_fails_the_episode_and_names_the_box(env):
 
 
 def test_bad_actions_are_refused_and_leave_the_env_usable(env):
+    """Actions outside the action space are refused; an infeasible one inside it is refused
+    with ``strict`` (by default it gets the fallback: tests/test_maniskill_high_level.py)."""
     u = env.unwrapped
     env.reset(seed=0)
-    with pytest.raises(ValueError, match="cannot be placed"):
-        env.step([38, 0, 0])  # a 4-long box at x = 38 sticks out of the 40-cell bin
-    with pytest.raises(ValueError, match="0..5"):
-        env.step(7)
-    with pytest.raises(ValueError, match="HHPPO action"):
+    u.strict = True
+    try:
+        with pytest.raises(ValueError, match="cannot be placed"):
+            env.step([38, 0, 0])  # a 4-long box at x = 38 sticks out of the 40-cell bin
+    finally:
+        u.strict = False
+    with pytest.raises(ValueError, match="HHPPO actions"):
+        env.step(7)  # an int: HHPPO actions go through policy_action
+    with pytest.raises(ValueError, match="shape"):
         env.step([1, 2])
+    with pytest.raises(ValueError, match="outside the action space"):
+        env.step([40, 0, 0])
     assert u.records == [] and float(u.engine.utilization[0]) == 0.0
-    env.step(0)  # still fine
+    env.step([0, 0, 0])  # still fine
     assert u.records[-1]["as_planned"]
 
 

@@ -5,22 +5,24 @@ Online 3D bin packing executed by a robot. Boxes appear one at a time on a pick 
 open container (default 40 x 30 x 20 cm inner size, 1 cm cells). A fixed RGB-D camera above
 the pad measures each box (size and pose from depth + segmentation,
 :mod:`tibin.maniskill_task.perception`); the measured size in cells goes to tibin's packing
-engine (:class:`tibin.engine.PackingEngine`), a policy chooses the placement (one of the 6
-HHPPO actions, or any ``(x, y, orientation)`` target, e.g. from a heuristic), and the arm
-executes it: above the box, descend, attach (suction: a PhysX drive, only with the cup within
+engine (:class:`tibin.engine.PackingEngine`), a policy chooses the placement, an
+``(x, y, orientation)`` target (:meth:`BinPackSuctionEnv.policy_action` turns any tibin policy's
+choice, HHPPO actions included, into one), and the arm executes it: above the box, descend,
+attach (suction: a PhysX drive, only with the cup within
 1 cm of the top face), lift to a safe height, move above the target (turning the box 90 degrees
 about ``z`` for orientation 1), descend (fast until the box's bottom is 1 cm above the highest
 stack within a cell of its footprint, then at ``MotionConfig.final_speed_m_s``, 0.15 m/s: a box
 lowered fast past a tall tower knocks it over), release 2 mm above its support, retreat.
-``support_rule`` (default ``full``, :data:`tibin.setting.ROBOT_SUPPORT_RULE`; the paper's ``partial`` topples
+``support_rule`` (default :data:`tibin.setting.ROBOT_SUPPORT_RULE`; the paper's ``partial`` topples
 with robot clearances) is the engine's support rule; ``clearance_m`` how much
 narrower than its cells each box is. Motions are
 straight Cartesian lines on ``pd_ee_pose`` with an IK reachability check
 (:mod:`tibin.maniskill_task.motion`).
 
-With ``high_level=True`` (default) one ``env.step(action)`` is one whole box; with
-``high_level=False`` the env steps the chosen controller (``control_mode``, any of the agent's)
-like any ManiSkill task, and ``attach()`` / ``release()`` / ``spawn_next_box()`` are available.
+With ``high_level=True`` (default) one ``env.step(action)`` is one whole box, always driven on
+``pd_ee_pose``; with ``high_level=False`` the env steps the chosen controller (``control_mode``,
+any of the agent's, default ``pd_joint_delta_pos``) like any ManiSkill task, and ``attach()`` /
+``release()`` / ``spawn_next_box()`` are available.
 
 **Randomizations:**
 - each box's position on the pick pad: uniform in a ``pick_xy_range_m`` (default +-2 cm) square
@@ -31,46 +33,87 @@ like any ManiSkill task, and ``attach()`` / ``release()`` / ``spawn_next_box()``
 
 **Success Conditions:**
 - the episode is over (the next box fits nowhere in the bin, the sequence or ``num_boxes`` is
-  exhausted, or the policy closed the bin with action ``None``), and
+  exhausted, or the policy closed the bin with :meth:`BinPackSuctionEnv.close_bin`), and
 - every placed box is within ``xy_tol_m`` (5 mm) of its planned centre in ``x, y``, within
   ``z_tol_m`` (5 mm) in ``z``, within ``yaw_tol_deg`` (5 degrees) of its planned yaw and tilted
   less than ``tilt_tol_deg`` (5 degrees): nothing toppled, nothing was misplaced.
 ``fail`` is set as soon as a placed box is out of tolerance or a pick failed.
 
 **Observation** (``obs_mode="state_dict"``; ``state`` flattens it; ``rgbd`` adds sensor data):
-- ``agent``: ``qpos (1, 9)``, ``qvel (1, 9)`` (ManiSkill's);
+- ``agent``: ``qpos (1, 7)``, ``qvel (1, 7)`` (ManiSkill's; the 7 arm joints, no gripper);
 - ``extra``: ``tcp_pose (1, 7)``, ``heightmap (1, L, W)`` (cells), ``voxels (1, L, W, H)``
   (1 where the engine's grid is occupied), ``box_size_cells (1, 3)`` (the measured box waiting
   on the pad, 0 if none), ``box_pose (1, 7)`` (measured top-face centre and yaw as a quaternion),
-  ``holding (1,)``;
+  ``holding (1,)``, ``action_mask (1, L, W, 2)`` bool (``info["action_mask"]``; with ``state``
+  flattened to ``2 L W`` values of 0 / 1 in ``(x, y, orientation)`` order);
 - with ``rgbd``: ``sensor_data/pick_camera`` and ``sensor_data/bin_camera`` RGB and depth
   (``image_px`` square, default 128; the pick camera renders at ``pick_camera_px``).
 
-**Action:** ``high_level=True``: an int in 0..5 (HHPPO action, placed by ``engine.place``), an
-``(x, y, orientation)`` triple of cells (``engine.place_at``; declared space
-``MultiDiscrete([L, W, 2])``), or ``None`` to close the bin. ``high_level=False``: the agent's
-controller action (default ``pd_ee_pose``: ``(1, 6)`` position + XYZ Euler angles).
+**Action** (``high_level=True``): ``action_space = MultiDiscrete([L, W, 2])``, the placement of
+the box on the pad: ``(x, y, orientation)``, the footprint's lowest cell corner and
+orientation 0 = ``(l, w, h)`` or 1 = ``(w, l, h)`` (turned 90 degrees about ``z``); the box
+rests at the highest cell under its footprint (``engine.place_at``). :meth:`step` takes an
+element of the space as a NumPy array, a torch tensor or a list of 3 integers (shape ``(3,)``,
+or ``(1, 3)`` batched); anything else (an int, floats, another shape, values outside the space)
+is one ``ValueError`` line and changes nothing. Every element of the space is accepted (until
+the episode is over: then ``step`` is a ``RuntimeError`` until ``reset()``):
+- *feasible* placements are ``info["action_mask"][0, x, y, orientation]`` (``(1, L, W, 2)``
+  bool, also in the observation): inside the container, under its top and supported by the
+  container's support rule (the engine's ``footprint_heights``, the rule of ``place_at``; the
+  current box's measured cells). Orientation 1 is all False when the container does not allow
+  rotation; a square box's orientation 1 is the same footprint and as feasible as orientation 0
+  (the engine accepts both). All False when no box waits (the episode is over).
+- an *infeasible* placement is replaced by the engine's fallback, the best grid candidate by
+  priority sorting (the ``grid-priority`` heuristic's choice over the engine's grid actions,
+  :data:`tibin.setting.DEFAULT_GRID_ACTIONS` bottom-left footprints: what
+  :class:`tibin.env.BinPackVectorEnv` does in grid mode), with the paper's Eq. 7 penalty
+  :data:`tibin.types.PENALTY_OTHER_POINT` (10): ``info["invalid_action"]`` is True and
+  ``info["penalty"]`` 10. With ``strict=True`` it is a ``ValueError`` that changes nothing.
+Closing the bin early (a policy that finds no placement it likes) is :meth:`close_bin`, not an
+action (``step(None)`` still closes it, deprecated). ``high_level=False``: the agent's
+controller action (default ``pd_joint_delta_pos``: ``(7,)`` joint-position deltas in
+[-1, 1]; ``pd_ee_pose``: ``(6,)`` position + XYZ Euler angles).
+
+**Reward** (``reward_mode``, high-level; ``compute_*_reward(obs, action, info)`` return exactly
+what :meth:`step` returns, from ``info``):
+- ``dense`` (default): the step's change in executed utilization in percentage points of the bin
+  volume, minus the penalty: ``100 * info["executed_utilization_change"] - info["penalty"]``
+  (a box placed as planned earns its share of the bin, boxes knocked out of tolerance take
+  theirs back, an infeasible action costs 10); the episode's return is
+  ``100 * executed_utilization`` at the end minus 10 per infeasible action;
+- ``normalized_dense``: ``dense / 100``, the same in fractions of the bin volume (the penalty
+  0.1): a step's reward is at most 1 (a box as large as the bin), an episode's return is its
+  final executed utilization (in [0, 1]) minus 0.1 per infeasible action;
+- ``sparse``: 1.0 at the step where the episode ends with ``success``, else 0;
+- ``none``: 0.
+With ``high_level=False`` every mode gives 0 for now (the placement reward is the high-level one).
 
 **Info** (batched tensors, ``(1,)`` unless noted): ``success``, ``fail``, ``done``,
 ``num_placed``, ``num_as_planned``, ``planned_utilization``, ``executed_utilization`` (planned
-cell volume of the boxes within tolerance / bin volume), and for the last box:
+cell volume of the boxes within tolerance / bin volume), ``executed_utilization_change`` (its
+change since the previous step or reset), ``action_mask (1, L, W, 2)`` (the box now on the pad),
+``invalid_action`` and ``penalty`` (of the last step), and for the last box:
 ``box_true_size_m (1, 3)``, ``box_measured_size_m (1, 3)``, ``box_measured_cells (1, 3)``,
 ``box_true_cells (1, 3)``, ``placement_error_xy_m``, ``placement_error_z_m``,
 ``placement_error_yaw_deg``, ``placement_tilt_deg``, ``placed_as_planned``. Per-box records
-(dicts) are in ``env.unwrapped.records``.
+(dicts; ``requested`` is the action given, ``invalid_action`` whether the fallback replaced it)
+are in ``env.unwrapped.records``.
 
 Frames: world metres, ``z`` up, robot base at the origin. Container cell ``(i, j, k)`` occupies
 ``container_origin_m + [i, j, k] * cell_size_m`` to ``+ cell_size_m``; ``container_origin_m`` is
 the inner floor corner (default ``(0.22, -0.23, 0.01)``). Boxes are ``clearance_m`` (default a
 0.3 cells) narrower than their cells in ``x`` and ``y`` so that neighbours never touch while
 one is lowered between them, and the walls stand ``clearance_m / 2`` outside the cell grid (the
-same gap to a wall as to a neighbour); heights are exact.
+same gap to a wall as to a neighbour); heights are exact. ``segmentation_id_map`` (ManiSkill's:
+per-scene id -> actor or link) includes the boxes present.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
+import warnings
 from typing import Any
 
 import numpy as np
@@ -84,7 +127,7 @@ from mani_skill.utils.building.ground import build_ground
 from mani_skill.utils.registration import register_env
 from mani_skill.utils.structs.types import DefaultMaterialsConfig, SceneConfig, SimConfig
 
-from ..decision import Decision, apply_decision
+from ..types import PENALTY_OTHER_POINT
 from .agents import PandaSuction  # noqa: F401  (registers the agent)
 from .motion import (
     CartesianMotion,
@@ -209,6 +252,7 @@ class BinPackSuctionEnv(BaseEnv):
         tilt_tol_deg: float = 5.0,
         motion: MotionConfig | None = None,
         pick_max_side_m: float = 0.12,
+        strict: bool = False,
         **kwargs,
     ):
         if not (isinstance(cell_size_m, int | float) and math.isfinite(cell_size_m) and cell_size_m > 0):
@@ -247,8 +291,16 @@ class BinPackSuctionEnv(BaseEnv):
         from tibin.engine import PackingEngine
 
         self.engine = PackingEngine(self.container_spec, 1)
+        self._scratch = None  # a second engine: where engine.place would put a box (policy_action)
         self._mask = torch.ones(1, dtype=torch.bool)
-        self._closed_none = torch.zeros(1, dtype=torch.bool)  # a decision of the caller: not closed
+        #: True: an infeasible high-level action is a ValueError; False: the fallback and a penalty
+        self.strict = bool(strict)
+        L, W, _ = self.container_spec.container_dims
+        self._action_mask = np.zeros((L, W, 2), dtype=bool)  # feasible placements of the box on the pad
+        self._step_invalid = False  # the last step's action was infeasible (the fallback was placed)
+        self._step_penalty = 0.0
+        self._step_gain = 0.0  # the last step's change in executed utilization (fraction)
+        self._last_executed = 0.0  # executed utilization at the last step (or reset)
         self.boxes: list = []  # actors, spawn order
         self.records: list[dict] = []
         self.frames: list[np.ndarray] = []
@@ -266,7 +318,6 @@ class BinPackSuctionEnv(BaseEnv):
         self.failed_at: int | None = None  # index of the box whose placement saw the first failure
         self.failed_boxes: list[int] = []
         super().__init__(*args, robot_uids=robot_uids, **kwargs)
-        L, W, _ = self.container_spec.container_dims
         if self.high_level:
             self.single_action_space = spaces.MultiDiscrete([L, W, 2])
             self.action_space = self.single_action_space  # like ManiSkill's with num_envs == 1
@@ -438,9 +489,13 @@ class BinPackSuctionEnv(BaseEnv):
             self.scene.actors.pop(actor.name, None)
             self.scene.remove_from_state_dict_registry(actor)
         self.boxes, self.records = [], []
+        self._forget_segmentation_ids()
         self.frames, self.storyboard = [], []
         self.render_seconds = self.perception_seconds = 0.0
         self._current = None
+        self._action_mask[:] = False
+        self._step_invalid, self._step_penalty, self._step_gain = False, 0.0, 0.0
+        self._last_executed = 0.0
         self._done = self._failed = False
         self._broken = None
         self.end_reason = ""
@@ -470,6 +525,20 @@ class BinPackSuctionEnv(BaseEnv):
         self._done = True
         self.end_reason = reason
         self._current = None
+        self._action_mask[:] = False
+
+    def _forget_segmentation_ids(self) -> None:
+        """Boxes come and go during an episode: drop ManiSkill's cached ``segmentation_id_map``
+        (a ``cached_property`` built after the scene is loaded) so that it is rebuilt, with the
+        boxes present, the next time it is read."""
+        self.__dict__.pop("segmentation_id_map", None)
+
+    def _feasible_placements(self) -> np.ndarray:
+        """``(L, W, 2)`` bool: where the engine's current item may be placed with ``place_at``
+        (the engine's footprint heights: inside, under the top, supported by the rule)."""
+        eng = self.engine
+        z = eng._footprint_heights(eng._mask(None))  # (1, 2, L, W), -1 where infeasible
+        return (z[0] >= 0).permute(1, 2, 0).cpu().numpy().copy()
 
     def spawn_next_box(self) -> dict | None:
         """Spawn the next item on the pick pad, measure it and show it to the engine.
@@ -501,6 +570,7 @@ class BinPackSuctionEnv(BaseEnv):
         b.add_box_visual(half_size=half.tolist(), material=sapien.render.RenderMaterial(base_color=colour))
         b.initial_pose = sapien.Pose(p=[xy[0], xy[1], PAD_TOP_M + half[2] + 1e-4], q=_quat_z(yaw))
         actor = b.build(name=f"box_{k}")
+        self._forget_segmentation_ids()
         body = actor._bodies[0]
         for shape in body.collision_shapes:
             shape.set_contact_offset(CONTACT_OFFSET_CELLS * cell)
@@ -515,7 +585,8 @@ class BinPackSuctionEnv(BaseEnv):
             self._finish(f"measured box {est['cells'].tolist()} cells is larger than the container")
             return self._current
         self.engine.show(items, self._mask)
-        if int(self.engine.best_grid_positions(self._mask)[0, 0]) < 0:
+        self._action_mask = self._feasible_placements()
+        if not self._action_mask.any():
             self._finish(f"box {est['cells'].tolist()} fits nowhere")
         return self._current
 
@@ -585,74 +656,178 @@ class BinPackSuctionEnv(BaseEnv):
 
     # ------------------------------------------------------------------ planning
     def policy_action(self, policy):
-        """What ``policy`` (a :class:`tibin.heuristics.Policy`) does with the box on the pad, as
-        an action for :meth:`step`: an HHPPO action int, an ``(x, y, orientation)`` list, or None
-        (the policy closes the bin); :meth:`step` places it with
-        :func:`tibin.decision.apply_decision`, as :func:`tibin.evaluate.evaluate` does."""
+        """What ``policy`` (a :class:`tibin.decision.Policy`: a heuristic or a trained agent)
+        does with the box on the pad, as an action for :meth:`step`: an ``(x, y, orientation)``
+        array of the action space (``(3,)`` int64), or None when the policy closes the bin (its
+        item fits nowhere for it: call :meth:`close_bin`) or no box waits.
+
+        A decision by target is returned as it is; an HHPPO action (0..5) is resolved to the
+        placement ``engine.place`` would make (its Eq. 7 fallback included, on a scratch copy of
+        the engine: the env's engine is unchanged), so that the robot packs what
+        :func:`tibin.evaluate.evaluate` packs with the same policy."""
         if self._done or self._current is None:
             return None
         d = policy.act(self.engine, self._mask)
         if bool(d.closed[0]):
             return None
         if d.actions is not None:
-            return int(d.actions[0])
-        return [int(v) for v in d.targets[0]]
+            return self._hhppo_target(int(d.actions[0]))
+        return np.asarray(d.targets[0].cpu().numpy(), dtype=np.int64).reshape(3)
 
-    def _plan(self, action) -> np.ndarray:
-        """Commit ``action`` to the engine; the placement row (``PL_*`` fields)."""
+    def _hhppo_target(self, action: int) -> np.ndarray:
+        """``(x, y, orientation)`` where ``engine.place`` puts the current box for HHPPO
+        ``action``, found on a scratch engine given a copy of the state that ``place`` reads."""
+        from tibin import kernels
+        from tibin.engine import PackingEngine
+
+        src = self.engine
+        if self._scratch is None:
+            self._scratch = PackingEngine(self.container_spec, 1)
+        dst = self._scratch
+        for f in dataclasses.fields(src.state):
+            getattr(dst.state, f.name).copy_(getattr(src.state, f.name))
+        for name in (
+            "items",
+            "cand",
+            "action_slot",
+            "action_feasible",
+            "action_rank",
+            "any_feasible",
+            "shown",
+        ):
+            getattr(dst, name).copy_(getattr(src, name))
+        dst.place(torch.tensor([action], dtype=torch.int32))
+        r = dst.placed[0].cpu().numpy()
+        return np.array([r[kernels.PL_X], r[kernels.PL_Y], r[kernels.PL_ORI]], dtype=np.int64)
+
+    def _parse_action(self, action) -> np.ndarray:
+        """The ``(x, y, orientation)`` of a high-level action, ``(3,)`` int64: an element of
+        :attr:`single_action_space` (``contains``; also batched ``(1, 3)``, or a torch tensor).
+        Anything else is one ``ValueError`` line; nothing is converted that the space refuses."""
+        space = self.single_action_space
+        name = f"MultiDiscrete({space.nvec.tolist()})"
+        if isinstance(action, bool | int | np.integer) or (
+            isinstance(action, np.ndarray | torch.Tensor) and action.ndim == 0
+        ):
+            raise ValueError(
+                f"a single number is not an action ({action!r}): give (x, y, orientation) in "
+                f"{name}; HHPPO actions (0..5) are no step() actions any more, "
+                "env.unwrapped.policy_action(policy) turns a policy's choice into a placement"
+            )
+        if isinstance(action, torch.Tensor):
+            a = action.detach().cpu().numpy()
+        else:
+            try:
+                a = np.asarray(action)
+            except (TypeError, ValueError):  # ragged lists and the like
+                a = np.asarray(None)
+        if a.shape not in ((3,), (1, 3)):
+            raise ValueError(
+                f"an action is (x, y, orientation) in {name}, shape (3,) or (1, 3); got {action!r}"
+            )
+        a = a.reshape(3)
+        if a.dtype == object or not np.can_cast(a.dtype, space.dtype):
+            raise ValueError(f"an action is 3 integers (x, y, orientation) in {name}; got {action!r}")
+        if not space.contains(a):
+            raise ValueError(f"action {a.tolist()} is outside the action space {name}")
+        return a.astype(np.int64)
+
+    def _fallback_target(self) -> np.ndarray:
+        """The best grid candidate by priority sorting (``grid-priority``'s choice among the
+        engine's :data:`~tibin.setting.DEFAULT_GRID_ACTIONS` bottom-left footprints), what
+        :class:`tibin.env.BinPackVectorEnv` places in grid mode for an invalid action."""
+        from tibin.setting import DEFAULT_GRID_ACTIONS
+
+        eng = self.engine
+        eng.enable_grid(DEFAULT_GRID_ACTIONS, "bottom-left")
+        if int(eng.show_grid(self._mask)[0]) == 0:  # the box fits somewhere: it cannot happen
+            raise RuntimeError(f"no grid candidate for box {self._current['cells'].tolist()}")
+        targets, _ = eng.grid_targets()
+        return targets[0].cpu().numpy().astype(np.int64)
+
+    def _plan(self, target: np.ndarray) -> tuple[np.ndarray, bool]:
+        """Commit ``target`` (a checked action), or the fallback where it is infeasible, to the
+        engine: ``(placement row (PL_* fields), invalid)``. With
+        :attr:`strict` an infeasible target is a ``ValueError`` that changes nothing."""
         from tibin import kernels
 
-        a = action.cpu().numpy() if isinstance(action, torch.Tensor) else np.asarray(action)
-        a = a.reshape(-1)
-        if a.size == 1:
-            act = int(a[0])
-            if not 0 <= act < 6:
-                raise ValueError(f"an HHPPO action must be in 0..5, got {act}")
-            if int(self.engine.any_feasible[0]) == 0:
+        x, y, o = (int(v) for v in target)
+        invalid = not bool(self._action_mask[x, y, o])
+        if invalid:
+            if self.strict:
                 raise ValueError(
-                    f"box {self._current['cells'].tolist()} fits no extreme point: HHPPO actions "
-                    "are unavailable (give an (x, y, orientation) target or close the bin)"
+                    f"box {self._current['cells'].tolist()} cannot be placed at (x, y, orientation) "
+                    f"{[x, y, o]}: outside the container, unsupported under the "
+                    f"{self.container_spec.support_rule!r} rule or too high "
+                    "(info['action_mask'] is False there; strict=True refuses it)"
                 )
-            decision = Decision(closed=self._closed_none, actions=torch.tensor([act], dtype=torch.int32))
-        elif a.size == 3:
-            decision = Decision(closed=self._closed_none, targets=torch.as_tensor(a.astype(np.int32)[None]))
-        else:
-            raise ValueError(f"action must be an HHPPO action (int) or (x, y, orientation), got {a.tolist()}")
-        apply_decision(self.engine, decision, self._mask)  # as tibin.evaluate.evaluate does
+            target = self._fallback_target()
+        self.engine.place_at(torch.as_tensor(target.astype(np.int32)[None]), self._mask)
         r = self.engine.placed[0].cpu().numpy()
-        return np.array(
-            [
-                r[kernels.PL_ORI],
-                r[kernels.PL_X],
-                r[kernels.PL_Y],
-                r[kernels.PL_Z],
-                r[kernels.PL_A],
-                r[kernels.PL_B],
-                r[kernels.PL_C],
-            ]
+        fields = (
+            kernels.PL_ORI,
+            kernels.PL_X,
+            kernels.PL_Y,
+            kernels.PL_Z,
+            kernels.PL_A,
+            kernels.PL_B,
+            kernels.PL_C,
         )
+        return np.array([r[k] for k in fields]), invalid
 
     # ------------------------------------------------------------------ high-level step
-    def step(self, action):
-        if not self.high_level:
-            return super().step(action)
+    def _check_running(self) -> None:
         if self._broken:
             raise RuntimeError(f"the episode was aborted ({self._broken}); call reset()")
         if self._done:
             raise RuntimeError(f"the episode is over ({self.end_reason}); call reset()")
-        before = self._executed_utilization()
+
+    def step(self, action):
+        if not self.high_level:
+            return super().step(action)
+        self._check_running()
         if action is None:
-            self._finish("closed by the policy")
-        else:
-            plan = self._plan(action)  # ValueError here leaves everything as it was
-            try:
-                self._pick_and_place(plan)
-            except UnreachableError as err:
-                self._broken = f"unreachable: {err}"
-                raise
-            if not self._failed:
-                self.spawn_next_box()
+            warnings.warn(
+                "env.step(None) to close the bin is deprecated (None is not in the action space): "
+                "call env.unwrapped.close_bin()",
+                DeprecationWarning,
+                stacklevel=2,
+            )
+            return self.close_bin()
+        target = self._parse_action(action)  # ValueError here leaves everything as it was
+        plan, invalid = self._plan(target)  # and here (strict)
+        self._step_invalid = invalid
+        self._step_penalty = float(PENALTY_OTHER_POINT) if invalid else 0.0
+        try:
+            rec = self._pick_and_place(plan)
+        except UnreachableError as err:
+            self._broken = f"unreachable: {err}"
+            raise
+        rec["requested"] = target.tolist()
+        rec["invalid_action"] = invalid
+        if not self._failed:
+            self.spawn_next_box()
+        return self._end_step(action)
+
+    def close_bin(self):
+        """End the episode now (``end_reason`` "closed by the policy"): a policy that finds no
+        placement for the box on the pad (``policy_action`` returned None). Returns what
+        :meth:`step` returns; ``success`` is judged on the boxes placed so far."""
+        if not self.high_level:
+            raise RuntimeError("close_bin() is a high-level action (high_level=True)")
+        self._check_running()
+        self._step_invalid, self._step_penalty = False, 0.0
+        self._finish("closed by the policy")
+        return self._end_step(None)
+
+    def _end_step(self, action):
+        """The rest of a high-level step: info, observation, reward (``get_reward``, as
+        ManiSkill's ``step``), termination. The change in executed utilization is counted from
+        the last step (or reset), so that the dense rewards of an episode sum to its final
+        executed utilization (minus the penalties)."""
         self._elapsed_steps += 1
+        now = self._executed_utilization()
+        self._step_gain, self._last_executed = now - self._last_executed, now
         info = self.get_info()
         if bool(info["fail"][0]) and self.failed_at is None and self.records:
             # the first step that left a box out of tolerance: name the boxes and the placement
@@ -665,14 +840,9 @@ class BinPackSuctionEnv(BaseEnv):
                     f"box(es) {bad} out of tolerance (moved, turned or toppled) while box "
                     f"{self.failed_at} was placed"
                 )
-        obs = self.get_obs(info)
-        after = float(info["executed_utilization"][0])
-        if self._reward_mode in ("dense", "normalized_dense"):
-            reward = torch.tensor([after - before], dtype=torch.float32)
-        elif self._reward_mode == "sparse":
-            reward = info["success"].to(torch.float32)
-        else:
-            reward = torch.zeros(1)
+        obs = self.get_obs(info, unflattened=True)
+        reward = self.get_reward(obs=obs, action=action, info=info)
+        obs = self._flatten_raw_obs(obs)
         terminated = info["success"] | info["fail"]
         self._last_obs = obs
         return obs, reward, terminated, torch.zeros(1, dtype=torch.bool), info
@@ -764,6 +934,7 @@ class BinPackSuctionEnv(BaseEnv):
         rec["wall_s"] = time.perf_counter() - t0 - (self.render_seconds - render0)
         self.records.append(rec)
         self._current = None
+        self._action_mask[:] = False
         return rec
 
     # ------------------------------------------------------------------ evaluation
@@ -851,6 +1022,10 @@ class BinPackSuctionEnv(BaseEnv):
             "placed_as_planned": t(last is not None and oks[-1], torch.bool),
             "next_box_measured_cells": t(cur["cells"] if cur is not None else [0, 0, 0], torch.int32),
             "next_box_true_cells": t(cur["true_cells"] if cur is not None else [0, 0, 0], torch.int32),
+            "action_mask": torch.as_tensor(self._action_mask.copy())[None],
+            "invalid_action": t(self._step_invalid, torch.bool),
+            "penalty": t(self._step_penalty),
+            "executed_utilization_change": t(self._step_gain),
         }
         return out
 
@@ -870,8 +1045,10 @@ class BinPackSuctionEnv(BaseEnv):
             pose = torch.zeros(1, 7)
         heightmap = s.heights[:1].to(torch.float32)
         voxels = (s.grid[:1] == OCCUPIED).to(torch.float32)
+        action_mask = torch.as_tensor(self._action_mask.copy())[None]  # (1, L, W, 2) bool
         if self.obs_mode == "state":  # one flat vector: ManiSkill concatenates (1, D) pieces
             heightmap, voxels = heightmap.reshape(1, -1), voxels.reshape(1, -1)
+            action_mask = action_mask.reshape(1, -1).to(torch.float32)
         return dict(
             tcp_pose=self.agent.tcp.pose.raw_pose,
             heightmap=heightmap,
@@ -879,10 +1056,22 @@ class BinPackSuctionEnv(BaseEnv):
             box_size_cells=cells,
             box_pose=pose,
             holding=torch.tensor([float(self.suction.holding)]),
+            action_mask=action_mask,
         )
 
+    # ------------------------------------------------------------------ rewards (module docstring)
     def compute_dense_reward(self, obs, action, info):
-        return info["executed_utilization"]
+        """Percentage points of the bin volume: ``100 * executed_utilization_change - penalty``
+        (high-level; 0 with ``high_level=False``)."""
+        if not self.high_level:
+            return torch.zeros(1, dtype=torch.float32)
+        gain = info["executed_utilization_change"].to(torch.float32)
+        return 100.0 * gain - info["penalty"].to(torch.float32)
 
     def compute_normalized_dense_reward(self, obs, action, info):
-        return info["executed_utilization"]
+        """``dense / 100``: fractions of the bin volume (at most 1 per step and per episode)."""
+        return self.compute_dense_reward(obs, action, info) / 100.0
+
+    def compute_sparse_reward(self, obs, action, info):
+        """1.0 where the episode ended with ``success``, else 0 (no -1 for ``fail``)."""
+        return info["success"].to(torch.float32)

@@ -66,8 +66,8 @@ class MotionConfig:
     speed_m_s: float = 0.6
     #: speed of the last part of the descent into the bin, from ``final_margin_m`` above the
     #: highest stack next to the target down to the release pose. At ``speed_m_s`` a box lowered
-    #: past a 14 cm tower (paper-m1 seed 0, box 31) knocks it over through a 3 mm gap; 0.15 m/s
-    #: does not (measured: ``docs_draft_issue5.md``).
+    #: past a 14 cm tower (paper-m1 seed 0, box 31, with the ``full`` and ``drl2021`` rules) knocks
+    #: it over through a 3 mm gap; 0.15 m/s does not (``docs/robot.md``, the task's Motion notes).
     final_speed_m_s: float = 0.15
     #: height of the held box's bottom above the highest neighbouring stack where the slow final
     #: descent starts (m)
