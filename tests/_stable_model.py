@@ -130,6 +130,9 @@ class Tops:
             yx = _grow(regions, _grow(regions, square, bounds, 1), bounds, 0)
             area = [(q[2] - q[0]) * (q[3] - q[1]) for q in (xy, yx)]
             x0, y0, x1, y1 = yx if area[1] > area[0] else xy
+            # m inside every side that stopped short of its bound (at a region's edge)
+            x0, y0 = x0 + m * (x0 > bounds[0]), y0 + m * (y0 > bounds[1])
+            x1, y1 = x1 - m * (x1 < bounds[2]), y1 - m * (y1 < bounds[3])
             self.why += ", Q grown"
         if one:
             q = self.rect_of(next(iter(groups)))

@@ -192,10 +192,11 @@ def test_the_safe_rectangle_grows_from_the_square_around_the_centre():
     t.place((3, 2, 1), 0, 0)
     t.place((2, 1, 1), 0, 2)
     # (3, 3, 1) at (0, 0): every cell but (2, 2) is supported. Grown x then y: x to 0..60 at
-    # the rows 28..32, then y to 0..40 (the column x = 60 has cells up to y = 40 only); y then
-    # x gives 0..40 x 0..60, the same area: x then y is kept
+    # the rows 27..33, then y to 0..40 (the column x = 60 has cells up to y = 40 only); y then
+    # x gives 0..40 x 0..60, the same area: x then y is kept, and its side y = 40, stopped at
+    # the edge of the cells inside the footprint, is kept m inside it
     t.place((3, 3, 1), 0, 0)
-    assert t.safe(0, 0) == (0, 0, 60, 40)
+    assert t.safe(0, 0) == (0, 0, 60, 40 - M)
     # heavy boxes anywhere over the two rows now stand on it (the old square refused them)
     for item, x, y in [((1, 1, 9), 0, 0), ((1, 1, 9), 2, 1), ((3, 2, 9), 0, 0), ((2, 1, 9), 1, 1)]:
         assert t.feasible(item, x, y), (item, x, y)
@@ -311,7 +312,8 @@ def test_a_box_that_stable_refused_carries_nothing():
 
 
 def test_the_margin_is_a_spec_setting():
-    assert TICKS_PER_CELL == 20 and STABLE_MARGIN_TICKS == 2 and MAX_STABLE_MARGIN_TICKS == 10
+    # the default margin covers the robot's 3 mm clearance (1.5 mm per side) at 1 cm cells (the sweep)
+    assert TICKS_PER_CELL == 20 and STABLE_MARGIN_TICKS == 3 and MAX_STABLE_MARGIN_TICKS == 10
     assert SUPPORT_RULES[:4] == ("partial", "full", "drl2021", "none") and "stable" in SUPPORT_RULES
     assert ContainerSpec().support_rule == "partial"
     assert ContainerSpec().stable_margin_ticks == STABLE_MARGIN_TICKS

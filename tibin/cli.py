@@ -62,7 +62,7 @@ def _setting(args):
 
 
 def _rule_name(spec) -> str:
-    """The support rule, with the stable rule's margin (``stable (margin 2 ticks)``)."""
+    """The support rule, with the stable rule's margin (``stable (margin 3 ticks)``)."""
     if spec.support_rule == "stable":
         return f"stable (margin {spec.stable_margin_ticks} ticks)"
     return spec.support_rule

@@ -50,7 +50,7 @@ The stable rule
     Integer geometry in *ticks*: ``T = TICKS_PER_CELL = 20`` ticks per cell, so cell boundary
     ``i`` is at ``T * i`` and a box centre ``c = (x + a/2, y + b/2)`` is at
     ``(10 (2x + a), 10 (2y + b))``; ``m`` is the spec's ``stable_margin_ticks`` (default
-    :data:`tibin.types.STABLE_MARGIN_TICKS` = 2, provisional; ``0 .. T / 2``). Every placement,
+    :data:`tibin.types.STABLE_MARGIN_TICKS` = 3, from the physics sweep; ``0 .. T / 2``). Every placement,
     whatever the rule, records for the columns of its footprint ``top_id`` (its placement
     number, 0-based; -1 for an empty column, the floor) and ``top_safe`` (its *safe load
     rectangle* ``Q = (x0, y0, x1, y1)`` in ticks, closed; the whole container for an empty
@@ -84,7 +84,10 @@ The stable rule
        shrunk by ``m`` on each side that does not lie on the footprint's own boundary. If ``B``
        passes the quadrant test against ``G``, ``Q = B``; else ``Q`` is *grown* from ``sq``
        (which passes, by (A) or (B)) within ``B``, in two orders, x then y and y then x, and
-       the one of larger area is kept (x then y on a tie). Growing along x moves ``x0`` down
+       the one of larger area is kept (x then y on a tie), then shrunk by ``m`` on each side
+       that stopped short of ``B``'s (at an edge of a region or still at the square, inside
+       the footprint: a load there would rest on that edge; a smaller rectangle passes too,
+       and it still contains ``c``). Growing along x moves ``x0`` down
        to ``max(B.x0, min r.x0 over r in G with r.y0 <= y0, min r.x0 over r with r.y1 >= y1)``
        and ``x1`` up to ``min(B.x1, max r.x1 over r with r.y0 <= y0, max r.x1 over r with
        r.y1 >= y1)``, never past where it is (the SW, NW, NE, SE conditions of the quadrant
@@ -504,6 +507,14 @@ class ReferenceBin:
             xy = grow_rect(grow_rect(square, regions, bounds, 0), regions, bounds, 1)
             yx = grow_rect(grow_rect(square, regions, bounds, 1), regions, bounds, 0)
             q = yx if rect_area(yx) > rect_area(xy) else xy
+            # and kept m inside the sides where the growth stopped short of the bounds (at an
+            # edge of a region, inside the footprint: a load there would sit on that edge)
+            q = (
+                q[0] + m if q[0] > bounds[0] else q[0],
+                q[1] + m if q[1] > bounds[1] else q[1],
+                q[2] - m if q[2] < bounds[2] else q[2],
+                q[3] - m if q[3] < bounds[3] else q[3],
+            )
         if one:  # within the safe rectangle of the one supporter
             cell = self._support_cells(x, y, a, b, z)[0]
             qk = self.top_safe[cell[0], cell[1]]

@@ -42,7 +42,7 @@ DEFAULT_SUPPORT_RULE = "partial"
 
 DEFAULT_STABLE_MARGIN_TICKS = STABLE_MARGIN_TICKS
 """The ``stable`` rule's margin in ticks (20 per cell) when none is given
-(:attr:`tibin.types.ContainerSpec.stable_margin_ticks`; provisional, see
+(:attr:`tibin.types.ContainerSpec.stable_margin_ticks`; chosen by the physics sweep, see
 :data:`tibin.types.STABLE_MARGIN_TICKS`)."""
 
 DEFAULT_GRID_ACTIONS = 128

@@ -33,12 +33,14 @@ SUPPORT_RULE_IDS = {name: i for i, name in enumerate(SUPPORT_RULES)}
 TICKS_PER_CELL = 20
 """Sub-cell units of the ``stable`` rule: cell boundary ``i`` is at ``20 * i`` ticks, so a box
 centre ``(x + a/2, y + b/2)`` is at ``(10 * (2x + a), 10 * (2y + b))`` ticks (integers)."""
-STABLE_MARGIN_TICKS = 2
-"""Default margin of the ``stable`` rule in ticks (0.1 cell; :attr:`ContainerSpec.stable_margin_ticks`
+STABLE_MARGIN_TICKS = 3
+"""Default margin of the ``stable`` rule in ticks (0.15 cell; :attr:`ContainerSpec.stable_margin_ticks`
 sets it per spec): a box's centre must stay this far inside its support polygon (a square of
-half-side 2 ticks around it), and the safe load rectangle of a box is shrunk by it on its sides
-inside the footprint. Provisional: the physics sweep of issue 16 calibrates it (against the
-robot's clearance and placement error)."""
+half-side 3 ticks around it), and the safe load rectangle of a box is shrunk by it on its sides
+inside the footprint. Chosen by the physics sweep (``benchmarks/stability_sweep.py --rules stable
+--stable-margins 0 3 --gaps-mm 3``, benchmarks/README.md): at 3 mm clearance (the robot's, 1.5 mm
+per side: 3 ticks at 1 cm cells) margin 0 lets boxes rest with their centre on a support edge
+and every ``paper-m1`` episode fell (20 of 20, every policy); margin 3 covers the clearance."""
 MAX_STABLE_MARGIN_TICKS = TICKS_PER_CELL // 2
 """Largest margin accepted (half a cell): the square around a 1-cell box's centre then covers its
 whole footprint."""

@@ -249,6 +249,15 @@ def _stable_safe(
                     q1 = by0
                     q2 = bx1
                     q3 = by1
+                # m inside the sides that stopped short of the bounds (at a region's edge)
+                if q0 > sx0:
+                    q0 += margin
+                if q1 > sy0:
+                    q1 += margin
+                if q2 < sx1:
+                    q2 -= margin
+                if q3 < sy1:
+                    q3 -= margin
             if not multi:  # within the safe rectangle of the one supporter
                 q0 = ti.max(q0, top_safe[b, fx, fy, 0])
                 q1 = ti.max(q1, top_safe[b, fx, fy, 1])
