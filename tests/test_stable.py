@@ -353,6 +353,25 @@ def test_the_margin_decides_a_centre_on_the_support_edge():
         assert t.safe(0, 0) == (0, 0, 40 - margin, 80)
 
 
+def test_a_grown_safe_rectangle_keeps_the_margin_inside_where_its_growth_stopped():
+    """Found by the physics sweep (paper-m1, ``random``, episode 3 at 3 mm: boxes 150, 166, 192,
+    193, moved here by -7 cells in x and -20 in y and +2 in x): box C (3 x 3) rests on a 2 x 2
+    post A and on a 2 x 4 post B whose cells under C reach one row further; C's safe rectangle
+    grows from the square around its centre and stops at A's edge y = 40 inside C's footprint.
+    A box D on C alone, its centre on that edge, was taken (a 5 x 4 box on 9 of its 20 cells:
+    with 1.5 mm of clearance per side its centre was 0.2 mm inside the real hull, and the stack
+    fell). Now C's rectangle keeps the margin inside that side: D is refused unless margin 0."""
+    for margin in MARGINS:
+        t = Twin((8, 6, 16), margin=margin)
+        t.place((4, 4, 3), 2, 0)  # the base
+        t.place((2, 2, 3), 2, 0)  # A: x 2..4, y 0..2
+        t.place((2, 4, 3), 4, 0)  # B: x 4..6, y 0..4
+        t.place((3, 3, 3), 2, 0)  # C: x 2..5, y 0..3, on A and B
+        assert t.safe(2, 0)[3] == 40 - margin  # stopped at A's edge, m inside it
+        assert t.feasible((5, 4, 5), 0, 0) == (margin == 0)  # D: centre (50, 40), on C alone
+        assert lp_balanced(t.boxes() + [(0, 0, 9, 5, 4, 5)])  # it balances without clearance
+
+
 def test_the_margin_is_a_kernel_argument():
     """Engines of any margin share the compiled kernels: the margin is a scalar argument (a
     new margin compiles nothing)."""
