@@ -23,3 +23,13 @@ def _taichi():
     from tibin.engine import init_taichi
 
     init_taichi(TEST_TAICHI_ARCH)
+
+
+@pytest.fixture
+def case_dir(tmp_path, monkeypatch):
+    """A fresh working directory for a command-line case, with a fixed memory limit."""
+    d = tmp_path / "case"
+    d.mkdir()
+    monkeypatch.chdir(d)
+    monkeypatch.setenv("TIBIN_MEMORY_LIMIT_BYTES", str(8 << 30))  # the same verdicts on any machine
+    return d

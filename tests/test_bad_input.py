@@ -285,15 +285,6 @@ def _snapshot(root: Path) -> dict[str, tuple]:
     return out
 
 
-@pytest.fixture
-def case_dir(tmp_path, monkeypatch):
-    d = tmp_path / "case"
-    d.mkdir()
-    monkeypatch.chdir(d)
-    monkeypatch.setenv("TIBIN_MEMORY_LIMIT_BYTES", str(8 << 30))  # the same verdicts on any machine
-    return d
-
-
 @pytest.mark.parametrize("case", list(CASES))
 def test_bad_input_is_one_line_status_2_and_writes_nothing(case, case_dir, capsys):
     build, expected = CASES[case]

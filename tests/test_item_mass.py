@@ -223,15 +223,6 @@ def test_csv_bad_masses(tmp_path, text, parts):
 # --- the command line ------------------------------------------------------------------------
 
 
-@pytest.fixture
-def case_dir(tmp_path, monkeypatch):
-    d = tmp_path / "case"
-    d.mkdir()
-    monkeypatch.chdir(d)
-    monkeypatch.setenv("TIBIN_MEMORY_LIMIT_BYTES", str(8 << 30))  # the same verdicts on any machine
-    return d
-
-
 def _eval_argv(path: Path, *more: str) -> list[str]:
     return ["eval", "--items", str(path), *SPEC_ARGS, "--policy", "ep-priority", "--episodes", "1", *more]
 

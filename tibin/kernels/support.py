@@ -146,14 +146,37 @@ def _stable_ok(
 
 
 @ti.func
-def _grow_x(heights: ti.template(), top_safe: ti.template(), b, x, y, a, bb, z, clip, x0, y0, x1, y1, lo, hi):
-    """The widest ``(x0', x1')`` (``lo <= x0' <= x0``, ``x1 <= x1' <= hi``) keeping the quadrant
-    test of the rectangle's corners against the regions (the cells, clipped to their
-    ``top_safe`` when ``clip``) at the rows ``y0``, ``y1`` (:mod:`tibin.reference`, step 5)."""
-    a_sw = _HUGE
-    a_nw = _HUGE
-    b_ne = -_HUGE
-    b_se = -_HUGE
+def _grow(
+    heights: ti.template(),
+    top_safe: ti.template(),
+    b,
+    x,
+    y,
+    a,
+    bb,
+    z,
+    clip,
+    x0,
+    y0,
+    x1,
+    y1,
+    lo,
+    hi,
+    axis: ti.template(),
+):
+    """The widest sides along ``axis`` (0: ``(x0', x1')`` with ``lo <= x0' <= x0``,
+    ``x1 <= x1' <= hi``, at the rows ``y0``, ``y1``; 1: ``(y0', y1')`` at the columns ``x0``,
+    ``x1``) keeping the quadrant test of the rectangle's corners against the regions (the cells,
+    clipped to their ``top_safe`` when ``clip``) (:mod:`tibin.reference`, step 5)."""
+    c_lo, c_hi, o_lo, o_hi = y0, y1, x0, x1  # the cross sides and the sides that move
+    if ti.static(axis == 1):
+        c_lo, c_hi, o_lo, o_hi = x0, x1, y0, y1
+    # over the regions that reach the low / the high cross side: the least low and the
+    # greatest high moving side (the SW / NW ... corner conditions of the quadrant test)
+    a_lo = _HUGE
+    a_hi = _HUGE
+    b_lo = -_HUGE
+    b_hi = -_HUGE
     for i in range(a):
         for j in range(bb):
             X = x + i
@@ -161,36 +184,16 @@ def _grow_x(heights: ti.template(), top_safe: ti.template(), b, x, y, a, bb, z, 
             if heights[b, X, Y] == z:
                 r0, r1, r2, r3 = _region(top_safe, b, X, Y, clip)
                 if r0 <= r2 and r1 <= r3:
-                    if r1 <= y0:
-                        a_sw = ti.min(a_sw, r0)
-                        b_se = ti.max(b_se, r2)
-                    if r3 >= y1:
-                        a_nw = ti.min(a_nw, r0)
-                        b_ne = ti.max(b_ne, r2)
-    return ti.min(x0, ti.max(lo, ti.max(a_sw, a_nw))), ti.max(x1, ti.min(hi, ti.min(b_se, b_ne)))
-
-
-@ti.func
-def _grow_y(heights: ti.template(), top_safe: ti.template(), b, x, y, a, bb, z, clip, x0, y0, x1, y1, lo, hi):
-    """:func:`_grow_x` along y: the tallest ``(y0', y1')`` at the columns ``x0``, ``x1``."""
-    a_sw = _HUGE
-    a_se = _HUGE
-    b_nw = -_HUGE
-    b_ne = -_HUGE
-    for i in range(a):
-        for j in range(bb):
-            X = x + i
-            Y = y + j
-            if heights[b, X, Y] == z:
-                r0, r1, r2, r3 = _region(top_safe, b, X, Y, clip)
-                if r0 <= r2 and r1 <= r3:
-                    if r0 <= x0:
-                        a_sw = ti.min(a_sw, r1)
-                        b_nw = ti.max(b_nw, r3)
-                    if r2 >= x1:
-                        a_se = ti.min(a_se, r1)
-                        b_ne = ti.max(b_ne, r3)
-    return ti.min(y0, ti.max(lo, ti.max(a_sw, a_se))), ti.max(y1, ti.min(hi, ti.min(b_nw, b_ne)))
+                    rc_lo, rc_hi, ro_lo, ro_hi = r1, r3, r0, r2
+                    if ti.static(axis == 1):
+                        rc_lo, rc_hi, ro_lo, ro_hi = r0, r2, r1, r3
+                    if rc_lo <= c_lo:
+                        a_lo = ti.min(a_lo, ro_lo)
+                        b_lo = ti.max(b_lo, ro_hi)
+                    if rc_hi >= c_hi:
+                        a_hi = ti.min(a_hi, ro_lo)
+                        b_hi = ti.max(b_hi, ro_hi)
+    return ti.min(o_lo, ti.max(lo, ti.max(a_lo, a_hi))), ti.max(o_hi, ti.min(hi, ti.min(b_lo, b_hi)))
 
 
 @ti.func
@@ -235,11 +238,11 @@ def _stable_safe(
                 e2 = e0 + 2 * margin
                 e3 = e1 + 2 * margin
                 # x then y
-                ax0, ax1 = _grow_x(heights, top_safe, b, x, y, a, bb, z, multi, e0, e1, e2, e3, sx0, sx1)
-                ay0, ay1 = _grow_y(heights, top_safe, b, x, y, a, bb, z, multi, ax0, e1, ax1, e3, sy0, sy1)
+                ax0, ax1 = _grow(heights, top_safe, b, x, y, a, bb, z, multi, e0, e1, e2, e3, sx0, sx1, 0)
+                ay0, ay1 = _grow(heights, top_safe, b, x, y, a, bb, z, multi, ax0, e1, ax1, e3, sy0, sy1, 1)
                 # y then x
-                by0, by1 = _grow_y(heights, top_safe, b, x, y, a, bb, z, multi, e0, e1, e2, e3, sy0, sy1)
-                bx0, bx1 = _grow_x(heights, top_safe, b, x, y, a, bb, z, multi, e0, by0, e2, by1, sx0, sx1)
+                by0, by1 = _grow(heights, top_safe, b, x, y, a, bb, z, multi, e0, e1, e2, e3, sy0, sy1, 1)
+                bx0, bx1 = _grow(heights, top_safe, b, x, y, a, bb, z, multi, e0, by0, e2, by1, sx0, sx1, 0)
                 q0 = ax0
                 q1 = ay0
                 q2 = ax1
