@@ -24,9 +24,10 @@ toppled; a failed pick) exits with status 3, its table's first row says ``FAILED
 (the placement during which the first box went out of tolerance) and ``results.json`` has
 ``summary.failed_at_box`` and ``summary.failed_boxes``.
 
-``--support partial|full|drl2021|none`` picks the engine's support rule (default ``full``: the
-preset's ``partial`` topples with the robot's clearances) and ``--clearance C`` how much
-narrower than its cells each box is in ``x`` and ``y`` (cells, default 0.3).
+``--support partial|stable|full|drl2021|none`` picks the engine's support rule (default
+:data:`tibin.setting.ROBOT_SUPPORT_RULE`, ``stable``: the preset's ``partial`` topples with the
+robot's clearances), ``--stable-margin TICKS`` the ``stable`` rule's margin, and ``--clearance
+C`` how much narrower than its cells each box is in ``x`` and ``y`` (cells, default 0.3).
 """
 
 from __future__ import annotations
@@ -72,7 +73,7 @@ def build_parser() -> OneLineParser:
         "--support",
         choices=SUPPORT_RULES,
         default=None,
-        help="the engine's support rule (default full; partial topples with robot clearances)",
+        help="the engine's support rule (default stable; partial topples with robot clearances)",
     )
     ap.add_argument(
         "--stable-margin",

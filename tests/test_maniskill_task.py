@@ -65,8 +65,8 @@ def test_registers_resets_and_observes(env):
     obs, info = env.reset(seed=0)
     L, W, H = u.container_spec.container_dims
     assert (L, W, H) == (40, 30, 20)
-    # the robot's default (full, or stable): partial topples with robot clearances (README)
-    assert u.container_spec.support_rule == ROBOT_SUPPORT_RULE != "partial"
+    # the robot's default, stable: partial topples with robot clearances (README)
+    assert u.container_spec.support_rule == ROBOT_SUPPORT_RULE == "stable"
     extra = obs["extra"]
     assert tuple(extra["heightmap"].shape) == (1, L, W) and float(extra["heightmap"].sum()) == 0
     assert tuple(extra["voxels"].shape) == (1, L, W, H)
@@ -95,9 +95,53 @@ def test_box_is_measured_within_a_cell(env):
     assert min(d, 90.0 - d) < 2.0
 
 
+def test_the_box_yaw_is_measured_from_pixel_rays_not_whole_millimetres(env):
+    """The shader stores x, y in whole millimetres: the top face's yaw from those (a 4 x 3 x 3
+    box, 30 random poses on the pad) errs by up to 1.3 deg (2.6 deg on a 3 x 2 face, which seed 3
+    placed 5.5 deg off at 192 px); from each pixel's ray and depth it stays under 0.5 deg."""
+    import sapien
+
+    from tibin.maniskill_task.bin_pack_suction import PAD_TOP_M, PICK_CAMERA_FOV
+    from tibin.maniskill_task.perception import estimate_box
+
+    u = env.unwrapped
+    env.reset(seed=0)
+    actor = u._current["actor"]
+    p0 = actor.pose.p[0].numpy().astype(np.float64)
+    rng = np.random.default_rng(0)
+    pitch = 2 * math.tan(PICK_CAMERA_FOV / 2) / u.pick_camera_px
+    worst = {"rays": 0.0, "whole mm": 0.0}
+    for _ in range(30):
+        yaw = rng.uniform(-math.pi / 4, math.pi / 4)
+        dx, dy = rng.uniform(-0.02, 0.02, size=2)
+        q = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+        actor.set_pose(sapien.Pose(p=[p0[0] + dx, p0[1] + dy, p0[2]], q=q))
+        u.scene.update_render(update_sensors=True, update_human_render_cameras=False)
+        rc = u._sensors["pick_camera"].camera._render_cameras[0]
+        rc.take_picture()
+        data = rc.get_picture("PositionSegmentation")
+        pos = data[..., :3].astype(np.float64) / 1000.0
+        for kind, points in (("rays", pos), ("whole mm", pos.reshape(-1, 3))):  # flat: used as stored
+            est = estimate_box(
+                points,
+                data[..., 3],
+                np.asarray(rc.get_model_matrix(), dtype=np.float64),
+                int(actor._objs[0].per_scene_id),
+                PAD_TOP_M,
+                u.cell_size_m,
+                pitch,
+                clearance_m=u.clearance_m,
+            )
+            d = (math.degrees(est.yaw_rad - yaw) + 45.0) % 90.0 - 45.0
+            worst[kind] = max(worst[kind], abs(d))
+    env.reset(seed=0)
+    assert worst["rays"] < 0.5 < 1.0 < worst["whole mm"], worst
+
+
 def test_pick_place_release_at_the_planned_pose(env, monkeypatch):
     """Orientation 1 at a chosen cell: the arm turns the box 90 degrees and sets it down there,
-    the last part of the descent slowly (from 1 cm above the neighbouring stacks)."""
+    the last part of the descent slowly (from 1 cm above the neighbouring stacks), and leaves
+    the same way."""
     u = env.unwrapped
     env.reset(seed=0)
     actor = u._current["actor"]
@@ -112,11 +156,13 @@ def test_pick_place_release_at_the_planned_pose(env, monkeypatch):
     _, reward, terminated, _, info = env.step([10, 12, 1])
     monkeypatch.undo()
     labels = [m[0] for m in moves]
-    assert labels[-3:] == ["into the bin", "release", "retreat"], labels
-    (_, z_in, v_in), (_, z_rel, v_rel) = moves[-3], moves[-2]
+    assert labels[-4:] == ["into the bin", "release", "out of the gap", "retreat"], labels
+    (_, z_in, v_in), (_, z_rel, v_rel), (_, z_out, v_out), (_, _, v_back) = moves[-4:]
     cfg = u.motion_config
     o_z, h = u.container_origin_m[2], u.records[-1]["measured_size_m"][2]  # the camera's height
     assert v_in is None and v_rel == cfg.final_speed_m_s < cfg.speed_m_s
+    # out of the gap as slowly as into it (the tool knocked a neighbour leaving at full speed)
+    assert z_out == z_in and v_out == cfg.final_speed_m_s and v_back is None
     # empty bin: the box's own top (3 cells) is the highest stack near it
     assert z_in == pytest.approx(o_z + 3 * u.cell_size_m + h + cfg.final_margin_m, abs=1e-6)
     assert z_rel == pytest.approx(o_z + h + 0.002, abs=1e-6)
@@ -159,17 +205,35 @@ def test_three_box_episode_with_a_heuristic_succeeds(env):
 def test_boxes_are_solved_with_enough_position_iterations(env):
     """At ManiSkill's default 15 TGS position iterations a box at rest on another creeps in yaw
     (paper-m1 seed 2, full support: box 68 turned 0.6 -> 5.15 deg over 68 placements, nothing
-    touching it but the box below); every box is solved with SOLVER_POSITION_ITERATIONS (40)."""
-    from tibin.maniskill_task.bin_pack_suction import SOLVER_POSITION_ITERATIONS
+    touching it but the box below), and at 40 iterations and 100 Hz boxes on two supporters of a
+    stable bin still did (seeds 1 and 2 failed); every box is solved with
+    SOLVER_POSITION_ITERATIONS (80) at SIM_FREQ_HZ (200)."""
+    from tibin.maniskill_task.bin_pack_suction import SIM_FREQ_HZ, SOLVER_POSITION_ITERATIONS
 
     u = env.unwrapped
     env.reset(seed=0)
-    assert SOLVER_POSITION_ITERATIONS >= 40
+    assert SOLVER_POSITION_ITERATIONS >= 80 and SIM_FREQ_HZ >= 200
     assert u.sim_config.scene_config.solver_position_iterations == SOLVER_POSITION_ITERATIONS
+    assert u.sim_freq == SIM_FREQ_HZ
     env.step([0, 0, 0])
     bodies = [r["actor"]._bodies[0] for r in u.records] + [u._current["actor"]._bodies[0]]
     assert all(b.solver_position_iterations == SOLVER_POSITION_ITERATIONS for b in bodies)
     env.reset(seed=0)
+
+
+def test_the_slow_descent_starts_above_the_wall_next_to_a_wall(env):
+    """A box lowered fast past a wall's top edge, 1.5 mm from it, snagged on it (paper-m1 seed
+    2 under stable, box 33 in a corner): the slow final descent of a footprint that touches a
+    wall starts above the wall top, not only above the neighbouring stacks."""
+    u = env.unwrapped
+    env.reset(seed=0)
+    L, W, _ = u.container_spec.container_dims
+    h, margin = 0.03, u.motion_config.final_margin_m
+    floor = float(u.container_origin_m[2])
+    assert u._slow_descent_z(10, 10, 3, 3, h) == pytest.approx(floor + h + margin)  # empty bin
+    for x, y, a, b in ((0, 10, 3, 3), (10, 0, 3, 3), (L - 3, 10, 3, 3), (10, W - 2, 3, 2), (0, 0, 4, 4)):
+        assert u._slow_descent_z(x, y, a, b, h) == pytest.approx(u.wall_top_z + h + margin), (x, y)
+    assert u.wall_top_z > floor + 0.1
 
 
 def test_a_yaw_out_of_reach_turns_the_box_the_other_way(env, monkeypatch):

@@ -39,7 +39,7 @@ The boxes
 
 Contacts
     One material for everything: static and dynamic friction ``friction`` (default 0.6),
-    restitution 0. PhysX TGS solver with ``solver_iterations`` position iterations (default 10)
+    restitution 0. PhysX TGS solver with ``solver_iterations`` position iterations (default 40)
     and 1 velocity iteration, time step ``timestep`` (default 1/240 s), contact offset 20 % of a
     cell, rest offset 0. Sleep threshold ``sleep_threshold`` (default ``0.005 * cell_size_m``
     m^2/s^2: PhysX's 0.005 scaled from metre- to cell-sized bodies). In practice nothing sleeps
@@ -115,8 +115,9 @@ DEFAULTS: dict[str, Any] = {
     # support is not converged: paper-m1 episode 3 of `random` under `stable` (3 mm gap):
     # box 10, a 5-cell cube on 3/5 of its base with its centre 3.5 mm inside the real edge,
     # tips over 90 deg at 10 iterations and stands (under 1.4 deg) at 20 and 40, at 1/960 s
-    # steps, with friction 0.3 or with 0.5 s settling; 40 is the robot task's value
-    # (tibin.maniskill_task.bin_pack_suction.SOLVER_POSITION_ITERATIONS) and costs 1.4-2x.
+    # steps, with friction 0.3 or with 0.5 s settling; 40 costs 1.4-2x. Boxes flat on two
+    # supporters still creep in yaw at 40 (counted as "yawed", not as failures; 80 stops it,
+    # the robot task's SOLVER_POSITION_ITERATIONS, at twice the cost).
     "solver_iterations": 40,
     "sleep_threshold": None,  # 0.005 * cell_size_m
 }

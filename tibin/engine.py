@@ -545,6 +545,14 @@ class PackingEngine:
         rows = torch.arange(self.num_bins, device=self.device)
         return self.grid_pos[rows, chosen].contiguous(), chosen
 
+    def footprint_heights(self, mask=None) -> torch.Tensor:
+        """``(B, 2, L, W)`` int32: the height at which the current item (after :meth:`show`)
+        would rest with its lower corner on cell ``(x, y)`` in orientation 0 or 1, ``-1`` where
+        that placement is infeasible under the spec's support rule (what :meth:`place_at`
+        accepts; the robot task's action mask). Only the masked bins are computed. The tensor is
+        an internal buffer that the next call overwrites: copy it to keep it."""
+        return self._footprint_heights(self._mask(mask))
+
     def _footprint_heights(self, m: torch.Tensor) -> torch.Tensor:
         """``(B, 2, L, W)`` resting height of each feasible footprint of the current items
         (``-1`` where infeasible), for the masked bins (``kernels.footprint_heights``)."""

@@ -50,11 +50,13 @@ DEFAULT_GRID_ACTIONS = 128
 selects at most 75 footprints on paper-m1 (mean 43), 33 on paper-m2, 10 on zhao2021;
 ``corners`` up to 181 on paper-m1 (mean 99) and 22 on zhao2021."""
 
-ROBOT_SUPPORT_RULE = "full"
-"""The rule the robot task plans with unless one is given: ``full`` (every box fully supported
-from below). Measured (docs/robot.md): with the clearance a robot needs between neighbours, the
-paper's ``partial`` stacks lean and topple (``paper-m1`` seed 0 fails at box 108), while
-``full`` episodes of seeds 0-2 execute every box within tolerance."""
+ROBOT_SUPPORT_RULE = "stable"
+"""The rule the robot task plans with unless one is given: ``stable`` (static stability with the
+load of every box above, margin :data:`tibin.types.STABLE_MARGIN_TICKS`). Measured
+(docs/robot.md): with the clearance a robot needs between neighbours, the paper's ``partial``
+stacks lean and topple (``paper-m1`` seed 0 fails at box 108); ``stable`` plans stand in physics
+(benchmarks/README.md, ``stability_sweep.py``) and the robot executes ``grid-flat``'s ``stable``
+bins of seeds 0-3 as planned, 83-89 % full, where ``full`` bins hold 65-74 %."""
 
 
 @dataclass(frozen=True)

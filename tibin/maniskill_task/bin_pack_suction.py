@@ -11,8 +11,10 @@ choice, HHPPO actions included, into one), and the arm executes it: above the bo
 attach (suction: a PhysX drive, only with the cup within
 1 cm of the top face), lift to a safe height, move above the target (turning the box 90 degrees
 about ``z`` for orientation 1), descend (fast until the box's bottom is 1 cm above the highest
-stack within a cell of its footprint, then at ``MotionConfig.final_speed_m_s``, 0.15 m/s: a box
-lowered fast past a tall tower knocks it over), release 2 mm above its support, retreat.
+stack within a cell of its footprint, or above the wall top next to a wall, then at
+``MotionConfig.final_speed_m_s``, 0.15 m/s: a box lowered fast past a tall tower knocks it
+over), release 2 mm above its support, rise as slowly back to where the fast descent ended,
+retreat.
 ``support_rule`` (default :data:`tibin.setting.ROBOT_SUPPORT_RULE`; the paper's ``partial`` topples
 with robot clearances) is the engine's support rule; ``clearance_m`` how much
 narrower than its cells each box is. Motions are
@@ -157,6 +159,13 @@ PAD_TOP_M = 0.02
 #: Pick camera height above the pad top (m) and field of view (rad): +-0.1 m seen at the pad.
 PICK_CAMERA_HEIGHT_M = 0.5
 PICK_CAMERA_FOV = 2 * math.atan(0.10 / 0.5)
+#: Pick camera resolution (square), pixels: 384 is about 0.5 mm per pixel at the pad. At 192 (1 mm
+#: per pixel), with x, y as the shader stores them (whole millimetres), the yaw of a small box's
+#: top face was off by up to 5.5 deg (``paper-m1`` seed 3 under ``stable``, box 200, 17 x 27 mm:
+#: placed out of the 5 deg tolerance). Measured on that face, 60 random poses on the pad (largest
+#: yaw error): 192 px 3.5 deg as stored, 1.3 from pixel rays (perception step 0); 384 px 2.6 as
+#: stored, **0.46 from pixel rays**. Perception takes about 0.06 s per box (0.02 at 192 px).
+PICK_CAMERA_PX = 384
 #: Clearance between the held box's bottom and the wall tops / stacks while travelling (m).
 TRAVEL_CLEARANCE_M = 0.03
 #: Height of the cup above the box top before descending onto it (m).
@@ -170,14 +179,20 @@ HOLD_STEPS = 2
 #: speculative contact on the edge that shoves it sideways, so here it is 0.05 cells per shape
 #: (1 mm for a pair at 1 cm cells, below the 3 mm clearance).
 CONTACT_OFFSET_CELLS = 0.05
-#: PhysX TGS position iterations per step (ManiSkill's default: 15). At 15 a box resting on
-#: another is not converged: awake, it creeps in yaw (``paper-m1`` seed 2 with ``full`` support,
-#: box 68: 0.6 deg at placement, 1.9 by box 100, 5.15 after box 136, out of tolerance; nothing
-#: touched it but the box below). At 40 the same box stays under 1 deg over the whole episode
-#: (0.51 -> 0.96 deg, 388 boxes) and the summed yaw the boxes gain after release over the first
-#: 100 placements drops from 8.2 to 1.3 deg; 25 is not enough (6.8 deg). Velocity iterations
-#: stay at 1 (4 made the creep worse).
-SOLVER_POSITION_ITERATIONS = 40
+#: PhysX TGS position iterations per step (ManiSkill's default: 15) and physics steps per
+#: second (ManiSkill's default: 100). At 15 iterations and 100 Hz a box resting on another is not
+#: converged: awake, it creeps in yaw (``paper-m1`` seed 2 with ``full`` support, box 68: 0.6 deg
+#: at placement, 5.15 after box 136, out of tolerance; nothing touched it but the box below); 40
+#: iterations held the ``full`` bins of seeds 0-2 but not the denser ``stable`` bins: boxes on two
+#: supporters crept past tolerance (seed 1, box 361: 5.38 deg at box 444; seed 2, box 273 at box
+#: 308). 40 iterations at 200 Hz still let a box slide 2 mm over 18 placements (seed 1, box 430,
+#: then pushing box 442 out); in the audit's creep case (``ep-priority`` episode 12, box 319:
+#: 5.7 deg) 80 iterations leave 0.04 deg, 1/480 s steps 0.19, 40 iterations 5.7. 80 iterations at
+#: 200 Hz: the ``stable`` bins of seeds 0-2 execute as planned (docs/robot.md), the most yaw a box
+#: gains at rest after its release is 0.6 deg (seed 1). Velocity iterations stay at 1 (4 made the
+#: creep worse).
+SOLVER_POSITION_ITERATIONS = 80
+SIM_FREQ_HZ = 200
 #: Sim seconds after a spawn before the camera measures the box.
 SPAWN_SETTLE_S = 0.05
 
@@ -243,7 +258,7 @@ class BinPackSuctionEnv(BaseEnv):
         num_boxes: int | None = None,
         high_level: bool = True,
         perception: str = "camera",
-        pick_camera_px: int = 192,
+        pick_camera_px: int = PICK_CAMERA_PX,
         image_px: int = 128,
         pick_xy_range_m: float = 0.02,
         xy_tol_m: float = 0.005,
@@ -326,7 +341,7 @@ class BinPackSuctionEnv(BaseEnv):
     @property
     def _default_sim_config(self):
         return SimConfig(
-            sim_freq=100,
+            sim_freq=SIM_FREQ_HZ,
             control_freq=20,
             scene_config=SceneConfig(
                 contact_offset=CONTACT_OFFSET_CELLS * self.cell_size_m,
@@ -537,7 +552,7 @@ class BinPackSuctionEnv(BaseEnv):
         """``(L, W, 2)`` bool: where the engine's current item may be placed with ``place_at``
         (the engine's footprint heights: inside, under the top, supported by the rule)."""
         eng = self.engine
-        z = eng._footprint_heights(eng._mask(None))  # (1, 2, L, W), -1 where infeasible
+        z = eng.footprint_heights()  # (1, 2, L, W), -1 where infeasible
         return (z[0] >= 0).permute(1, 2, 0).cpu().numpy().copy()
 
     def spawn_next_box(self) -> dict | None:
@@ -847,6 +862,23 @@ class BinPackSuctionEnv(BaseEnv):
         self._last_obs = obs
         return obs, reward, terminated, torch.zeros(1, dtype=torch.bool), info
 
+    def _slow_descent_z(self, x: int, y: int, a: int, b: int, box_h_m: float) -> float:
+        """TCP height (m) where the slow final descent of a box of height ``box_h_m`` onto the
+        footprint ``[x, x + a) x [y, y + b)`` (cells) starts: its bottom ``final_margin_m`` above
+        the highest stack within a cell of the footprint (the engine's heights), and above the
+        wall top when the footprint touches a wall. A wall is a neighbour too: a box lowered
+        fast past its top edge, 1.5 mm from it, can snag on it; the arm is thrown 1-3 cm off
+        and the box released off target (``paper-m1`` seed 2 under ``stable``: box 33 in a
+        corner at 400 Hz physics, box 24 at 80 solver iterations)."""
+        cell = self.cell_size_m
+        L, W, _ = self.container_spec.container_dims
+        xs, ys = slice(max(0, x - 1), min(L, x + a + 1)), slice(max(0, y - 1), min(W, y + b + 1))
+        hs = self.engine.state.heights[0, xs, ys]
+        near_top = float(self.container_origin_m[2]) + float(hs.max()) * cell
+        if x == 0 or y == 0 or x + a == L or y + b == W:
+            near_top = max(near_top, self.wall_top_z)
+        return near_top + box_h_m + self.motion_config.final_margin_m
+
     def _pick_and_place(self, plan: np.ndarray) -> dict:
         t0 = time.perf_counter()
         steps0 = self.motion.control_steps
@@ -861,14 +893,7 @@ class BinPackSuctionEnv(BaseEnv):
         target_xy = o[:2] + np.array([(x + a / 2) * cell, (y + b / 2) * cell])
         place_z = o[2] + z * cell + h + RELEASE_GAP_M
         travel = self._travel_z(h)
-        # the slow final descent starts with the box's bottom final_margin_m above the highest
-        # stack within a cell of its footprint (the engine's heights, this box included)
-        L, W, _ = self.container_spec.container_dims
-        hs = self.engine.state.heights[
-            0, max(0, x - 1) : min(L, x + a + 1), max(0, y - 1) : min(W, y + b + 1)
-        ]
-        near_top = o[2] + float(hs.max()) * cell
-        slow_z = min(travel, max(place_z, near_top + h + self.motion_config.final_margin_m))
+        slow_z = min(travel, max(place_z, self._slow_descent_z(x, y, a, b, h)))
 
         label = f"box {cur['index']} at cells ({x}, {y}, {z}) orientation {ori}"
         waypoints = reachable_waypoints(
@@ -912,7 +937,12 @@ class BinPackSuctionEnv(BaseEnv):
             self.release()
             if self.capture_storyboard:
                 self.storyboard.append((f"place {cur['index']}", self._picture()))
+            # out of the gap as slowly as into it: the 30 cm tool swings when it leaves at full
+            # speed, and its tube knocked a neighbour 8 mm aside (paper-m1 seed 3, stable, box
+            # 170 while box 182 was placed beside it)
             name, p, yw = waypoints[6]
+            self.motion.move_to(p, yw, name, settle=False, speed_m_s=self.motion_config.final_speed_m_s)
+            name, p, yw = waypoints[7]
             self.motion.move_to(p, yw, name, settle=False)
         except SuctionError as err:
             self.release()

@@ -311,10 +311,11 @@ def pick_place_waypoints(
     place_z: float,
     approach_m: float,
 ) -> list[Waypoint]:
-    """The seven TCP waypoints of one pick and place, in order: above the box (``approach_m``
+    """The eight TCP waypoints of one pick and place, in order: above the box (``approach_m``
     over its top face, at least ``travel_z``), on its top face, lift to ``travel_z``, above the
     target, down to ``slow_z`` (where the slow final descent starts), the release pose
-    ``place_z``, and back up to ``travel_z``."""
+    ``place_z``, slowly back up to ``slow_z`` (the tool still between the neighbours), and back
+    up to ``travel_z``."""
     tx, ty, tz = (float(v) for v in top_m)
     gx, gy = (float(v) for v in target_xy_m)
     return [
@@ -324,6 +325,7 @@ def pick_place_waypoints(
         ("above the target", (gx, gy, travel_z), place_yaw),
         ("into the bin", (gx, gy, slow_z), place_yaw),
         ("release", (gx, gy, place_z), place_yaw),
+        ("out of the gap", (gx, gy, slow_z), place_yaw),
         ("retreat", (gx, gy, travel_z), place_yaw),
     ]
 

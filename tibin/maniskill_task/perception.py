@@ -7,6 +7,10 @@ the box (its ``per_scene_id``: boxes are spawned after the first reset, so
 ``env.segmentation_id_map`` does not know them).
 
 Method (:func:`estimate_box`)
+    0. Given as an image ``(H, W, 3)``, each pixel's camera-frame ``x, y`` are recomputed from
+       its ray (the pinhole through the pixel centre) and its depth: the shader stores ``x, y``
+       in whole millimetres (truncated, up to 1 mm off), which limits the footprint's yaw to
+       what 1 mm pixels give whatever the resolution; the ray is exact.
     1. The box's pixels are lifted to world points; the *top face* is the points within
        ``top_band_m`` (default 3 mm) of their highest median-filtered height (the box's sides are
        nearly invisible from straight above, but a perspective camera sees a sliver of them).
@@ -21,9 +25,10 @@ Method (:func:`estimate_box`)
        clearance, so that a measurement error of either sign up to half a cell rounds right)
        and ``max(1, round(height / cell_size_m))``.
 
-Accuracy at the default pick camera (192 x 192 px, 0.5 m above the pad, about 1 mm per pixel,
-1 mm depth steps): side lengths within about 1.5 mm, heights within 1 mm, centre within 1 mm,
-yaw within 1 degree (measured by ``tests/test_maniskill_task.py`` and the runner's table).
+Accuracy at the default pick camera (384 x 384 px, 0.5 m above the pad, about 0.5 mm per pixel,
+1 mm depth steps): side lengths within about 2 mm, heights within 1 mm, centre within 1 mm
+(measured by ``tests/test_maniskill_task.py`` and the runner's table); yaw within about 2 deg
+on the smallest (2 x 3 cell) top faces (``tests/test_perception.py``; docs/robot.md).
 """
 
 from __future__ import annotations
@@ -33,7 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["BoxEstimate", "PerceptionError", "estimate_box", "lift_points"]
+__all__ = ["BoxEstimate", "PerceptionError", "estimate_box", "lift_points", "pixel_rays"]
 
 
 class PerceptionError(RuntimeError):
@@ -55,6 +60,16 @@ class BoxEstimate:
         c = self.top_center_m.copy()
         c[2] -= self.size_m[2] / 2
         return c
+
+
+def pixel_rays(shape: tuple[int, int], pixel_pitch_per_m: float) -> np.ndarray:
+    """``(H, W, 2)``: ``x / depth`` and ``y / depth`` of each pixel centre's ray in the camera frame
+    (OpenGL: ``x`` right, ``y`` up, row 0 at the top, the optical axis through the image centre),
+    for square pixels of ``pixel_pitch_per_m`` (pixel size per metre of depth)."""
+    h, w = shape
+    cols = (np.arange(w) + 0.5 - w / 2) * pixel_pitch_per_m
+    rows = (h / 2 - (np.arange(h) + 0.5)) * pixel_pitch_per_m
+    return np.stack(np.broadcast_arrays(cols[None, :], rows[:, None]), axis=-1)
 
 
 def lift_points(position_cam: np.ndarray, cam2world_gl: np.ndarray) -> np.ndarray:
@@ -102,9 +117,14 @@ def estimate_box(
     min_points: int = 20,
     clearance_m: float = 0.0,
 ) -> BoxEstimate:
-    """Measure the box ``box_id`` (module docstring). ``pixel_pitch_per_m``: pixel size per metre
-    of depth (``2 tan(fov / 2) / pixels``)."""
-    pos = np.asarray(position_cam).reshape(-1, 3)
+    """Measure the box ``box_id`` (module docstring). ``position_cam``: the position image
+    ``(H, W, 3)`` (or already flat points ``(N, 3)``, used as they are); ``pixel_pitch_per_m``:
+    pixel size per metre of depth (``2 tan(fov / 2) / pixels``)."""
+    pos = np.asarray(position_cam, dtype=np.float64)
+    if pos.ndim == 3:  # an image: x, y from each pixel's ray and its depth (step 0)
+        depth = -pos[..., 2:3]
+        pos = np.concatenate([pixel_rays(pos.shape[:2], pixel_pitch_per_m) * depth, pos[..., 2:3]], axis=-1)
+    pos = pos.reshape(-1, 3)
     seg = np.asarray(segmentation).reshape(-1)
     mask = seg == int(box_id)
     if int(mask.sum()) < min_points:
