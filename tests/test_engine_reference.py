@@ -58,9 +58,14 @@ def _run(spec: ContainerSpec, num_bins: int, sides, seed: int) -> dict:
                 alive[b] = False
         if not alive.any():
             break
+        # where place() will put each item, asked first (nothing placed; -1 rows where masked off)
+        resolved = eng.resolve(torch.as_tensor(actions), torch.as_tensor(alive)).numpy().copy()
+        assert (resolved[~alive] == -1).all()
         placed = eng.place(torch.as_tensor(actions), torch.as_tensor(alive)).numpy()
         steps += 1
         for b, (slot, orientation, penalty) in plans.items():
+            fields = (K.PL_X, K.PL_Y, K.PL_ORI, K.PL_Z, K.PL_PENALTY)
+            assert resolved[b].tolist() == [int(placed[b, f]) for f in fields], f"bin {b}"
             ref = refs[b]
             pl = ref.place(items[b], slot, orientation, penalty, kind=int(actions[b]) // 2)
             record = [pl.slot, pl.orientation, *pl.position, *pl.size, pl.waste, pl.score]

@@ -599,6 +599,22 @@ class PackingEngine:
         )
         return self.placed
 
+    def resolve(self, actions, mask=None) -> torch.Tensor:
+        """``(B, 5)`` int32 ``(x, y, orientation, z, penalty)``: where :meth:`place` would put
+        each masked bin's current item for its HHPPO action (0..5), the fallback and its Eq. 7
+        penalty included, without placing it (rows of other bins are -1). Checked as
+        :meth:`place` checks its arguments."""
+        m = self._mask(mask)
+        some = None if m is self._all else m
+        actions = index_tensor(actions, "actions", (self.num_bins,), 0, NUM_ACTIONS, self.device, some)
+        if bool((m.bool() & (self.any_feasible == 0)).any()):
+            raise ValueError("resolve() on a bin whose current item fits nowhere (the bin is closed)")
+        out = torch.full((self.num_bins, 5), -1, dtype=torch.int32, device=self.device)
+        s = self.state
+        args = (self.action_slot, self.action_feasible, self.cand, s.ep_pos, s.last_pos)
+        self._k.resolve_actions(m, actions, *args, out)
+        return out
+
     def place_at(self, target, mask=None) -> torch.Tensor:
         """Place each masked bin's current item at ``target[b] = (x, y, orientation)``.
 

@@ -16,7 +16,8 @@ One concept per module:
 - :mod:`.support`: the support rules of a footprint, the safe load rectangle of the ``stable``
   rule;
 - :mod:`.candidates`: ``evaluate_candidates`` (the extreme points' candidates), ``select_actions``;
-- :mod:`.placement`: ``place_items`` (HHPPO actions), ``place_at`` (target positions);
+- :mod:`.placement`: ``place_items`` (HHPPO actions), ``resolve_actions`` (where they would go),
+  ``place_at`` (target positions);
 - :mod:`.grid`: ``footprint_heights``, ``best_grid_positions``, ``grid_candidates``;
 - :mod:`.surface`: ``surface_change``.
 """
@@ -25,7 +26,7 @@ from .candidates import evaluate_candidates, select_actions
 from .grid import best_grid_positions, footprint_heights, grid_candidates
 from .layout import *  # noqa: F403  (the public constants)
 from .layout import __all__ as _layout_all
-from .placement import place_at, place_items
+from .placement import place_at, place_items, resolve_actions
 from .state import reset_bins, see_items
 from .surface import surface_change
 
@@ -36,6 +37,7 @@ __all__ = [
     "evaluate_candidates",
     "select_actions",
     "place_items",
+    "resolve_actions",
     "place_at",
     "best_grid_positions",
     "footprint_heights",

@@ -267,63 +267,9 @@ def place_items(
     _keep(placed)
     for b in range(mask.shape[0]):
         if mask[b]:
-            E = cand.shape[1]
+            kind = actions[b] // 2
             act = actions[b]
-            kind = act // 2
-            o = act % 2
-            slot = -1
-            ori = o
-            penalty = 0
-            if action_feasible[b, act]:
-                slot = action_slot[b, act]
-            elif action_feasible[b, kind * 2 + 1 - o]:
-                slot = action_slot[b, kind * 2 + 1 - o]
-                ori = 1 - o
-                penalty = _PEN_ORI
-            else:
-                penalty = _PEN_POINT
-                s = action_slot[b, act]
-                rx = last_pos[b, 0]
-                ry = last_pos[b, 1]
-                rz = last_pos[b, 2]
-                if s >= 0:
-                    rx = ep_pos[b, s, 0]
-                    ry = ep_pos[b, s, 1]
-                    rz = ep_pos[b, s, 2]
-                bd = 0
-                bsame = 0
-                bkey = 0
-                bscore = 0
-                for e in range(E):
-                    for oo in range(2):
-                        if cand[b, e, oo, CAND_FEASIBLE]:
-                            dx = ep_pos[b, e, 0] - rx
-                            dy = ep_pos[b, e, 1] - ry
-                            dz = ep_pos[b, e, 2] - rz
-                            d = dx * dx + dy * dy + dz * dz
-                            diff = 1 if oo != o else 0
-                            k = cand[b, e, oo, CAND_KEY]
-                            sc = cand[b, e, oo, CAND_SCORE]
-                            better = 0
-                            if slot < 0:
-                                better = 1
-                            elif d < bd:
-                                better = 1
-                            elif d == bd:
-                                if diff < bsame:
-                                    better = 1
-                                elif diff == bsame:
-                                    if k < bkey:
-                                        better = 1
-                                    elif k == bkey and sc > bscore:
-                                        better = 1
-                            if better:
-                                slot = e
-                                ori = oo
-                                bd = d
-                                bsame = diff
-                                bkey = k
-                                bscore = sc
+            slot, ori, penalty = _resolve_action(b, act, action_slot, action_feasible, cand, ep_pos, last_pos)
             a, bb, c = _oriented(items, b, ori)
             x = ep_pos[b, slot, 0]
             y = ep_pos[b, slot, 1]
@@ -359,6 +305,103 @@ def place_items(
                 placed,
                 margin,
             )
+
+
+@ti.func
+def _resolve_action(
+    b,
+    act,
+    action_slot: ti.template(),
+    action_feasible: ti.template(),
+    cand: ti.template(),
+    ep_pos: ti.template(),
+    last_pos: ti.template(),
+):
+    """``(slot, ori, penalty)`` for HHPPO action ``act`` in bin ``b``: its own candidate, else
+    the same kind in the other orientation (penalty Eq. 7 ``_PEN_ORI``), else the feasible
+    candidate nearest the action's point (or the last placement), fewest orientation changes,
+    lowest key, best score (``_PEN_POINT``)."""
+    E = cand.shape[1]
+    kind = act // 2
+    o = act % 2
+    slot = -1
+    ori = o
+    penalty = 0
+    if action_feasible[b, act]:
+        slot = action_slot[b, act]
+    elif action_feasible[b, kind * 2 + 1 - o]:
+        slot = action_slot[b, kind * 2 + 1 - o]
+        ori = 1 - o
+        penalty = _PEN_ORI
+    else:
+        penalty = _PEN_POINT
+        s = action_slot[b, act]
+        rx = last_pos[b, 0]
+        ry = last_pos[b, 1]
+        rz = last_pos[b, 2]
+        if s >= 0:
+            rx = ep_pos[b, s, 0]
+            ry = ep_pos[b, s, 1]
+            rz = ep_pos[b, s, 2]
+        bd = 0
+        bsame = 0
+        bkey = 0
+        bscore = 0
+        for e in range(E):
+            for oo in range(2):
+                if cand[b, e, oo, CAND_FEASIBLE]:
+                    dx = ep_pos[b, e, 0] - rx
+                    dy = ep_pos[b, e, 1] - ry
+                    dz = ep_pos[b, e, 2] - rz
+                    d = dx * dx + dy * dy + dz * dz
+                    diff = 1 if oo != o else 0
+                    k = cand[b, e, oo, CAND_KEY]
+                    sc = cand[b, e, oo, CAND_SCORE]
+                    better = 0
+                    if slot < 0:
+                        better = 1
+                    elif d < bd:
+                        better = 1
+                    elif d == bd:
+                        if diff < bsame:
+                            better = 1
+                        elif diff == bsame:
+                            if k < bkey:
+                                better = 1
+                            elif k == bkey and sc > bscore:
+                                better = 1
+                    if better:
+                        slot = e
+                        ori = oo
+                        bd = d
+                        bsame = diff
+                        bkey = k
+                        bscore = sc
+    return slot, ori, penalty
+
+
+@ti.kernel
+def resolve_actions(
+    mask: U8_1,
+    actions: I32_1,
+    action_slot: I32_2,
+    action_feasible: I32_2,
+    cand: I32_4,
+    ep_pos: I32_3,
+    last_pos: I32_2,
+    out: I32_2,
+):
+    """``out[b] = (x, y, orientation, z, penalty)``: where :func:`place_items` would place bin
+    b's current item for ``actions[b]`` (the same resolution), without placing it."""
+    for b in range(mask.shape[0]):
+        if mask[b]:
+            act = actions[b]
+            slot, ori, penalty = _resolve_action(b, act, action_slot, action_feasible, cand, ep_pos, last_pos)
+            out[b, 0] = ep_pos[b, slot, 0]
+            out[b, 1] = ep_pos[b, slot, 1]
+            out[b, 2] = ori
+            out[b, 3] = cand[b, slot, ori, CAND_Z]
+            out[b, 4] = penalty
 
 
 @ti.func

@@ -112,7 +112,6 @@ per-scene id -> actor or link) includes the boxes present.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 import warnings
@@ -306,7 +305,6 @@ class BinPackSuctionEnv(BaseEnv):
         from tibin.engine import PackingEngine
 
         self.engine = PackingEngine(self.container_spec, 1)
-        self._scratch = None  # a second engine: where engine.place would put a box (policy_action)
         self._mask = torch.ones(1, dtype=torch.bool)
         #: True: an infeasible high-level action is a ValueError; False: the fallback and a penalty
         self.strict = bool(strict)
@@ -677,8 +675,8 @@ class BinPackSuctionEnv(BaseEnv):
         item fits nowhere for it: call :meth:`close_bin`) or no box waits.
 
         A decision by target is returned as it is; an HHPPO action (0..5) is resolved to the
-        placement ``engine.place`` would make (its Eq. 7 fallback included, on a scratch copy of
-        the engine: the env's engine is unchanged), so that the robot packs what
+        placement ``engine.place`` would make (``engine.resolve``: its Eq. 7 fallback included,
+        the engine unchanged), so that the robot packs what
         :func:`tibin.evaluate.evaluate` packs with the same policy."""
         if self._done or self._current is None:
             return None
@@ -690,30 +688,10 @@ class BinPackSuctionEnv(BaseEnv):
         return np.asarray(d.targets[0].cpu().numpy(), dtype=np.int64).reshape(3)
 
     def _hhppo_target(self, action: int) -> np.ndarray:
-        """``(x, y, orientation)`` where ``engine.place`` puts the current box for HHPPO
-        ``action``, found on a scratch engine given a copy of the state that ``place`` reads."""
-        from tibin import kernels
-        from tibin.engine import PackingEngine
-
-        src = self.engine
-        if self._scratch is None:
-            self._scratch = PackingEngine(self.container_spec, 1)
-        dst = self._scratch
-        for f in dataclasses.fields(src.state):
-            getattr(dst.state, f.name).copy_(getattr(src.state, f.name))
-        for name in (
-            "items",
-            "cand",
-            "action_slot",
-            "action_feasible",
-            "action_rank",
-            "any_feasible",
-            "shown",
-        ):
-            getattr(dst, name).copy_(getattr(src, name))
-        dst.place(torch.tensor([action], dtype=torch.int32))
-        r = dst.placed[0].cpu().numpy()
-        return np.array([r[kernels.PL_X], r[kernels.PL_Y], r[kernels.PL_ORI]], dtype=np.int64)
+        """``(x, y, orientation)`` where ``engine.place`` would put the current box for HHPPO
+        ``action`` (``engine.resolve``: its fallback included, nothing placed)."""
+        r = self.engine.resolve(torch.tensor([action], dtype=torch.int32))[0].cpu().numpy()
+        return np.array([r[0], r[1], r[2]], dtype=np.int64)
 
     def _parse_action(self, action) -> np.ndarray:
         """The ``(x, y, orientation)`` of a high-level action, ``(3,)`` int64: an element of
