@@ -56,7 +56,7 @@ load of every box above, margin :data:`tibin.types.STABLE_MARGIN_TICKS`). Measur
 (docs/robot.md): with the clearance a robot needs between neighbours, the paper's ``partial``
 stacks lean and topple (``paper-m1`` seed 0 fails at box 108); ``stable`` plans stand in physics
 (benchmarks/README.md, ``stability_sweep.py``) and the robot executes ``grid-flat``'s ``stable``
-bins of seeds 0-3 as planned, 83-89 % full, where ``full`` bins hold 65-74 %."""
+bins of seeds 0-3 as planned, 81.6-87.3 % full, where ``full`` bins hold 65-74 %."""
 
 
 @dataclass(frozen=True)

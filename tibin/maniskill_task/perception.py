@@ -26,9 +26,11 @@ Method (:func:`estimate_box`)
        and ``max(1, round(height / cell_size_m))``.
 
 Accuracy at the default pick camera (384 x 384 px, 0.5 m above the pad, about 0.5 mm per pixel,
-1 mm depth steps): side lengths within about 2 mm, heights within 1 mm, centre within 1 mm
-(measured by ``tests/test_maniskill_task.py`` and the runner's table); yaw within about 2 deg
-on the smallest (2 x 3 cell) top faces (``tests/test_perception.py``; docs/robot.md).
+1 mm depth steps), measured over the 1,884 boxes of four full robot bins (docs/robot.md): side
+lengths within 1 mm (mean 0.45 mm), boxes placed within 0.9 mm of their targets (mean 0.03 mm),
+yaw 0.04 deg off on average; on a 2 x 3 cell top face (17 x 27 mm, the smallest of
+``paper-m1``) within 0.5 deg over 60 random poses (``tests/test_maniskill_task.py`` checks a
+4 x 3 face).
 """
 
 from __future__ import annotations
