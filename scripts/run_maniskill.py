@@ -13,7 +13,9 @@ needs the ``imageio-ffmpeg`` wheel, which ships its own ffmpeg binary). Prints o
 and a final table: planned vs executed utilization, mean placement and measurement errors, wall
 time per box. The per-box wall time excludes the pictures (frames for the video and the
 storyboard are rendered on the CPU and timed separately); ``--no-video --no-storyboard`` gives
-the plain benchmark.
+the plain benchmark. ``--trace`` also writes ``trace.npz`` (every placed box's xy, yaw and tilt
+error after every placement: which placement moved a box, or whether it crept), and the table's
+"largest error gain after release" says how far any box went after it was let go.
 
 Bad input (unknown policy or preset, unreadable item file, a box larger than the container or
 the pick area, bad numbers, an ``--out`` folder that cannot be written: checked before the
@@ -54,6 +56,7 @@ PROG = "run_maniskill"
 
 #: the files written into ``--out``
 RESULTS_NAME, STORYBOARD_NAME, VIDEO_NAME = "results.json", "storyboard.png", "episode.mp4"
+TRACE_NAME = "trace.npz"
 
 
 def build_parser() -> OneLineParser:
@@ -93,6 +96,11 @@ def build_parser() -> OneLineParser:
     ap.add_argument("--no-storyboard", action="store_true", help="no storyboard.png")
     ap.add_argument("--storyboard-boxes", type=int, default=6, help="boxes shown in the storyboard (6)")
     ap.add_argument("--quiet", action="store_true", help="no per-box lines")
+    ap.add_argument(
+        "--trace",
+        action="store_true",
+        help="write trace.npz: every placed box's errors after every placement (finds what moved a box)",
+    )
     return ap
 
 
@@ -119,6 +127,22 @@ def _write_storyboard(frames: list[tuple[str, np.ndarray]], path: Path) -> None:
 
     atomic_write(path, write)
     plt.close(fig)
+
+
+def _write_trace(rows: list[list[tuple[float, float, float]]], path: Path) -> None:
+    """``trace.npz``: ``xy_error_mm``, ``yaw_error_deg``, ``tilt_deg``, each ``(placements,
+    boxes)`` float64: row k is every record's error after placement k, NaN for the boxes not yet
+    placed (record order, as in ``results.json``'s ``boxes``)."""
+    n = len(rows)
+    m = np.full((n, n, 3), np.nan)
+    for k, row in enumerate(rows):
+        m[k, : len(row)] = row
+
+    def write(tmp):
+        with open(tmp, "wb") as f:
+            np.savez(f, xy_error_mm=m[..., 0], yaw_error_deg=m[..., 1], tilt_deg=m[..., 2])
+
+    atomic_write(path, write)
 
 
 def _write_video(frames: list[np.ndarray], path: Path, fps: int) -> str | None:
@@ -161,8 +185,12 @@ def _summary(env, wall_s: float) -> dict:
     cells_ok = [r["measured_cells"] in (r["true_cells"], swapped(r["true_cells"])) for r in recs]
     picked = [r for r in recs if r["picked"]]
     # the records' errors are taken when each box was released; these at the end of the episode
-    final = [1e3 * env._box_error(r)["error_xy_m"] for r in picked]
-    final_yaw = [env._box_error(r)["error_yaw_deg"] for r in picked]
+    ends = [env._box_error(r) for r in picked]
+    final = [1e3 * e["error_xy_m"] for e in ends]
+    final_yaw = [e["error_yaw_deg"] for e in ends]
+    # how far boxes went after their release: a box pushed by a later placement, or creeping
+    moved_after = [1e3 * (e["error_xy_m"] - r["error_xy_m"]) for e, r in zip(ends, picked)]
+    turned_after = [e["error_yaw_deg"] - r["error_yaw_deg"] for e, r in zip(ends, picked)]
 
     def mean(key, rs, scale=1.0):
         return float(np.mean([r[key] * scale for r in rs])) if rs else float("nan")
@@ -182,6 +210,8 @@ def _summary(env, wall_s: float) -> dict:
         "final_mean_xy_error_mm": float(np.mean(final)) if final else float("nan"),
         "final_max_xy_error_mm": float(max(final, default=float("nan"))),
         "final_max_yaw_error_deg": float(max(final_yaw, default=float("nan"))),
+        "max_xy_error_gain_after_release_mm": float(max(moved_after, default=float("nan"))),
+        "max_yaw_error_gain_after_release_deg": float(max(turned_after, default=float("nan"))),
         "mean_z_error_mm": mean("error_z_m", picked, 1e3),
         "mean_yaw_error_deg": mean("error_yaw_deg", picked),
         "max_tilt_deg": float(max((r["tilt_deg"] for r in picked), default=float("nan"))),
@@ -217,6 +247,11 @@ def _table(s: dict) -> str:
             f"{s['final_mean_xy_error_mm']:.2f} / {s['final_max_xy_error_mm']:.2f} mm",
         ),
         ("yaw error at the end max", f"{s['final_max_yaw_error_deg']:.2f} deg"),
+        (
+            "largest error gain after release xy / yaw",
+            f"{s['max_xy_error_gain_after_release_mm']:.2f} mm / "
+            f"{s['max_yaw_error_gain_after_release_deg']:.2f} deg",
+        ),
         ("placement error z mean", f"{s['mean_z_error_mm']:.2f} mm"),
         ("yaw error mean / tilt max", f"{s['mean_yaw_error_deg']:.2f} / {s['max_tilt_deg']:.2f} deg"),
         (
@@ -253,6 +288,7 @@ def _main(argv: list[str]) -> int:
     if args.clearance is not None and not (math.isfinite(args.clearance) and 0 <= args.clearance < 1):
         return fail(f"--clearance must be in [0, 1) cells, got {args.clearance}")
     names = [RESULTS_NAME] + [STORYBOARD_NAME] * (not args.no_storyboard) + [VIDEO_NAME] * (not args.no_video)
+    names += [TRACE_NAME] * args.trace
     inputs = [args.items] if args.items else []
     out = check_writable(args.out, "--out", folder=True, files=names, inputs=inputs)
     from tibin.policies import POLICY_HELP, is_policy_name
@@ -302,6 +338,7 @@ def _main(argv: list[str]) -> int:
     t1 = time.perf_counter()
     bar = tqdm(total=args.boxes, desc="boxes", unit="box", disable=args.quiet, leave=False)
     error = None
+    trace = []  # after placement k: (xy error mm, yaw error deg, tilt deg) of boxes 0..k
     try:
         while not u._done:
             action = u.policy_action(policy)  # (x, y, orientation), or None: close the bin
@@ -310,6 +347,9 @@ def _main(argv: list[str]) -> int:
                 r = u.records[-1]
                 r["_logged"] = True
                 bar.update(1)
+                if args.trace:
+                    errs = [u._box_error(q) for q in u.records]
+                    trace.append([(1e3 * e["error_xy_m"], e["error_yaw_deg"], e["tilt_deg"]) for e in errs])
                 if not args.quiet:
                     tqdm.write(
                         f"box {r['index']:3d} true {r['true_cells']} measured {r['measured_cells']} "
@@ -362,6 +402,8 @@ def _main(argv: list[str]) -> int:
         if u.storyboard:
             shown = u.storyboard[: 2 * max(1, args.storyboard_boxes)]
             _write_storyboard(shown, out / STORYBOARD_NAME)
+        if args.trace:
+            _write_trace(trace, out / TRACE_NAME)
         if u.frames:
             why = _write_video(u.frames, out / VIDEO_NAME, fps=20)
             if why:
@@ -375,6 +417,7 @@ def _main(argv: list[str]) -> int:
         f"wrote {out / RESULTS_NAME}"
         + (", storyboard.png" if u.storyboard else "")
         + (", episode.mp4" if u.frames and not notes else "")
+        + (", trace.npz" if args.trace else "")
     )
     env.close()
     if error:

@@ -405,6 +405,8 @@ def test_runner_table_says_failed_and_where():
         "final_mean_xy_error_mm",
         "final_max_xy_error_mm",
         "final_max_yaw_error_deg",
+        "max_xy_error_gain_after_release_mm",
+        "max_yaw_error_gain_after_release_deg",
     ):
         s[k] = 0.1
     for k in ("mean_z_error_mm", "mean_yaw_error_deg", "max_tilt_deg"):
@@ -417,9 +419,10 @@ def test_runner_table_says_failed_and_where():
 
 
 def test_runner_writes_results_and_storyboard(tmp_path, capsys):
-    """Also: --support and --clearance reach the engine and the boxes."""
+    """Also: --support and --clearance reach the engine and the boxes; --trace writes every
+    box's errors after every placement."""
     out = tmp_path / "run"
-    argv = ["--boxes", "2", "--seed", "0", "--no-video", "--quiet", "--out", str(out)]
+    argv = ["--boxes", "2", "--seed", "0", "--no-video", "--quiet", "--trace", "--out", str(out)]
     rc = _runner().main([*argv, "--support", "drl2021", "--clearance", "0.2"])
     cap = capsys.readouterr()
     assert rc == 0, cap.err
@@ -440,3 +443,13 @@ def test_runner_writes_results_and_storyboard(tmp_path, capsys):
     assert len(data["boxes"]) == 2 and "actor" not in data["boxes"][0]
     assert (out / "storyboard.png").stat().st_size > 10_000
     assert not list(out.glob("*.tmp"))
+    assert 0 <= s["max_xy_error_gain_after_release_mm"] < 5 and "largest error gain after release" in cap.out
+    with np.load(out / "trace.npz") as tr:
+        xy, yaw = tr["xy_error_mm"], tr["yaw_error_deg"]
+    assert xy.shape == yaw.shape == (2, 2) and np.isnan(xy[0, 1]) and not np.isnan(xy[1]).any()
+    # row k: the errors after placement k; the box placed at k has its error at release there
+    for k, b in enumerate(data["boxes"]):
+        assert xy[k, k] == pytest.approx(1e3 * b["error_xy_m"]) and yaw[k, k] == pytest.approx(
+            b["error_yaw_deg"]
+        )
+    assert xy[-1, 0] == pytest.approx(1e3 * data["boxes"][0]["final_error_xy_m"])
