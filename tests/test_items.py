@@ -471,7 +471,7 @@ def test_pt_errors(tmp_path):
     torch.save([], tmp_path / "none.pt")
     _raises(lambda: FileItemSource(tmp_path / "none.pt", SPEC), "none.pt", "no sequences")
     (tmp_path / "junk.pt").write_bytes(b"this is not a torch file at all\n\x00\x01")
-    _raises(lambda: FileItemSource(tmp_path / "junk.pt", SPEC), "junk.pt", "cannot read torch file")
+    _raises(lambda: FileItemSource(tmp_path / "junk.pt", SPEC), "junk.pt", "the torch file is not readable")
 
 
 # --- file-level errors ---------------------------------------------------------------------------

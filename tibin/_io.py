@@ -24,6 +24,7 @@ from typing import Any
 
 __all__ = [
     "atomic_write",
+    "load_weights_only",
     "write_json_atomic",
     "check_writable",
     "UsageError",
@@ -247,6 +248,34 @@ class OneLineParser(argparse.ArgumentParser):
 #: disks), ``MemoryError``, ``ImportError`` (an optional dependency missing) and ``IndexError``
 #: (a sequence index out of range). Anything else is a bug and keeps its traceback.
 CLI_ERRORS: tuple[type[BaseException], ...] = (ValueError, OSError, MemoryError, ImportError, IndexError)
+
+
+def load_weights_only(
+    path: str | os.PathLike,
+    fail: Callable[[str], Exception],
+    what: str,
+    contents: str,
+    safe_globals: Iterable[Any] = (),
+) -> Any:
+    """``torch.load(path, weights_only=True)``: a file is data, never code (plus the classes of
+    ``safe_globals``). A pickle of anything else raises ``fail(f"{what} holds objects other than
+    {contents}: refused ...")``, any other failure to read it ``fail(f"{what} is not readable:
+    ...")`` with the exception's type and first line: one line either way."""
+    import pickle
+
+    import torch
+
+    try:
+        with torch.serialization.safe_globals(list(safe_globals)):
+            return torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError:
+        raise fail(
+            f"{what} holds objects other than {contents}: refused (loading it could run code from the file)"
+        ) from None
+    except Exception as exc:  # noqa: BLE001 - any failure of a pickle means a bad file
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+        detail = f"{type(exc).__name__}: {first}" if first else type(exc).__name__
+        raise fail(f"{what} is not readable: {detail}") from None
 
 
 def one_line(text: Any) -> str:

@@ -60,10 +60,10 @@ whatever ``first`` is; :meth:`FileItemSource.indices` lists the indices kept.
 from __future__ import annotations
 
 import csv
+import importlib.util
 import json
 import math
 import numbers
-import pickle
 from array import array
 from collections.abc import Iterator
 from pathlib import Path
@@ -71,6 +71,7 @@ from typing import Any
 
 import numpy as np
 
+from tibin._io import load_weights_only
 from tibin.types import ContainerSpec
 
 from .sources import ItemSource, _check_index
@@ -499,25 +500,10 @@ def _load_pt(
 ) -> list[tuple[np.ndarray, np.ndarray | None]]:
     """Every sequence of a ``.pt`` file validated, with its masses (None without); sets
     ``store.has_mass``."""
-    try:
-        import torch
-    except ImportError:
-        raise ItemError(f"{label}: reading .pt files needs torch, which is not installed") from None
-
-    def failure(exc: BaseException) -> ItemError:
-        first_line = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
-        return ItemError(f"{label}: cannot read torch file: {type(exc).__name__}: {first_line}")
-
-    try:
-        with torch.serialization.safe_globals(_numpy_safe_globals()):
-            data = torch.load(path, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError:
-        raise ItemError(
-            f"{label}: holds objects other than tensors, numpy arrays and plain lists: refused "
-            "(loading it could run code from the file)"
-        ) from None
-    except Exception as exc:  # any failure of a pickle means a bad file
-        raise failure(exc) from None
+    if importlib.util.find_spec("torch") is None:
+        raise ItemError(f"{label}: reading .pt files needs torch, which is not installed")
+    contents = "tensors, numpy arrays and plain lists"
+    data = load_weights_only(path, ItemError, f"{label}: the torch file", contents, _numpy_safe_globals())
     if hasattr(data, "shape"):
         if len(data.shape) != 3 or data.shape[-1] not in (3, 4):
             raise ItemError(

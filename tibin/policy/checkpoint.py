@@ -19,13 +19,12 @@ from __future__ import annotations
 import hashlib
 import math
 import os
-import pickle
 import zipfile
 from pathlib import Path
 
 import torch
 
-from .._io import atomic_write
+from .._io import atomic_write, load_weights_only
 from ..types import (
     GRID_SELECTIONS,
     MAX_STABLE_MARGIN_TICKS,
@@ -178,15 +177,7 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
         ) from None
     if bad is not None:
         raise CheckpointError(f"checkpoint {path} is corrupt: record {bad!r} fails its CRC check")
-    try:
-        data = torch.load(path, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError:
-        raise CheckpointError(
-            f"checkpoint {path} holds objects other than tensors and plain data: refused "
-            "(loading it could run code from the file)"
-        ) from None
-    except Exception as exc:  # noqa: BLE001 - any unreadable file is the same error for the user
-        raise CheckpointError(f"checkpoint {path} is not readable: {type(exc).__name__}") from None
+    data = load_weights_only(path, CheckpointError, f"checkpoint {path}", "tensors and plain data")
     if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
         raise CheckpointError(f"{path} is not a tibin HHPPO checkpoint")
     if DIGEST_KEY in data:
