@@ -472,6 +472,10 @@ def test_pt_errors(tmp_path):
     _raises(lambda: FileItemSource(tmp_path / "none.pt", SPEC), "none.pt", "no sequences")
     (tmp_path / "junk.pt").write_bytes(b"this is not a torch file at all\n\x00\x01")
     _raises(lambda: FileItemSource(tmp_path / "junk.pt", SPEC), "junk.pt", "the torch file is not readable")
+    # bytes that the unpickler rejects are a damaged file, not a refused payload
+    (tmp_path / "garbage.pt").write_bytes(b"nonsense")
+    garbage = tmp_path / "garbage.pt"
+    _raises(lambda: FileItemSource(garbage, SPEC), "garbage.pt", "not readable: not a torch file")
 
 
 # --- file-level errors ---------------------------------------------------------------------------

@@ -268,10 +268,11 @@ def load_weights_only(
     try:
         with torch.serialization.safe_globals(list(safe_globals)):
             return torch.load(path, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError:
-        raise fail(
-            f"{what} holds objects other than {contents}: refused (loading it could run code from the file)"
-        ) from None
+    except pickle.UnpicklingError as exc:
+        if "GLOBAL" in str(exc):  # the pickle names a class or function outside the allowed data
+            refused = "refused (loading it could run code from the file)"
+            raise fail(f"{what} holds objects other than {contents}: {refused}") from None
+        raise fail(f"{what} is not readable: not a torch file, or damaged") from None  # nothing ran either
     except Exception as exc:  # noqa: BLE001 - any failure of a pickle means a bad file
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
         detail = f"{type(exc).__name__}: {first}" if first else type(exc).__name__
