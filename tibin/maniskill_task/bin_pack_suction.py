@@ -187,9 +187,9 @@ CONTACT_OFFSET_CELLS = 0.05
 #: 308). 40 iterations at 200 Hz still let a box slide 2 mm over 18 placements (seed 1, box 430,
 #: then pushing box 442 out); in the audit's creep case (``ep-priority`` episode 12, box 319:
 #: 5.7 deg) 80 iterations leave 0.04 deg, 1/480 s steps 0.19, 40 iterations 5.7. 80 iterations at
-#: 200 Hz: the ``stable`` bins of seeds 0-2 execute as planned (docs/robot.md), the most yaw a box
-#: gains at rest after its release is 0.6 deg (seed 1). Velocity iterations stay at 1 (4 made the
-#: creep worse).
+#: 200 Hz: the ``stable`` bins of seeds 0-3 execute as planned (docs/robot.md); no box's yaw error
+#: grows by more than 0.8 deg after its release. Velocity iterations stay at 1 (4 made the creep
+#: worse).
 SOLVER_POSITION_ITERATIONS = 80
 SIM_FREQ_HZ = 200
 #: Sim seconds after a spawn before the camera measures the box.
