@@ -51,9 +51,11 @@ def _audit(job: tuple) -> dict:
     """One episode of a plan built in physics at one gap (runs in a worker process)."""
     from tibin.audit import audit_results
 
-    key, results, gap_mm, index = job
+    key, results, gap_mm, index, iterations = job
     t0 = time.perf_counter()
-    (audit,) = audit_results(results, [index], cell_size_m=CELL_M[key[0]], gap_m=gap_mm / 1000.0)
+    (audit,) = audit_results(
+        results, [index], cell_size_m=CELL_M[key[0]], gap_m=gap_mm / 1000.0, solver_iterations=iterations
+    )
     return {
         "key": key,
         "gap_mm": gap_mm,
@@ -107,6 +109,12 @@ def main(argv=None) -> int:
     ap.add_argument("--episodes", type=int, default=None, help="episodes per setting (20 paper-m1, 50 pct)")
     ap.add_argument("--seed", type=int, default=10_000, help="item seed of the held-out episodes")
     ap.add_argument("--jobs", type=int, default=2, help="simulations at once (2; 1: in this process)")
+    ap.add_argument(
+        "--solver-iterations",
+        type=int,
+        default=None,
+        help="PhysX position iterations of the audit (default: tibin.audit's, 40; the robot task runs 80)",
+    )
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
     ap.add_argument("--markdown", type=Path, default=DEFAULT_MARKDOWN)
     args = ap.parse_args(argv)
@@ -117,6 +125,15 @@ def main(argv=None) -> int:
             make_policy(p)
     except ValueError as exc:
         print(f"stability_sweep.py: error: {exc}", file=sys.stderr)
+        return 2
+    from tibin.audit import DEFAULTS as AUDIT_DEFAULTS
+
+    iterations = args.solver_iterations
+    if iterations is None:
+        iterations = AUDIT_DEFAULTS["solver_iterations"]
+    if not 1 <= iterations <= 255:
+        msg = f"--solver-iterations must be in 1..255, got {iterations}"
+        print(f"stability_sweep.py: error: {msg}", file=sys.stderr)
         return 2
     gaps = args.gaps_mm or ([3.0] if args.quick else list(GAPS_MM))
     margins = args.stable_margins or [STABLE_MARGIN_TICKS]
@@ -148,6 +165,7 @@ def main(argv=None) -> int:
             "command": command,
             "cell_size_m": CELL_M,
             "seed": args.seed,
+            "solver_iterations": iterations,
             "finished": finished,
             "total_seconds": total,
             "rows": rows,
@@ -160,7 +178,9 @@ def main(argv=None) -> int:
     # one job per episode (both cores busy to the end); a row is done when all its episodes are
     pending: dict[tuple, list] = {(key, gap): [] for key, _, gap in jobs}
     episode_jobs = [
-        (key, results, gap, ep["index"]) for key, results, gap in jobs for ep in results["episodes"]
+        (key, results, gap, ep["index"], iterations)
+        for key, results, gap in jobs
+        for ep in results["episodes"]
     ]
     rows: list[dict] = []
     pool = ProcessPoolExecutor(max_workers=args.jobs) if args.jobs > 1 else None

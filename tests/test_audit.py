@@ -241,10 +241,11 @@ def test_stability_sweep_benchmark_tiny_run(sapien, tmp_path, monkeypatch, capsy
     out, md = tmp_path / "sweep.json", tmp_path / "sweep.md"
     argv = ["--settings", "pct", "--rules", "full", "none", "stable", "--stable-margins", "0", "4"]
     argv += ["--policies", "grid-flat", "--episodes", "2"]
-    argv += ["--gaps-mm", "1", "--jobs", "1", "--out", str(out), "--markdown", str(md)]
+    argv += ["--gaps-mm", "1", "--jobs", "1", "--solver-iterations", "20"]
+    argv += ["--out", str(out), "--markdown", str(md)]
     assert mod.main(argv) == 0
     data = json.loads(out.read_text())
-    assert data["finished"] is True
+    assert data["finished"] is True and data["solver_iterations"] == 20
     rows = data["rows"]
     assert [(r["rule"], r["margin_ticks"], r["policy"], r["gap_mm"], r["episodes"]) for r in rows] == [
         ("full", None, "grid-flat", 1.0, 2),
@@ -258,6 +259,7 @@ def test_stability_sweep_benchmark_tiny_run(sapien, tmp_path, monkeypatch, capsy
     assert "| pct | `none` |  | `grid-flat` | 1 | 2 |" in md.read_text()
     assert "| pct | `stable` | 4 | `grid-flat` | 1 | 2 |" in md.read_text()
     assert mod.main([*argv[:-2], "--markdown", str(tmp_path)]) == 2  # a folder: refused first
+    assert mod.main([*argv, "--solver-iterations", "0"]) == 2
     assert not list(tmp_path.glob("*.tmp"))
 
 
