@@ -39,6 +39,7 @@ NUM_BOXES = 4
 @pytest.fixture(scope="module")
 def env():
     e = gym.make("BinPackSuction-v1", items=ITEMS, num_boxes=NUM_BOXES, reward_mode="dense", **KW)
+    e.reset(seed=0)  # whichever test a worker runs first, the env has been reset (gymnasium checks)
     yield e
     e.close()
 
