@@ -20,7 +20,7 @@ from .layout import (
     U8_1,
     _keep,
 )
-from .placement import _oriented
+from .placement import _oriented, _ranks_before
 from .support import _support_ok
 
 
@@ -176,13 +176,7 @@ def select_actions(
                         if not excluded:
                             k = cand[b, e, o, CAND_KEY]
                             s = cand[b, e, o, CAND_SCORE]
-                            better = 0
-                            if best < 0:
-                                better = 1
-                            elif k < bkey:
-                                better = 1
-                            elif k == bkey and s > bscore:
-                                better = 1
+                            better = 1 if best < 0 else _ranks_before(k, s, bkey, bscore)
                             if better:
                                 best = e
                                 bkey = k

@@ -366,10 +366,7 @@ def _resolve_action(
                         if diff < bsame:
                             better = 1
                         elif diff == bsame:
-                            if k < bkey:
-                                better = 1
-                            elif k == bkey and sc > bscore:
-                                better = 1
+                            better = _ranks_before(k, sc, bkey, bscore)
                     if better:
                         slot = e
                         ori = oo
@@ -402,6 +399,18 @@ def resolve_actions(
             out[b, 2] = ori
             out[b, 3] = cand[b, slot, ori, CAND_Z]
             out[b, 4] = penalty
+
+
+@ti.func
+def _ranks_before(k, s, bkey, bscore) -> ti.i32:
+    """1 when a candidate of priority key ``k`` and DBLF score ``s`` ranks before one of
+    ``(bkey, bscore)``: the lower key first, then the higher score."""
+    better = 0
+    if k < bkey:
+        better = 1
+    elif k == bkey and s > bscore:
+        better = 1
+    return better
 
 
 @ti.func
