@@ -162,7 +162,9 @@ def _write_video(frames: list[np.ndarray], path: Path, fps: int) -> str | None:
     return None
 
 
-def _summary(env, wall_s: float) -> dict:
+def _summary(env, wall_s: float, ends: list[dict | None]) -> dict:
+    """The episode's summary; ``ends[i]``: record i's errors at the end (``_box_error``), None
+    for a box never picked."""
     recs = env.records
     n = len(recs)
     info = env.evaluate()
@@ -185,7 +187,7 @@ def _summary(env, wall_s: float) -> dict:
     cells_ok = [r["measured_cells"] in (r["true_cells"], swapped(r["true_cells"])) for r in recs]
     picked = [r for r in recs if r["picked"]]
     # the records' errors are taken when each box was released; these at the end of the episode
-    ends = [env._box_error(r) for r in picked]
+    ends = [e for e in ends if e is not None]  # in the order of ``picked``
     final = [1e3 * e["error_xy_m"] for e in ends]
     final_yaw = [e["error_yaw_deg"] for e in ends]
     # how far boxes went after their release: a box pushed by a later placement, or creeping
@@ -370,7 +372,8 @@ def _main(argv: list[str]) -> int:
         code = 2
     bar.close()
     wall = time.perf_counter() - t1
-    s = _summary(u, wall)
+    ends = [u._box_error(r) if r["picked"] else None for r in u.records]  # final poses, once
+    s = _summary(u, wall, ends)
     s["make_s"] = make_s
     s["support_rule"] = u.container_spec.support_rule
     s["stable_margin_ticks"] = u.container_spec.stable_margin_ticks
@@ -378,9 +381,8 @@ def _main(argv: list[str]) -> int:
     if error:
         s["error"] = error
     records = [{k: v for k, v in r.items() if k not in ("actor", "_logged")} for r in u.records]
-    for rec, r in zip(records, u.records):
-        if r["picked"]:
-            end = u._box_error(r)
+    for rec, end in zip(records, ends):
+        if end is not None:
             rec["final_error_xy_m"], rec["final_error_yaw_deg"] = end["error_xy_m"], end["error_yaw_deg"]
     data = {
         "env": "BinPackSuction-v1",
