@@ -7,15 +7,18 @@ Usage::
         --container 40 30 20 --boxes 10 --no-video
 
 Writes into ``--out`` (default ``runs/maniskill``): ``results.json`` (settings, per-box records,
-summary), ``storyboard.png`` (one frame per pick and per place, like the paper's Fig. 10) and
-``episode.mp4`` (every second control step, 10 frames per simulated second, played at 20 fps;
-needs the ``imageio-ffmpeg`` wheel, which ships its own ffmpeg binary). Prints one line per box
-and a final table: planned vs executed utilization, mean placement and measurement errors, wall
-time per box. The per-box wall time excludes the pictures (frames for the video and the
-storyboard are rendered on the CPU and timed separately); ``--no-video --no-storyboard`` gives
-the plain benchmark. ``--trace`` also writes ``trace.npz`` (every placed box's xy, yaw and tilt
-error after every placement: which placement moved a box, or whether it crept), and the table's
-"largest error gain after release" says how far any box went after it was let go.
+summary), ``storyboard.png`` (the bin after each of an even sample of ``--storyboard-boxes``
+boxes, default 12, the first and the last included, each titled with the box, its target cell and
+its placement error, red when not as planned; then the final bin from above and from the side:
+:mod:`tibin.maniskill_task.storyboard`) and ``episode.mp4`` (every second control step, 10 frames
+per simulated second, played at 20 fps; needs the ``imageio-ffmpeg`` wheel, which ships its own
+ffmpeg binary). Prints one line per box and a final table: planned vs executed utilization, mean
+placement and measurement errors, wall time per box. The per-box wall time excludes the pictures
+(frames for the video and the storyboard are rendered on the CPU and timed separately);
+``--no-video --no-storyboard`` gives the plain benchmark. ``--trace`` also writes ``trace.npz``
+(every placed box's xy, yaw and tilt error after every placement: which placement moved a box,
+or whether it crept), and the table's "largest error gain after release" says how far any box
+went after it was let go.
 
 Bad input (unknown policy or preset, unreadable item file, a box larger than the container or
 the pick area, bad numbers, an ``--out`` folder that cannot be written: checked before the
@@ -50,6 +53,7 @@ from tibin._io import (
     run_cli,
     write_json_atomic,
 )
+from tibin.maniskill_task.storyboard import DEFAULT_BOXES as STORYBOARD_BOXES  # SAPIEN loads on use
 from tibin.types import SUPPORT_RULES
 
 PROG = "run_maniskill"
@@ -94,7 +98,14 @@ def build_parser() -> OneLineParser:
     ap.add_argument("--out", default="runs/maniskill", help="output folder (runs/maniskill)")
     ap.add_argument("--no-video", action="store_true", help="no episode.mp4")
     ap.add_argument("--no-storyboard", action="store_true", help="no storyboard.png")
-    ap.add_argument("--storyboard-boxes", type=int, default=6, help="boxes shown in the storyboard (6)")
+    ap.add_argument(
+        "--storyboard-boxes",
+        type=int,
+        default=STORYBOARD_BOXES,
+        metavar="N",
+        help=f"boxes shown in storyboard.png: an even sample over the episode, first and last included "
+        f"({STORYBOARD_BOXES})",
+    )
     ap.add_argument("--quiet", action="store_true", help="no per-box lines")
     ap.add_argument(
         "--trace",
@@ -102,31 +113,6 @@ def build_parser() -> OneLineParser:
         help="write trace.npz: every placed box's errors after every placement (finds what moved a box)",
     )
     return ap
-
-
-def _write_storyboard(frames: list[tuple[str, np.ndarray]], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    n = len(frames)
-    cols = min(4, n)
-    rows = math.ceil(n / cols)
-    h, w = frames[0][1].shape[:2]
-    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 3.2 * rows * h / w), squeeze=False)
-    for ax in axes.flat:
-        ax.axis("off")
-    for ax, (label, img) in zip(axes.flat, frames):
-        ax.imshow(img)
-        ax.set_title(label, fontsize=9)
-    fig.tight_layout()
-
-    def write(tmp):
-        fig.savefig(tmp, format="png", dpi=100)
-
-    atomic_write(path, write)
-    plt.close(fig)
 
 
 def _write_trace(rows: list[list[tuple[float, float, float]]], path: Path) -> None:
@@ -289,6 +275,8 @@ def _main(argv: list[str]) -> int:
         return fail("--items needs --container L W H")
     if args.clearance is not None and not (math.isfinite(args.clearance) and 0 <= args.clearance < 1):
         return fail(f"--clearance must be in [0, 1) cells, got {args.clearance}")
+    if args.storyboard_boxes < 1:
+        return fail(f"--storyboard-boxes must be >= 1, got {args.storyboard_boxes}")
     names = [RESULTS_NAME] + [STORYBOARD_NAME] * (not args.no_storyboard) + [VIDEO_NAME] * (not args.no_video)
     names += [TRACE_NAME] * args.trace
     inputs = [args.items] if args.items else []
@@ -334,8 +322,12 @@ def _main(argv: list[str]) -> int:
     make_s = time.perf_counter() - t0
     policy.reset(1, args.seed)
     u.capture_frames = not args.no_video
-    u.capture_storyboard = not args.no_storyboard
     env.reset(seed=args.seed, options={"sequence": args.seed})
+    board = None
+    if not args.no_storyboard:
+        from tibin.maniskill_task.storyboard import Storyboard
+
+        board = Storyboard(env, boxes=args.storyboard_boxes)  # its own cameras, after reset
     code = 0
     t1 = time.perf_counter()
     bar = tqdm(total=args.boxes, desc="boxes", unit="box", disable=args.quiet, leave=False)
@@ -349,6 +341,8 @@ def _main(argv: list[str]) -> int:
                 r = u.records[-1]
                 r["_logged"] = True
                 bar.update(1)
+                if board is not None:
+                    board.capture()
                 if args.trace:
                     errs = [u._box_error(q) for q in u.records]
                     trace.append([(1e3 * e["error_xy_m"], e["error_yaw_deg"], e["tilt_deg"]) for e in errs])
@@ -373,7 +367,11 @@ def _main(argv: list[str]) -> int:
     bar.close()
     wall = time.perf_counter() - t1
     ends = [u._box_error(r) if r["picked"] else None for r in u.records]  # final poses, once
+    if board is not None:  # the final panels: the boxes out of tolerance at the end in red
+        board.finish([r["index"] for r, e in zip(u.records, ends) if e is None or not e["ok"]])
     s = _summary(u, wall, ends)
+    if board is not None:
+        s["picture_s"] += board.seconds
     s["make_s"] = make_s
     s["support_rule"] = u.container_spec.support_rule
     s["stable_margin_ticks"] = u.container_spec.stable_margin_ticks
@@ -401,9 +399,8 @@ def _main(argv: list[str]) -> int:
     notes = []
     try:
         write_json_atomic(out / RESULTS_NAME, data, indent=1)
-        if u.storyboard:
-            shown = u.storyboard[: 2 * max(1, args.storyboard_boxes)]
-            _write_storyboard(shown, out / STORYBOARD_NAME)
+        if board is not None:
+            board.write(out / STORYBOARD_NAME)
         if args.trace:
             _write_trace(trace, out / TRACE_NAME)
         if u.frames:
@@ -417,7 +414,7 @@ def _main(argv: list[str]) -> int:
         print(n)
     print(
         f"wrote {out / RESULTS_NAME}"
-        + (", storyboard.png" if u.storyboard else "")
+        + (", storyboard.png" if board is not None else "")
         + (", episode.mp4" if u.frames and not notes else "")
         + (", trace.npz" if args.trace else "")
     )
