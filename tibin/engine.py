@@ -13,6 +13,7 @@ The semantics are those of :mod:`tibin.reference`, which the tests check bit for
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import operator
 import os
@@ -397,6 +398,71 @@ class PackingEngine:
             s.top_id,
             s.top_safe,
         )
+
+    # ------------------------------------------------------------------ snapshots
+    #: the per-bin tensors besides :attr:`state` that a snapshot holds (the grid-action ones too
+    #: when grid actions are enabled: :data:`_GRID_TENSORS`)
+    _STEP_TENSORS = (
+        "items",
+        "cand",
+        "action_slot",
+        "action_feasible",
+        "action_rank",
+        "any_feasible",
+        "num_feasible",
+        "shown",
+        "placed",
+    )
+    _GRID_TENSORS = ("grid_pos", "grid_cand", "grid_rank", "grid_count", "grid_total")
+
+    def _snapshot_tensors(self, grid: bool = True) -> dict[str, torch.Tensor]:
+        out = {f.name: getattr(self.state, f.name) for f in dataclasses.fields(self.state)}
+        names = self._STEP_TENSORS + (self._GRID_TENSORS if self.grid_actions and grid else ())
+        out.update({name: getattr(self, name) for name in names})
+        return out
+
+    def state_dict(self, grid: bool = True) -> dict[str, torch.Tensor]:
+        """A copy of every bin's whole state: the :class:`~tibin.types.BinState` tensors (by
+        field name), the current items and their evaluated candidates and actions (the
+        attributes above), the last placement and, with grid actions (unless ``grid=False``:
+        a state of the same keys whether grid actions were ever enabled or not), the grid
+        candidates. :meth:`load_state_dict` puts it back, after which the engine continues bit
+        for bit as the one it was taken from (with ``grid=False``, after the next
+        :meth:`show_grid`)."""
+        return {k: v.clone() for k, v in self._snapshot_tensors(grid).items()}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore a :meth:`state_dict` of an engine of the same spec and number of bins
+        (copied into this engine's tensors, which stay the ones the kernels use). A state
+        without the grid candidates leaves this engine's grid actions unshown (as after
+        :meth:`enable_grid`: call :meth:`show_grid`). ``ValueError`` (nothing changed) on a
+        missing or unknown key, or a shape or dtype that is not this engine's."""
+        if not isinstance(state, dict):
+            raise ValueError(f"an engine state is a dict of tensors, got {type(state).__name__}")
+        with_grid = bool(self.grid_actions) and any(k in state for k in self._GRID_TENSORS)
+        mine = self._snapshot_tensors(with_grid)
+        missing, unknown = sorted(set(mine) - set(state)), sorted(set(state) - set(mine))
+        if missing or unknown:
+            raise ValueError(
+                f"engine state does not fit this engine: missing {missing or 'nothing'}, "
+                f"unknown {unknown or 'nothing'} (another grid-action setting?)"
+            )
+        values = {}
+        for name, dst in mine.items():
+            src = torch.as_tensor(state[name])
+            if tuple(src.shape) != tuple(dst.shape) or src.dtype != dst.dtype:
+                raise ValueError(
+                    f"engine state {name!r}: {tuple(src.shape)} {src.dtype}, this engine's is "
+                    f"{tuple(dst.shape)} {dst.dtype}"
+                )
+            values[name] = src
+        for name, dst in mine.items():
+            dst.copy_(values[name])
+        if self.grid_actions and not with_grid:
+            self.grid_pos.fill_(-1)
+            for name in ("grid_cand", "grid_rank", "grid_count", "grid_total"):
+                getattr(self, name).zero_()
+        self._zmap = None  # footprint heights are recomputed from the state on the next query
 
     # ------------------------------------------------------------------ API
     def reset(self, mask=None) -> None:
