@@ -153,6 +153,20 @@ def test_the_top_camera_covers_exactly_the_container_and_the_oblique_one_frames_
     assert px[:, 0].min() > 0 and px[:, 0].max() < w and px[:, 1].min() > 0 and px[:, 1].max() < h
     assert px[:, 1].min() < 0.05 * h and px[:, 1].max() > 0.95 * h  # a close-up: it fills the height
     assert abs(px[:, 0].min() + px[:, 0].max() - w) < 1 and abs(px[:, 1].min() + px[:, 1].max() - h) < 1
+    pts = _corners(ORIGIN_M, ext)
+    assert np.allclose(sb.project_px(side, pts), px) and np.allclose(
+        sb.project_px(top, pts), _project(top, pts)
+    )
+
+
+def test_mark_rings_a_pixel():
+    img = np.zeros((60, 80, 3), dtype=np.uint8)
+    out = sb.mark(img, (40, 30))
+    ring = np.all(out == sb.MARK_RGB, axis=2)
+    ys, xs = np.nonzero(ring)
+    assert img.sum() == 0 and ring.sum() > 20 and tuple(out[30, 40]) == (0, 0, 0)  # a copy; hollow
+    assert abs(xs.mean() - 40) < 0.6 and abs(ys.mean() - 30) < 0.6
+    assert np.hypot(xs - 40, ys - 30).max() <= sb.MARK_RADIUS_PX + 1
 
 
 @pytest.mark.parametrize("value", ["0", "-3"])
@@ -202,6 +216,19 @@ def test_a_storyboard_of_a_four_box_episode(sim, tmp_path):
         env.reset(seed=0)
         board = sb.Storyboard(env, boxes=2, oversampling=1)
         n_entities = len(u.scene.sub_scenes[0].entities)
+        # the pictures are where project_px says (SAPIEN's own camera matrices, OpenGL axes)
+        p = np.array([0.3, -0.1, 0.05])
+        for name, cam in board.cameras.items():
+            spec = board.specs[name]
+            q = np.linalg.inv(np.asarray(cam.get_model_matrix(), dtype=np.float64)) @ [*p, 1.0]
+            if name == "top":  # orthographic: no division by depth
+                _, _, left, right, bottom, top = spec["ortho"]
+                w, h = spec["size_px"]
+                got = [(q[0] - left) / (right - left) * w, (top - q[1]) / (top - bottom) * h]
+            else:
+                k = np.asarray(cam.get_intrinsic_matrix(), dtype=np.float64)
+                got = [k[0, 0] * q[0] / -q[2] + k[0, 2], k[1, 1] * -q[1] / -q[2] + k[1, 2]]
+            assert np.allclose(got, sb.project_px(spec, p)[0], atol=0.5), (name, got)
         taken = []
         for _, action in PLACED:
             env.step(action)
@@ -216,6 +243,7 @@ def test_a_storyboard_of_a_four_box_episode(sim, tmp_path):
         board.finish(out_of_tolerance=[0])
         out = board.write(tmp_path / "sub" / "storyboard.png")
         board.close()
+        records, oblique = list(u.records), board.specs["oblique"]
         assert len(u.scene.sub_scenes[0].entities) == n_entities - 2
     finally:
         env.close()
@@ -226,6 +254,11 @@ def test_a_storyboard_of_a_four_box_episode(sim, tmp_path):
         assert im.size == (2 * sb.PANEL_W_PX, 2 * cell_h)  # two box panels, two final ones
         a = np.asarray(im.convert("RGB")).astype(int)
     assert [t[0] for t in layout["boxes"]] == ["box 0 -> cell (0, 0, 0) o0", "box 3 -> cell (30, 20, 0) o0"]
+    for col, rec in ((0, records[0]), (1, records[3])):  # each placed box ringed on its panel
+        c, r = sb.project_px(oblique, np.add(rec["planned_center_m"], [0, 0, rec["true_size_m"][2] / 2]))[0]
+        x0, y0 = round(c) + col * sb.PANEL_W_PX, round(r) + sb.TITLE_H_PX
+        near = a[y0 - 9 : y0 + 10, x0 - 9 : x0 + 10]
+        assert np.all(near == sb.MARK_RGB, axis=2).sum() > 20, (col, c, r)
     assert layout["finals"][0] == ["final bin from above: 4 boxes", "out of tolerance at the end: [0]"]
     top = a[cell_h + sb.TITLE_H_PX :, : sb.PANEL_W_PX]  # the final bin from above, 10 px a cell
     assert tuple(a[cell_h + 2, 2]) == sb.TITLE_BAD[0]

@@ -5,14 +5,15 @@ boxes, then the final bin from above and from the side.
 touched): an orthographic one straight above the container whose picture covers exactly the
 container's cell grid (``container_origin_m`` to ``+ container_dims * cell_size_m``, world +x to
 the right and +y up; its near plane is just above the wall top, so the arm above the bin is cut
-away), and an oblique close-up (from +y, 66 deg down: :data:`OBLIQUE_DIRECTION`) framing the
-container and the space above it where the tool retreats after each placement, the hand at the
-picture's edge. Call :meth:`Storyboard.capture` after each ``env.step(action)`` (one panel: the
-oblique close-up, titled with the box, its target cell and orientation, its placement error at
-release; red when the box is not as planned), :meth:`Storyboard.finish` at the end (the last
-pictures: the final bin from above, with the boxes out of tolerance outlined in red, and from
-the oblique camera) and :meth:`Storyboard.write` (the box panels in a grid, four a row, then a
-row with the two final panels).
+away), and an oblique close-up from the +x side (the robot behind the bin), 55 deg down
+(:data:`OBLIQUE_ELEVATION_DEG`), framing the container and the space above it where the tool
+retreats after each placement, the hand above the far wall. Call :meth:`Storyboard.capture`
+after each ``env.step(action)`` (one panel: the oblique close-up, the placed box's planned
+top-face centre ringed in magenta, titled with the box, its target cell and orientation, its
+placement error at release; red when the box is not as planned), :meth:`Storyboard.finish` at
+the end (the last pictures: the final bin from above, with the boxes out of tolerance outlined
+in red, and from the oblique camera) and :meth:`Storyboard.write` (the box panels in a grid,
+four a row, then a row with the two final panels).
 
 Which boxes: all of them when the episode has at most ``boxes`` (N) boxes; otherwise an even
 sample of N, the first and the last included (:func:`even_sample`). The episode's length is not
@@ -50,7 +51,9 @@ __all__ = [
     "columns",
     "compose",
     "even_sample",
+    "mark",
     "oblique_camera",
+    "project_px",
     "top_camera",
 ]
 
@@ -72,16 +75,20 @@ TOP_CAMERA_ABOVE_M = 1.0
 #: the top-down camera's near plane is this far above the wall top, metres: boxes never stand
 #: higher than the wall top (the engine's height limit); the tool above the bin is cut away
 TOP_NEAR_ABOVE_WALL_M = 0.002
-#: from the container's centre towards the oblique camera (world, not normalised): from the +y
-#: side (the container's long side across the picture, which is wider than high), a little from
-#: +x, 66 deg down: the walls at x = 0 and y = 0, where the heuristics start packing, are far
-#: walls; the near wall hides less of the floor the steeper the view (9 cm of 30 here)
-OBLIQUE_DIRECTION = (0.2, 0.4, 1.0)
+#: where the oblique camera looks from: its azimuth from world +x towards +y and its elevation,
+#: degrees. From the +x side the robot (at the origin, -x of the bin) stands behind the bin: after
+#: a placement its hand is above the far wall in the picture, not in front of the stacks (seen
+#: from +y, the arm reaching for the far end of the bin hid half of it); the walls at x = 0 and
+#: y = 0, where the heuristics start packing, are far walls. The elevation trades the floor the
+#: near wall hides (0.2 m / tan(55 deg) = 14 cm of the bin's 40 cm) against the far stacks the
+#: hand hides (at 60 deg it covered the far corner while placing a box at the near wall)
+OBLIQUE_AZIMUTH_DEG, OBLIQUE_ELEVATION_DEG = 20.0, 55.0
 #: the oblique camera's vertical field of view, radians (a close-up: little perspective warp)
 OBLIQUE_FOVY_RAD = 0.6
 #: space above the wall top framed by the oblique camera, metres: the tool retreats to a box
-#: height plus 3 cm above the wall top after each placement; 0.15 m shows its lower end
-OBLIQUE_ABOVE_WALL_M = 0.10
+#: height plus 3 cm above the wall top after each placement, its hand 35 cm higher; 0.15 m
+#: shows the tool and the hand's lower part above the far wall
+OBLIQUE_ABOVE_WALL_M = 0.15
 #: refinements of the oblique camera's sideways shift that centres the container in its picture
 #: (each one moves the camera by the picture's off-centre: 4 leave well under a pixel)
 OBLIQUE_CENTRING_STEPS = 4
@@ -90,6 +97,9 @@ OBLIQUE_MARGIN = 0.04
 #: title colours (RGB): as planned, not as planned
 TITLE_OK = ((235, 235, 235), (20, 20, 20))
 TITLE_BAD = ((200, 30, 30), (255, 255, 255))
+#: the ring around the placed box's planned top-face centre on its panel: RGB, radius and width,
+#: pixels (magenta: no box colour, the floor or the ground; 7 px: around a 2-cell box top)
+MARK_RGB, MARK_RADIUS_PX, MARK_WIDTH_PX = (255, 0, 255), 7, 2
 #: outline of an out-of-tolerance box's planned footprint on the final top-down panel: RGB, and
 #: pixels wide (2: seen at 10 px per cell without hiding the box)
 BAD_OUTLINE = (230, 20, 20)
@@ -256,15 +266,18 @@ def top_camera(origin_m, dims_cells, cell_m: float) -> dict:
 
 def oblique_camera(origin_m, dims_cells, cell_m: float) -> dict:
     """The oblique close-up: ``pose`` (4 x 4), ``size_px`` (:data:`PANEL_W_PX` x
-    :data:`PANEL_H_PX`), ``fovy_rad``, ``near_m``, ``far_m``. It looks along
-    ``-OBLIQUE_DIRECTION`` at the container, from just far enough that the container and
-    :data:`OBLIQUE_ABOVE_WALL_M` above its walls fit the picture (with :data:`OBLIQUE_MARGIN`)."""
+    :data:`PANEL_H_PX`), ``fovy_rad``, ``near_m``, ``far_m``. It looks at the container from
+    :data:`OBLIQUE_AZIMUTH_DEG` / :data:`OBLIQUE_ELEVATION_DEG`, from just far enough that the
+    container and :data:`OBLIQUE_ABOVE_WALL_M` above its walls fit the picture (with
+    :data:`OBLIQUE_MARGIN`), centred."""
     o = np.asarray(origin_m, dtype=np.float64)
     ext = np.array([v * cell_m for v in dims_cells], dtype=np.float64)
     ext[2] += OBLIQUE_ABOVE_WALL_M
     corners = o + np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)]) * ext
     target = o + ext / 2
-    m = _pose_matrix(target, -np.asarray(OBLIQUE_DIRECTION, dtype=np.float64), (0, 0, 1))
+    az, el = math.radians(OBLIQUE_AZIMUTH_DEG), math.radians(OBLIQUE_ELEVATION_DEG)
+    towards_camera = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
+    m = _pose_matrix(target, -towards_camera, (0, 0, 1))
     fwd, left, up = m[:3, 0], m[:3, 1], m[:3, 2]
     tan_y = math.tan(OBLIQUE_FOVY_RAD / 2) * (1 - OBLIQUE_MARGIN)
     tan_x = tan_y * PANEL_W_PX / PANEL_H_PX
@@ -290,6 +303,29 @@ def oblique_camera(origin_m, dims_cells, cell_m: float) -> dict:
     }
 
 
+def project_px(cam: dict, points_m) -> np.ndarray:
+    """Picture coordinates (column, row; pixels, from the top-left corner) of world points
+    ``(n, 3)`` in the camera ``cam`` of :func:`top_camera` or :func:`oblique_camera`."""
+    m = cam["pose"]
+    rel = (np.asarray(points_m, dtype=np.float64).reshape(-1, 3) - m[:3, 3]) @ m[:3, :3]  # fwd, left, up
+    w, h = cam["size_px"]
+    if "ortho" in cam:
+        _, _, left, right, bottom, top = cam["ortho"]
+        return np.stack([(-rel[:, 1] - left) / (right - left) * w, (top - rel[:, 2]) / (top - bottom) * h], 1)
+    f = h / 2 / math.tan(cam["fovy_rad"] / 2)  # square pixels
+    return np.stack([w / 2 - f * rel[:, 1] / rel[:, 0], h / 2 - f * rel[:, 2] / rel[:, 0]], 1)
+
+
+def mark(img: np.ndarray, at_px) -> np.ndarray:
+    """A copy of ``img`` with a :data:`MARK_RGB` ring around pixel ``at_px`` (column, row)."""
+    from PIL import Image, ImageDraw
+
+    pic = Image.fromarray(np.ascontiguousarray(img[..., :3]))
+    x, y, r = float(at_px[0]), float(at_px[1]), MARK_RADIUS_PX
+    ImageDraw.Draw(pic).ellipse([x - r, y - r, x + r, y + r], outline=MARK_RGB, width=MARK_WIDTH_PX)
+    return np.asarray(pic)
+
+
 # ---------------------------------------------------------------------------- the storyboard
 class Storyboard:
     """The storyboard of one episode of ``env`` (a ``BinPackSuction-v1`` env on the CPU
@@ -313,12 +349,15 @@ class Storyboard:
         self._scene = self.env.scene.sub_scenes[0]
         u = self.env
         dims = u.container_spec.container_dims
-        top = top_camera(u.container_origin_m, dims, u.cell_size_m)
-        side = oblique_camera(u.container_origin_m, dims, u.cell_size_m)
-        self.top_px_per_cell = top["size_px"][0] / dims[0]
+        #: the cameras' settings (:func:`top_camera`, :func:`oblique_camera`) and components
+        self.specs = {
+            "top": top_camera(u.container_origin_m, dims, u.cell_size_m),
+            "oblique": oblique_camera(u.container_origin_m, dims, u.cell_size_m),
+        }
+        self.cameras: dict = {}
+        self.top_px_per_cell = self.specs["top"]["size_px"][0] / dims[0]
         self._entities = []
-        cams = []
-        for name, spec in (("top", top), ("oblique", side)):
+        for name, spec in self.specs.items():
             cam = sapien.render.RenderCameraComponent(*spec["size_px"])
             ent = sapien.Entity()
             ent.set_name(f"tibin_storyboard_{name}")
@@ -331,8 +370,7 @@ class Storyboard:
                 cam.set_fovy(spec["fovy_rad"], compute_x=True)
                 cam.near, cam.far = spec["near_m"], spec["far_m"]
             self._entities.append(ent)
-            cams.append(cam)
-        self._top, self._oblique = cams
+            self.cameras[name] = cam
 
     def _picture(self, cam) -> np.ndarray:
         t0 = time.perf_counter()
@@ -355,16 +393,24 @@ class Storyboard:
         self._last = (i, rec, self.env.motion.control_steps)
         if not self.sample.wants(i):
             return False
-        lines, bad = box_title(rec)
-        self.sample.add(i, (lines, bad, self._picture(self._oblique)))
+        self.sample.add(i, self._box_panel(rec))
         return True
+
+    def _box_panel(self, rec: dict) -> Panel:
+        """The oblique picture now, titled for ``rec``, its box's planned top-face centre ringed."""
+        lines, bad = box_title(rec)
+        img = self._picture(self.cameras["oblique"])
+        if "planned_center_m" in rec:
+            top = np.asarray(rec["planned_center_m"], dtype=np.float64) + [0, 0, rec["true_size_m"][2] / 2]
+            img = mark(img, project_px(self.specs["oblique"], top)[0])
+        return lines, bad, img
 
     def _final_panels(self, out_of_tolerance: Iterable[int] | None) -> list[Panel]:
         """The two final panels: the bin from above (the planned footprints of the boxes
         ``out_of_tolerance``, box indices, outlined in red) and from the oblique camera."""
         recs = self.env.records
         bad = sorted({int(b) for b in out_of_tolerance or ()})
-        top = self._picture(self._top).copy()
+        top = self._picture(self.cameras["top"]).copy()
         W = self.env.container_spec.container_dims[1]
         s = self.top_px_per_cell
         by_index = {int(r["index"]): r for r in recs}
@@ -385,7 +431,7 @@ class Storyboard:
             second = "all within tolerance at the end"
         else:  # not told: what the records say
             second = f"{sum(1 for r in recs if r.get('as_planned'))} as planned at release"
-        side = self._picture(self._oblique)
+        side = self._picture(self.cameras["oblique"])
         return [([head, second], bool(bad), top), (["final bin, oblique", ""], bool(bad), side)]
 
     def _box_panels(self) -> list[Panel]:
@@ -395,8 +441,7 @@ class Storyboard:
         if self._last is not None:
             i, rec, steps = self._last
             if i == n - 1 and i not in self.sample.kept and steps == self.env.motion.control_steps:
-                lines, bad = box_title(rec)
-                self.sample.add(i, (lines, bad, self._picture(self._oblique)), force=True)
+                self.sample.add(i, self._box_panel(rec), force=True)
         return [self.sample.kept[i] for i in self.sample.select(n)]
 
     def finish(self, out_of_tolerance: Iterable[int] | None = None) -> None:
