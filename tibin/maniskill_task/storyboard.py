@@ -329,8 +329,9 @@ def mark(img: np.ndarray, at_px) -> np.ndarray:
 # ---------------------------------------------------------------------------- the storyboard
 class Storyboard:
     """The storyboard of one episode of ``env`` (a ``BinPackSuction-v1`` env on the CPU
-    backend, after its ``reset``): ``capture()`` after each step, ``write(path)`` at the end,
-    ``close()`` to take its cameras out of the scene (see the module docstring)."""
+    backend, after its ``reset``): ``capture()`` after each step, ``finish()`` and
+    ``write(path)`` at the end, ``close()`` to take its cameras out of the scene (see the module
+    docstring). One episode: after the next ``reset`` make a new one (and close this one)."""
 
     def __init__(self, env, boxes: int = DEFAULT_BOXES, oversampling: int = SAMPLE_OVERSAMPLING):
         import sapien
