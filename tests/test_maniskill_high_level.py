@@ -148,7 +148,8 @@ def test_action_space_samples_are_accepted(env):
         (np.int64(3), "HHPPO"),
         (torch.tensor(2), "HHPPO"),
         ([1, 2], "shape"),
-        ([1.0, 2.0, 0.0], "integers"),
+        ([1.0, 2.5, 0.0], "integers"),  # whole numbers as floats are fine (test_maniskill_replay.py)
+        (np.array([1.0, np.nan, 0.0], dtype=np.float32), "integers"),
         (np.array([1.5, 2, 0]), "integers"),
         (np.array([1, 2, 0], dtype=np.uint64), "integers"),
         ("abc", "shape"),
@@ -408,6 +409,8 @@ def test_the_docstring_says_what_the_env_does(env):
 
 
 def test_the_boxes_are_in_the_segmentation_id_map(env):
+    """Every box of the pool, from the start: built in _load_scene, the same actors (and ids)
+    after a reset of the same sequence."""
     u = env.unwrapped
 
     def sid(obj):  # as ManiSkill's segmentation_id_map reads actors and links
@@ -418,12 +421,11 @@ def test_the_boxes_are_in_the_segmentation_id_map(env):
     old = u._current["actor"]
     assert u.segmentation_id_map[sid(old)].name == old.name == "box_0"
     assert u.segmentation_id_map[sid(u.agent.robot.links[0])].name == u.agent.robot.links[0].name
+    ids = {k: v.name for k, v in u.segmentation_id_map.items()}
+    assert all(ids[sid(a)] == f"box_{k}" for k, a in enumerate(u._pool)) and u.pool_size == NUM_BOXES
     _step_ok(env, [0, 0, 0])
     new = u._current["actor"]
-    ids = {k: v.name for k, v in u.segmentation_id_map.items()}
-    assert ids[sid(old)] == "box_0" and ids[sid(new)] == "box_1"
-    old_ids = (sid(old), sid(new))
+    assert ids[sid(new)] == "box_1" and new is u._pool[1]
     env.reset(seed=0)
-    ids = {k: v.name for k, v in u.segmentation_id_map.items()}
-    assert not any(i in ids for i in old_ids)  # the old episode's boxes are gone
-    assert ids[sid(u._current["actor"])] == "box_0"
+    assert {k: v.name for k, v in u.segmentation_id_map.items()} == ids
+    assert u._current["actor"] is old

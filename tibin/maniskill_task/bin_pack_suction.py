@@ -56,8 +56,9 @@ the box on the pad: ``(x, y, orientation)``, the footprint's lowest cell corner 
 orientation 0 = ``(l, w, h)`` or 1 = ``(w, l, h)`` (turned 90 degrees about ``z``); the box
 rests at the highest cell under its footprint (``engine.place_at``). :meth:`step` takes an
 element of the space as a NumPy array, a torch tensor or a list of 3 integers (shape ``(3,)``,
-or ``(1, 3)`` batched); anything else (an int, floats, another shape, values outside the space)
-is one ``ValueError`` line and changes nothing. Every element of the space is accepted (until
+or ``(1, 3)`` batched; whole numbers given as floats too, as ManiSkill's replay tool reads them
+back from a trajectory file); anything else (an int, fractions, another shape, values outside the
+space) is one ``ValueError`` line and changes nothing. Every element of the space is accepted (until
 the episode is over: then ``step`` is a ``RuntimeError`` until ``reset()``):
 - *feasible* placements are ``info["action_mask"][0, x, y, orientation]`` (``(1, L, W, 2)``
   bool, also in the observation): inside the container, under its top and supported by the
@@ -106,8 +107,26 @@ Frames: world metres, ``z`` up, robot base at the origin. Container cell ``(i, j
 the inner floor corner (default ``(0.22, -0.23, 0.01)``). Boxes are ``clearance_m`` (default a
 0.3 cells) narrower than their cells in ``x`` and ``y`` so that neighbours never touch while
 one is lowered between them, and the walls stand ``clearance_m / 2`` outside the cell grid (the
-same gap to a wall as to a neighbour); heights are exact. ``segmentation_id_map`` (ManiSkill's:
-per-scene id -> actor or link) includes the boxes present.
+same gap to a wall as to a neighbour); heights are exact.
+
+**Boxes, states, trajectories** (as ManiSkill's own tasks): every box an episode can use is built
+in ``_load_scene``, ``box_0`` ... ``box_{N-1}`` for the first ``N`` items of the episode's
+sequence (:attr:`~BinPackSuctionEnv.pool_size`: as many as the bin can take by volume, and the
+one after them; at most ``num_boxes``), each parked (kinematic, invisible, 1 m under the
+ground) until it is put on the pad; :meth:`~BinPackSuctionEnv.reset` reconfigures the scene
+when ``options["sequence"]`` names another sequence. So the state dict always names the same
+actors, ``segmentation_id_map`` (ManiSkill's: per-scene id -> actor or link) holds every box,
+and ``get_state_dict()`` / ``set_state_dict()`` (and the flat ``get_state()`` / ``set_state()``)
+restore a bin mid-episode: the simulator's part (robot, boxes, controller) and, under ``"task"``,
+the engine, the plan, the measurements, the records, suction and the episode's end
+(:mod:`tibin.maniskill_task.task_state`). Continued from a restored state, an episode makes the
+same plan; its poses agree to float noise (PhysX's contact caches are in no state). ManiSkill's
+``RecordEpisode`` records trajectories that its replay tool replays, by actions or by states, to
+the same final poses (``python -m tibin.maniskill_task.replay --traj-path T.h5``: the tool,
+with this task registered); :class:`tibin.maniskill_task.record.RecordEpisode` adds the motion
+of each high-level step to the video. One scene on the CPU simulator: ``num_envs > 1`` and GPU
+backends are refused in one line (each scene needs its engine step, measurement and motion
+plan in Python between simulator steps).
 """
 
 from __future__ import annotations
@@ -129,6 +148,7 @@ from mani_skill.utils.registration import register_env
 from mani_skill.utils.structs.types import DefaultMaterialsConfig, SceneConfig, SimConfig
 
 from ..types import PENALTY_OTHER_POINT
+from . import task_state
 from .agents import PandaSuction  # noqa: F401  (registers the agent)
 from .motion import (
     CartesianMotion,
@@ -194,6 +214,12 @@ SOLVER_POSITION_ITERATIONS = 80
 SIM_FREQ_HZ = 200
 #: Sim seconds after a spawn before the camera measures the box.
 SPAWN_SETTLE_S = 0.05
+#: Where the pool's boxes wait for their turn (world m): kinematic, invisible, 1 m under the
+#: ground (kinematic bodies do not collide with static ones such as the ground), on a grid of
+#: this pitch behind the robot so that no two overlap.
+PARK_ORIGIN_M = (-3.0, -3.0, -1.0)
+PARK_PITCH_M = 0.2
+PARK_ROW = 40
 
 
 def _quat_z(yaw: float) -> list[float]:
@@ -203,6 +229,20 @@ def _quat_z(yaw: float) -> list[float]:
 def _rot_angle_deg(q) -> float:
     w = min(1.0, abs(float(q[0])))
     return math.degrees(2 * math.acos(w))
+
+
+def _check_backend(kwargs: dict) -> None:
+    """One scene on the CPU simulator only: ``ValueError`` for ``num_envs > 1`` or a GPU backend."""
+    num_envs = kwargs.get("num_envs", 1)
+    backend = str(kwargs.get("sim_backend", "auto"))
+    gpu = backend.split(":")[0] in ("gpu", "cuda", "physx_cuda") or (backend == "auto" and num_envs != 1)
+    if num_envs != 1 or gpu:
+        raise ValueError(
+            f"BinPackSuction-v1 runs one scene on the CPU simulator (num_envs=1, sim_backend='cpu'), "
+            f"got num_envs={num_envs!r}, sim_backend={backend!r}: each scene needs its own packing "
+            "engine step, camera measurement and motion plan in Python between simulator steps, "
+            "so batched GPU scenes would wait on them one by one; run several processes instead"
+        )
 
 
 def _parse_items(items, container_dims, support_rule, allow_rotation, stable_margin_ticks=None):
@@ -273,6 +313,7 @@ class BinPackSuctionEnv(BaseEnv):
             raise ValueError(f"cell_size_m must be a positive number, got {cell_size_m!r}")
         if perception not in ("camera", "ground_truth"):
             raise ValueError(f"perception must be 'camera' or 'ground_truth', got {perception!r}")
+        _check_backend(kwargs)
         if num_boxes is not None and (isinstance(num_boxes, bool) or int(num_boxes) < 1):
             raise ValueError(f"num_boxes must be >= 1, got {num_boxes!r}")
         self.container_spec, self._source, self.source_name = _parse_items(
@@ -314,7 +355,11 @@ class BinPackSuctionEnv(BaseEnv):
         self._step_penalty = 0.0
         self._step_gain = 0.0  # the last step's change in executed utilization (fraction)
         self._last_executed = 0.0  # executed utilization at the last step (or reset)
-        self.boxes: list = []  # actors, spawn order
+        self.boxes: list = []  # the pool's actors spawned so far this episode (spawn order)
+        self._pool: list = []  # every box actor of the episode's sequence, built in _load_scene
+        self._pool_cells = np.zeros((0, 3), dtype=np.int64)  # (pool_size, 3) their true cells
+        self._pool_key = None  # (sequence index, pool size) the pool was built for
+        self._measured: list[dict] = []  # the camera's estimate of each spawned box
         self.records: list[dict] = []
         self.frames: list[np.ndarray] = []
         self.storyboard: list[tuple[str, np.ndarray]] = []
@@ -430,8 +475,109 @@ class BinPackSuctionEnv(BaseEnv):
         self.motion = CartesianMotion(self, self.motion_config, on_step=self._on_control_step)
         self.suction = Suction(self, self.motion_config)
         self._home_qpos = None
-        self.boxes = []  # a new scene: the old boxes went with the old one
+        self._build_pool(options)
         self._check_layout()
+
+    # ------------------------------------------------------------------ the box pool
+    def _episode_sequence(self, options) -> tuple[int, np.ndarray]:
+        """``(sequence index, item sequence (n, 3))`` of an episode reset with ``options``."""
+        seq = int(options.get("sequence", 0)) if options else 0
+        if isinstance(self._source, np.ndarray):
+            return 0, self._source
+        return seq, np.asarray(self._source.sequence(seq))
+
+    def _pool_length(self, sequence: np.ndarray) -> int:
+        """How many boxes of ``sequence`` an episode can put on the pad: the placed boxes are a
+        prefix of the sequence (an episode ends at the first box that fits nowhere) whose volume
+        is at most the bin's, so the longest prefix that fits by volume and the box after it;
+        at most ``num_boxes``."""
+        volume = np.cumsum(np.prod(sequence.astype(np.int64), axis=1))
+        n = min(len(sequence), int(np.searchsorted(volume, self.container_spec.volume, side="right")) + 1)
+        return n if self.num_boxes is None else min(n, self.num_boxes)
+
+    def _box_size_m(self, cells) -> np.ndarray:
+        """True size (m) of a box of ``cells``: ``clearance_m`` narrower than its cells in x, y."""
+        c, cell = np.asarray(cells, dtype=np.float64), self.cell_size_m
+        return np.array([c[0] * cell - self.clearance_m, c[1] * cell - self.clearance_m, c[2] * cell])
+
+    @staticmethod
+    def _park_pose(k: int) -> sapien.Pose:
+        x0, y0, z0 = PARK_ORIGIN_M
+        return sapien.Pose(p=[x0 - PARK_PITCH_M * (k % PARK_ROW), y0 - PARK_PITCH_M * (k // PARK_ROW), z0])
+
+    @staticmethod
+    def _render_body(actor):
+        return actor._objs[0].find_component_by_type(sapien.render.RenderBodyComponent)
+
+    def _build_pool(self, options) -> None:
+        """Every box the episode can use, built once per item sequence (ManiSkill's way: every
+        actor in ``_load_scene``; :meth:`reset` reconfigures when the sequence changes), each
+        ``box_K`` parked (:meth:`_park`) until its turn: the state dict always names the same
+        actors, and ``segmentation_id_map`` holds them all."""
+        seq, sequence = self._episode_sequence(options)
+        cells = np.asarray(sequence[: self._pool_length(sequence)], dtype=np.int64).reshape(-1, 3)
+        self._check_pickable(cells)
+        mat = sapien.physx.PhysxMaterial(FRICTION, FRICTION, 0.0)
+        self._pool = []
+        for k, c in enumerate(cells):
+            half = (self._box_size_m(c) / 2).tolist()
+            b = self.scene.create_actor_builder()
+            b.add_box_collision(half_size=half, material=mat, density=DENSITY_KG_M3)
+            b.add_box_visual(
+                half_size=half, material=sapien.render.RenderMaterial(base_color=[0.6, 0.6, 0.6, 1])
+            )
+            b.initial_pose = self._park_pose(k)
+            actor = b.build(name=f"box_{k}")
+            for shape in actor._bodies[0].collision_shapes:
+                shape.set_contact_offset(CONTACT_OFFSET_CELLS * self.cell_size_m)
+                shape.set_rest_offset(0.0)
+            self._park(actor, k)
+            self._pool.append(actor)
+        self._pool_cells = cells
+        self._sequence = sequence
+        self._pool_key = (seq, len(sequence), cells.tobytes())
+        self.boxes, self.records, self._measured, self._current = [], [], [], None
+        self._next_item = 0
+
+    def _park(self, actor, k: int) -> None:
+        """Box ``k`` out of the way: kinematic (no gravity, no contacts with the static ground),
+        invisible, at its own spot 1 m under the ground."""
+        body = actor._bodies[0]
+        if not body.kinematic:
+            body.set_linear_velocity([0.0, 0.0, 0.0])
+            body.set_angular_velocity([0.0, 0.0, 0.0])
+            body.kinematic = True
+        actor.set_pose(self._park_pose(k))
+        self._render_body(actor).visibility = 0.0
+
+    def _unpark(self, actor, pose: sapien.Pose, colour) -> None:
+        """A parked box, dynamic and visible again, at rest at ``pose``."""
+        rb = self._render_body(actor)
+        rb.visibility = 1.0
+        for shape in rb.render_shapes:
+            shape.material.base_color = [float(v) for v in colour]
+        body = actor._bodies[0]
+        body.kinematic = False
+        actor.set_pose(pose)
+        body.set_linear_velocity([0.0, 0.0, 0.0])
+        body.set_angular_velocity([0.0, 0.0, 0.0])
+        body.wake_up()
+
+    @property
+    def pool_size(self) -> int:
+        """Boxes built for this episode's item sequence (:meth:`_pool_length`)."""
+        return len(self._pool)
+
+    def reset(self, seed=None, options=None):
+        """ManiSkill's reset, reconfiguring (a new pool of boxes) when ``options["sequence"]``
+        names another item sequence than the one the pool was built for."""
+        options = dict(options or {})
+        if self._pool_key is not None and not options.get("reconfigure", False):
+            seq, sequence = self._episode_sequence(options)
+            cells = np.asarray(sequence[: self._pool_length(sequence)], dtype=np.int64).reshape(-1, 3)
+            if (seq, len(sequence), cells.tobytes()) != self._pool_key:
+                options["reconfigure"] = True
+        return super().reset(seed=seed, options=options)
 
     # ------------------------------------------------------------------ geometry helpers
     @property
@@ -497,12 +643,9 @@ class BinPackSuctionEnv(BaseEnv):
     # ------------------------------------------------------------------ episode
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
         self.suction.release()
-        for actor in self.boxes:  # (ManiSkill 3.0.1's scene.remove_actor fails on CPU actors)
-            self.scene.sub_scenes[0].remove_entity(actor._objs[0])
-            self.scene.actors.pop(actor.name, None)
-            self.scene.remove_from_state_dict_registry(actor)
-        self.boxes, self.records = [], []
-        self._forget_segmentation_ids()
+        for k, actor in enumerate(self._pool):
+            self._park(actor, k)
+        self.boxes, self.records, self._measured = [], [], []
         self.frames, self.storyboard = [], []
         self.render_seconds = self.perception_seconds = 0.0
         self._current = None
@@ -514,9 +657,7 @@ class BinPackSuctionEnv(BaseEnv):
         self.end_reason = ""
         self.failed_at, self.failed_boxes = None, []
         self._rng = np.random.default_rng(int(self._episode_seed[0]))
-        seq = int(options.get("sequence", 0)) if options else 0
-        self._sequence = self._source if isinstance(self._source, np.ndarray) else self._source.sequence(seq)
-        self._check_pickable(self._sequence)
+        self._rng_seed = int(self._episode_seed[0])
         self._next_item = 0
         self.engine.reset()
         robot = self.agent.robot
@@ -540,12 +681,6 @@ class BinPackSuctionEnv(BaseEnv):
         self._current = None
         self._action_mask[:] = False
 
-    def _forget_segmentation_ids(self) -> None:
-        """Boxes come and go during an episode: drop ManiSkill's cached ``segmentation_id_map``
-        (a ``cached_property`` built after the scene is loaded) so that it is rebuilt, with the
-        boxes present, the next time it is read."""
-        self.__dict__.pop("segmentation_id_map", None)
-
     def _feasible_placements(self) -> np.ndarray:
         """``(L, W, 2)`` bool: where the engine's current item may be placed with ``place_at``
         (the engine's footprint heights: inside, under the top, supported by the rule)."""
@@ -565,33 +700,25 @@ class BinPackSuctionEnv(BaseEnv):
             self._finish("item sequence exhausted")
             return None
         k = self._next_item
+        if k >= len(self._pool):
+            self._finish(
+                f"the box pool ({len(self._pool)} boxes, as many as the bin's volume can take) is used "
+                "up: boxes were measured smaller than they are"
+            )
+            return None
         self._next_item += 1
-        cells = np.asarray(self._sequence[k], dtype=np.int64)
-        cell = self.cell_size_m
-        size = np.array(
-            [cells[0] * cell - self.clearance_m, cells[1] * cell - self.clearance_m, cells[2] * cell]
+        cells = self._pool_cells[k].copy()
+        size = self._box_size_m(cells)
+        xy, yaw, colour = self._pad_draws()
+        actor = self._pool[k]
+        self._unpark(
+            actor, sapien.Pose(p=[xy[0], xy[1], PAD_TOP_M + size[2] / 2 + 1e-4], q=_quat_z(yaw)), colour
         )
-        half = size / 2
-        pad = self._pad_center
-        r = self.pick_xy_range_m
-        xy = pad[:2] + self._rng.uniform(-r, r, size=2)
-        yaw = float(self._rng.uniform(-math.pi / 4, math.pi / 4))
-        colour = [*self._rng.uniform(0.25, 0.95, size=3).tolist(), 1.0]
-        b = self.scene.create_actor_builder()
-        mat = sapien.physx.PhysxMaterial(FRICTION, FRICTION, 0.0)
-        b.add_box_collision(half_size=half.tolist(), material=mat, density=DENSITY_KG_M3)
-        b.add_box_visual(half_size=half.tolist(), material=sapien.render.RenderMaterial(base_color=colour))
-        b.initial_pose = sapien.Pose(p=[xy[0], xy[1], PAD_TOP_M + half[2] + 1e-4], q=_quat_z(yaw))
-        actor = b.build(name=f"box_{k}")
-        self._forget_segmentation_ids()
-        body = actor._bodies[0]
-        for shape in body.collision_shapes:
-            shape.set_contact_offset(CONTACT_OFFSET_CELLS * cell)
-            shape.set_rest_offset(0.0)
         self.boxes.append(actor)
         for _ in range(max(1, round(SPAWN_SETTLE_S * self.sim_freq))):
             self.scene.step()
         est = self._measure(actor, size, cells)
+        self._measured.append({**est, "colour": colour})
         self._current = {"index": k, "actor": actor, "true_cells": cells, "true_size_m": size, **est}
         items = torch.as_tensor(np.asarray(est["cells"], dtype=np.int32)[None])
         if not self.container_spec.fits_empty(est["cells"]):
@@ -602,6 +729,15 @@ class BinPackSuctionEnv(BaseEnv):
         if not self._action_mask.any():
             self._finish(f"box {est['cells'].tolist()} fits nowhere")
         return self._current
+
+    def _pad_draws(self) -> tuple[np.ndarray, float, list[float]]:
+        """The next box's random pose on the pad (xy, yaw) and colour, from the episode's RNG
+        (six draws per box, in this order: the state restores the RNG by replaying them)."""
+        r = self.pick_xy_range_m
+        xy = self._pad_center[:2] + self._rng.uniform(-r, r, size=2)
+        yaw = float(self._rng.uniform(-math.pi / 4, math.pi / 4))
+        colour = [*self._rng.uniform(0.25, 0.95, size=3).tolist(), 1.0]
+        return xy, yaw, colour
 
     def _measure(self, actor, size, cells) -> dict:
         """Perception (or the ground truth with ``perception="ground_truth"``)."""
@@ -719,6 +855,8 @@ class BinPackSuctionEnv(BaseEnv):
                 f"an action is (x, y, orientation) in {name}, shape (3,) or (1, 3); got {action!r}"
             )
         a = a.reshape(3)
+        if a.dtype.kind == "f" and np.isfinite(a).all() and (a == np.round(a)).all():
+            a = a.astype(np.int64)  # whole numbers as floats: ManiSkill's h5 trajectories store float32
         if a.dtype == object or not np.can_cast(a.dtype, space.dtype):
             raise ValueError(f"an action is 3 integers (x, y, orientation) in {name}; got {action!r}")
         if not space.contains(a):
@@ -1066,6 +1204,173 @@ class BinPackSuctionEnv(BaseEnv):
             holding=torch.tensor([float(self.suction.holding)]),
             action_mask=action_mask,
         )
+
+    # ------------------------------------------------------------------ state (task_state.py)
+    def get_state_dict(self):
+        """ManiSkill's state dict (the robot, every box of the pool, the controller) and, under
+        ``"task"``, the rest of a bin mid-episode (:mod:`tibin.maniskill_task.task_state`)."""
+        state = super().get_state_dict()
+        state["task"] = self._task_state()
+        return state
+
+    def _task_state(self) -> dict:
+        held, rel = -1, None
+        if self.suction.holding:
+            held = self._pool.index(self.suction.box)
+            t = self.suction.tcp_in_box
+            rel = np.concatenate([np.asarray(t.p, dtype=np.float64), np.asarray(t.q, dtype=np.float64)])
+        progress = {
+            "next_item": self._next_item,
+            "num_records": len(self.records),
+            "current": -1 if self._current is None else self._current["index"],
+            "done": self._done,
+            "failed": self._failed,
+            "held": held,
+            "last_executed": self._last_executed,
+            "cmd_yaw": self.motion.cmd_yaw,
+            "control_steps": self.motion.control_steps,
+            # in two 16-bit halves: ManiSkill's flat state (get_state) is float32
+            "rng_seed_hi": self._rng_seed >> 16,
+            "rng_seed_lo": self._rng_seed & 0xFFFF,
+            "step_invalid": self._step_invalid,
+            "step_penalty": self._step_penalty,
+            "step_gain": self._step_gain,
+            "failed_at": -1 if self.failed_at is None else self.failed_at,
+            "cmd_p": self.motion.cmd_p,
+            "held_rel_pose": rel,
+        }
+        texts = {"end_reason": self.end_reason, "broken": self._broken or ""}
+        # without the grid candidates: policies enable them on the engine, and query them afresh
+        return task_state.pack(
+            self.engine.state_dict(grid=False), progress, texts, self._measured, self.records, len(self._pool)
+        )
+
+    def set_state_dict(self, state: dict, env_idx=None):
+        """Restore a :meth:`get_state_dict` of this env's item sequence (the same pool of boxes):
+        the simulator's part by ManiSkill, the bin, plan, records and suction from ``"task"``.
+        ``ValueError`` (nothing changed) for a state without a task part or of another pool."""
+        if not isinstance(state, dict) or "task" not in state:
+            raise ValueError(
+                "a BinPackSuction-v1 state has a 'task' part (the bin, the plan and the records): "
+                "give what env.get_state_dict() returned"
+            )
+        engine_state, progress, texts, measured, records = task_state.unpack(
+            state["task"], self.engine.state_dict(grid=False), len(self._pool)
+        )
+        self.suction.release()
+        for actor in self._pool:  # ManiSkill sets the velocities of dynamic bodies only
+            actor._bodies[0].kinematic = False
+        super().set_state_dict({k: v for k, v in state.items() if k != "task"}, env_idx)
+        n = progress["next_item"]
+        for k, actor in enumerate(self._pool):
+            if k >= n:
+                self._park(actor, k)
+            else:
+                rb = self._render_body(actor)
+                rb.visibility = 1.0
+                for shape in rb.render_shapes:
+                    shape.material.base_color = [float(v) for v in measured[k]["colour"]]
+        self.engine.load_state_dict(engine_state)
+        self._next_item = n
+        self.boxes = self._pool[:n]
+        self._measured = [{**m, "cells": m["cells"].astype(np.int64)} for m in measured]
+        self.records = [self._restored_record(k, r) for k, r in enumerate(records)]
+        cur = progress["current"]
+        self._current = None
+        if cur >= 0:
+            m = self._measured[cur]
+            est = {k: m[k] for k in ("measured_size_m", "cells", "top_center_m", "yaw", "num_points")}
+            true_cells = self._pool_cells[cur].copy()
+            size = self._box_size_m(true_cells)
+            self._current = {
+                "index": cur,
+                "actor": self._pool[cur],
+                "true_cells": true_cells,
+                "true_size_m": size,
+            }
+            self._current.update(est)
+        self._done, self._failed = progress["done"], progress["failed"]
+        self.end_reason, self._broken = texts["end_reason"], texts["broken"] or None
+        self._last_executed = progress["last_executed"]
+        self._step_invalid, self._step_penalty = progress["step_invalid"], progress["step_penalty"]
+        self._step_gain = progress["step_gain"]
+        self.failed_at = None if progress["failed_at"] < 0 else progress["failed_at"]
+        self.failed_boxes = (
+            []
+            if self.failed_at is None
+            else [r["index"] for r in self.records if not (r["picked"] and self._box_error(r)["ok"])]
+        )
+        self.motion.cmd_p, self.motion.cmd_yaw = progress["cmd_p"], progress["cmd_yaw"]
+        self.motion.control_steps = progress["control_steps"]
+        self._rng_seed = (progress["rng_seed_hi"] << 16) | progress["rng_seed_lo"]
+        self._rng = np.random.default_rng(self._rng_seed)
+        for _ in range(n):  # the pad poses drawn so far
+            self._pad_draws()
+        if progress["held"] >= 0:
+            rel = progress["held_rel_pose"]
+            self.suction.hold(self._pool[progress["held"]], sapien.Pose(p=rel[:3], q=rel[3:]))
+        if self._current is not None and not self._done:
+            self._action_mask = self._feasible_placements()
+        else:
+            self._action_mask[:] = False
+
+    def _restored_record(self, k: int, r: dict) -> dict:
+        """The placement record of box ``k`` from a task state (:data:`task_state.RECORD`)."""
+        true_cells = self._pool_cells[k]
+        m = self._measured[k]
+        rec = {
+            "index": k,
+            "true_cells": true_cells.tolist(),
+            "true_size_m": self._box_size_m(true_cells).tolist(),
+            "measured_cells": m["cells"].tolist(),
+            "measured_size_m": [float(v) for v in m["measured_size_m"]],
+        }
+        for name in (
+            "orientation",
+            "picked",
+            "as_planned",
+            "ok",
+            "invalid_action",
+            "control_steps",
+            "wall_s",
+        ):
+            rec[name] = r[name]
+        for name in ("position", "size", "requested"):
+            rec[name] = [int(v) for v in r[name]]
+        for name in ("error_xy_m", "error_z_m", "error_yaw_deg", "tilt_deg"):
+            rec[name] = r[name]
+        rec["planned_center_m"] = [float(v) for v in r["planned_center_m"]]
+        if rec["picked"]:
+            rec["grip_offset_m"] = [float(v) for v in r["grip_offset_m"]]
+            rec["grip_yaw_deg"] = r["grip_yaw_deg"]
+        rec["actor"] = self._pool[k]
+        return rec
+
+    def set_state(self, state, env_idx=None):
+        """A flat :meth:`get_state` vector back into :meth:`set_state_dict`: cut as the current
+        state dict is laid out (ManiSkill's own ``set_state`` reads only the actors and the
+        articulations, and would drop the controller and the task parts)."""
+        from mani_skill.utils import common
+
+        template = self.get_state_dict()
+        flat = torch.as_tensor(state)
+        if flat.ndim == 1:
+            flat = flat[None]
+        expected = int(common.flatten_state_dict(template, use_torch=True).shape[1])
+        if flat.ndim != 2 or flat.shape[0] != 1 or flat.shape[1] != expected:
+            raise ValueError(f"a flat state of this env is (1, {expected}), got {tuple(flat.shape)}")
+        pos = 0
+
+        def cut(t):
+            nonlocal pos
+            if isinstance(t, dict):
+                return {k: cut(v) for k, v in t.items()}
+            d = int(t.reshape(t.shape[0], -1).shape[1]) if t.ndim > 1 else 1
+            piece = flat[:, pos : pos + d].to(t.dtype).reshape(t.shape)
+            pos += d
+            return piece
+
+        self.set_state_dict(cut(template), env_idx)
 
     # ------------------------------------------------------------------ rewards (module docstring)
     def compute_dense_reward(self, obs, action, info):

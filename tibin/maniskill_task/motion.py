@@ -254,6 +254,8 @@ class Suction:
         self.config = config or MotionConfig()
         self.drive = None
         self.box = None
+        #: the TCP frame in the held box's frame (``sapien.Pose``), None when nothing is held
+        self.tcp_in_box = None
 
     @property
     def holding(self) -> bool:
@@ -278,15 +280,21 @@ class Suction:
                 f"suction needs the cup within {1e3 * self.config.attach_tol_m:.0f} mm of the top face"
             )
         tcp_link = self.env.agent.tcp._objs[0]
+        self.hold(box, box.pose.sp.inv() * tcp_link.entity_pose)  # the TCP frame in the box frame
+
+    def hold(self, box, tcp_in_box) -> None:
+        """The suction drive to ``box`` with the TCP at ``tcp_in_box`` (a ``sapien.Pose`` in the
+        box frame), unchecked: :meth:`attach` after its check, or a restored state."""
+        tcp_link = self.env.agent.tcp._objs[0]
         box_entity = box._objs[0]
-        rel = box.pose.sp.inv() * tcp_link.entity_pose  # TCP frame in the box frame
+        rel = tcp_in_box
         scene = self.env.scene.sub_scenes[0]
         drive = scene.create_drive(tcp_link.entity, sapien.Pose(), box_entity, rel)
         for set_limit in (drive.set_limit_x, drive.set_limit_y, drive.set_limit_z):
             set_limit(0.0, 0.0)
         drive.set_drive_property_slerp(self.config.suction_stiffness, self.config.suction_damping)
         drive.set_drive_target(sapien.Pose())
-        self.drive, self.box = drive, box
+        self.drive, self.box, self.tcp_in_box = drive, box, rel
         box_body = box._bodies[0]
         box_body.wake_up()
 
@@ -297,7 +305,7 @@ class Suction:
         entity = self.drive.entity
         if entity is not None:
             entity.remove_component(self.drive)
-        self.drive, self.box = None, None
+        self.drive, self.box, self.tcp_in_box = None, None, None
 
 
 # ---------------------------------------------------------------------------- waypoint planning
