@@ -394,7 +394,8 @@ def test_the_docstring_says_what_the_env_does(env):
     assert u.control_mode == "pd_ee_pose" and "straight Cartesian lines on ``pd_ee_pose``" in doc
     # high_level=False without control_mode: ManiSkill takes the agent's first mode
     assert u.agent.supported_control_modes[0] == "pd_joint_delta_pos"
-    assert "default ``pd_joint_delta_pos``: ``(7,)``" in doc and len(u.agent.robot.active_joints) == 7
+    assert "default ``pd_joint_delta_pos``: ``(8,)``, 7" in doc and len(u.agent.robot.active_joints) == 7
+    assert "``pd_ee_pose``: ``(7,)``, position + XYZ Euler angles" in doc  # and suction last
     for key in ("qpos", "qvel"):
         assert tuple(obs["agent"][key].shape) == (1, 7) and f"``{key} (1, 7)``" in doc
     assert "(1, 9)" not in doc

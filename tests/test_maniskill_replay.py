@@ -178,8 +178,11 @@ def test_suction_is_part_of_the_state():
         top = np.asarray(u._current["top_center_m"])
         for z in (top[2] + 0.1, top[2]):
             for _ in range(25):
-                e.step(u.motion.action((top[0], top[1], z), u._current["yaw"]))
-        u.attach()
+                a = u.motion.action((top[0], top[1], z), u._current["yaw"])
+                e.step(torch.cat([a, torch.tensor([[-1.0]])], 1))
+        a = u.motion.action(top, u._current["yaw"])
+        e.step(torch.cat([a, torch.tensor([[1.0]])], 1))  # suction on
+        assert u.suction.holding
         held = u.get_state_dict()
         u.release()
         assert not u.suction.holding

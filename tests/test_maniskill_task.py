@@ -145,18 +145,25 @@ def test_pick_place_release_at_the_planned_pose(env, monkeypatch):
     u = env.unwrapped
     env.reset(seed=0)
     actor = u._current["actor"]
-    moves = []
-    move_to = u.motion.move_to
+    moves, names = [], []
+    targets, waypoints = u.motion.targets, u._waypoints
 
-    def spy(p, yaw=None, label="move", settle=True, speed_m_s=None):
-        moves.append((label, float(p[2]), speed_m_s))
-        return move_to(p, yaw, label, settle, speed_m_s)
+    def spy(p, yaw=None, settle=True, speed_m_s=None):  # each move of the pick-and-place script
+        moves.append((float(p[2]), speed_m_s))
+        return targets(p, yaw, settle, speed_m_s)
 
-    monkeypatch.setattr(u.motion, "move_to", spy)
+    def spy_waypoints(plan):
+        out = waypoints(plan)
+        names.extend(w[0] for w in out[0])
+        return out
+
+    monkeypatch.setattr(u.motion, "targets", spy)
+    monkeypatch.setattr(u, "_waypoints", spy_waypoints)
     _, reward, terminated, _, info = env.step([10, 12, 1])
     monkeypatch.undo()
-    labels = [m[0] for m in moves]
-    assert labels[-4:] == ["into the bin", "release", "out of the gap", "retreat"], labels
+    assert len(moves) == len(names) == 8  # one straight move per waypoint
+    assert names[-4:] == ["into the bin", "release", "out of the gap", "retreat"], names
+    moves = [(name, *m) for name, m in zip(names, moves)]
     (_, z_in, v_in), (_, z_rel, v_rel), (_, z_out, v_out), (_, _, v_back) = moves[-4:]
     cfg = u.motion_config
     o_z, h = u.container_origin_m[2], u.records[-1]["measured_size_m"][2]  # the camera's height
@@ -323,7 +330,10 @@ def test_bad_settings_give_clear_errors():
 
 
 def test_low_level_control_and_suction():
-    """high_level=False: plain pd_ee_pose steps; attach() only with the cup on the box."""
+    """high_level=False: pd_ee_pose steps with suction as the last action value; suction holds
+    the box only with the cup on its top (attach() says why not), and lets it go when off."""
+    import torch
+
     from tibin.maniskill_task.motion import SuctionError
 
     e = gym.make(
@@ -338,23 +348,34 @@ def test_low_level_control_and_suction():
     try:
         u = e.unwrapped
         e.reset(seed=0)
-        assert e.action_space.shape == (6,)
+        assert e.action_space.shape == (7,)  # pd_ee_pose's 6 and suction
+
+        def act(p, on):
+            return torch.cat(
+                [u.motion.action(p, u._current["yaw"]), torch.tensor([[1.0 if on else -1.0]])], 1
+            )
+
         with pytest.raises(SuctionError, match="not on the box top"):
             u.attach()
         top = np.asarray(u._current["top_center_m"])
+        e.step(act((top[0], top[1], top[2] + 0.1), True))  # suction on, far above: holds nothing
+        assert not u.suction.holding
         for z in (top[2] + 0.1, top[2]):
             for _ in range(25):
-                _, _, _, _, info = e.step(u.motion.action((top[0], top[1], z), u._current["yaw"]))
-        u.attach()
+                e.step(act((top[0], top[1], z), False))
         box = u._current["actor"]
         z0 = float(box.pose.p[0, 2])
         for _ in range(25):
-            e.step(u.motion.action((top[0], top[1], top[2] + 0.1), u._current["yaw"]))
-        assert float(box.pose.p[0, 2]) - z0 > 0.09  # lifted with the cup
-        u.release()
+            e.step(act((top[0], top[1], top[2] + 0.1), True))
+        assert u.suction.holding and float(box.pose.p[0, 2]) - z0 > 0.09  # lifted with the cup
+        e.step(act((top[0], top[1], top[2] + 0.1), False))
+        assert not u.suction.holding
         for _ in range(20):
             e.step(None)
         assert float(box.pose.p[0, 2]) - z0 < 0.01  # fell back onto the pad
+        assert u.records == [], "a box back on the pad is not placed"
+        with pytest.raises(ValueError, match=r"a low-level action is \(7,\) numbers"):
+            e.step(u.motion.action(top, 0.0))  # 6 values: no suction
     finally:
         e.close()
 

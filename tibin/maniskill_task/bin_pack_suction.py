@@ -22,9 +22,14 @@ straight Cartesian lines on ``pd_ee_pose`` with an IK reachability check
 (:mod:`tibin.maniskill_task.motion`).
 
 With ``high_level=True`` (default) one ``env.step(action)`` is one whole box, always driven on
-``pd_ee_pose``; with ``high_level=False`` the env steps the chosen controller (``control_mode``,
-any of the agent's, default ``pd_joint_delta_pos``) like any ManiSkill task, and ``attach()`` /
-``release()`` / ``spawn_next_box()`` are available.
+``pd_ee_pose``. With ``high_level=False`` one step is one control step of the chosen controller
+(``control_mode``, any of the agent's, default ``pd_joint_delta_pos``) like any ManiSkill task,
+with suction as the action's last value: ``planner`` (a tibin policy or its name, default
+``grid-flat``) plans each box when it arrives, its target pose is in the observation, and a
+box released off the pad that has come to rest (``REST_STEPS`` control steps) is placed: committed
+to the engine as planned, judged against its target (``info["box_committed"]``,
+``info["placed_as_planned"]``), and the next box spawned.
+:class:`~tibin.maniskill_task.scripted.ScriptedPickPlace` drives it with the high-level script.
 
 **Randomizations:**
 - each box's position on the pick pad: uniform in a ``pick_xy_range_m`` (default +-2 cm) square
@@ -74,8 +79,12 @@ the episode is over: then ``step`` is a ``RuntimeError`` until ``reset()``):
   ``info["penalty"]`` 10. With ``strict=True`` it is a ``ValueError`` that changes nothing.
 Closing the bin early (a policy that finds no placement it likes) is :meth:`close_bin`, not an
 action (``step(None)`` still closes it, deprecated). ``high_level=False``: the agent's
-controller action (default ``pd_joint_delta_pos``: ``(7,)`` joint-position deltas in
-[-1, 1]; ``pd_ee_pose``: ``(6,)`` position + XYZ Euler angles).
+controller action and suction, a ``Box`` (default ``pd_joint_delta_pos``: ``(8,)``, 7
+joint-position deltas in [-1, 1]; ``pd_ee_pose``: ``(7,)``, position + XYZ Euler angles), the
+last value in [-1, 1] suction (> 0 on: it holds the box on the pad when the cup is within 1 cm of
+its top face, nothing otherwise; <= 0 off: it releases); ``None`` steps the simulation without
+an action. The observation's ``extra`` adds ``target_pose (1, 7)``: the planned centre (m, with
+the measured height) and yaw (quaternion) of the box on the pad, zeros when none.
 
 **Reward** (``reward_mode``, high-level; ``compute_*_reward(obs, action, info)`` return exactly
 what :meth:`step` returns, from ``info``):
@@ -89,7 +98,12 @@ what :meth:`step` returns, from ``info``):
   final executed utilization (in [0, 1]) minus 0.1 per infeasible action;
 - ``sparse``: 1.0 at the step where the episode ends with ``success``, else 0;
 - ``none``: 0.
-With ``high_level=False`` every mode gives 0 for now (the placement reward is the high-level one).
+With ``high_level=False`` ``dense`` is staged, as ManiSkill's tasks do, six stages each worth at
+most 1: reach (``1 - tanh(5 d)``, d the cup's distance to the box top), attached, carry
+(``1 - tanh(5 d)``, d the box's distance to its target centre), at the target (within the
+success tolerances), released there, at rest there (``1 - tanh(10 v)``); a step that places a box
+earns the full 6 if it is placed as planned, 0 if not. ``normalized_dense`` is ``dense / 6`` in
+[0, 1]; ``sparse`` as above.
 
 **Info** (batched tensors, ``(1,)`` unless noted): ``success``, ``fail``, ``done``,
 ``num_placed``, ``num_as_planned``, ``planned_utilization``, ``executed_utilization`` (planned
@@ -134,6 +148,7 @@ from __future__ import annotations
 import math
 import time
 import warnings
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -214,6 +229,15 @@ SOLVER_POSITION_ITERATIONS = 80
 SIM_FREQ_HZ = 200
 #: Sim seconds after a spawn before the camera measures the box.
 SPAWN_SETTLE_S = 0.05
+#: Low-level mode: a released box off the pad is placed once it has been at rest (linear speed
+#: under 1 cm/s, angular under 0.1 rad/s: ManiSkill's ``Actor.is_static`` defaults) this many
+#: control steps in a row (0.15 s at 20 Hz).
+REST_STEPS = 3
+REST_LIN_M_S = 0.01
+REST_ANG_RAD_S = 0.1
+#: Low-level mode: stages of the dense reward, each worth at most 1 (reach, attach, carry, at
+#: the target, released there, at rest): the most a step earns, and the normalizer.
+LOW_LEVEL_STAGES = 6.0
 #: Where the pool's boxes wait for their turn (world m): kinematic, invisible, 1 m under the
 #: ground (kinematic bodies do not collide with static ones such as the ground), on a grid of
 #: this pitch behind the robot so that no two overlap.
@@ -307,6 +331,7 @@ class BinPackSuctionEnv(BaseEnv):
         motion: MotionConfig | None = None,
         pick_max_side_m: float = 0.12,
         strict: bool = False,
+        planner: Any = "grid-flat",
         **kwargs,
     ):
         if not (isinstance(cell_size_m, int | float) and math.isfinite(cell_size_m) and cell_size_m > 0):
@@ -342,6 +367,13 @@ class BinPackSuctionEnv(BaseEnv):
             )
         if self.high_level:
             kwargs["control_mode"] = "pd_ee_pose"
+        else:  # the placement of each box, planned when it arrives (a tibin policy or its name)
+            from tibin.policies import make_policy
+
+            self._planner = make_policy(planner) if isinstance(planner, str) else planner
+        self._low: dict | None = None  # low-level mode: the current box's plan and record
+        self._rest_steps = 0  # low-level mode: control steps the released box has been at rest
+        self._step_committed: bool | None = None  # low-level: a box was placed this step (as planned?)
 
         from tibin.engine import PackingEngine
 
@@ -378,7 +410,12 @@ class BinPackSuctionEnv(BaseEnv):
         super().__init__(*args, robot_uids=robot_uids, **kwargs)
         if self.high_level:
             self.single_action_space = spaces.MultiDiscrete([L, W, 2])
-            self.action_space = self.single_action_space  # like ManiSkill's with num_envs == 1
+        else:  # the controller's action and suction (> 0: on) as the last dimension
+            ctrl = self.single_action_space
+            low = np.append(np.asarray(ctrl.low, dtype=np.float32), -1.0).astype(np.float32)
+            high = np.append(np.asarray(ctrl.high, dtype=np.float32), 1.0).astype(np.float32)
+            self.single_action_space = spaces.Box(low, high, dtype=np.float32)
+        self.action_space = self.single_action_space  # like ManiSkill's with num_envs == 1
 
     # ------------------------------------------------------------------ configuration
     @property
@@ -652,6 +689,7 @@ class BinPackSuctionEnv(BaseEnv):
         self._action_mask[:] = False
         self._step_invalid, self._step_penalty, self._step_gain = False, 0.0, 0.0
         self._last_executed = 0.0
+        self._low, self._rest_steps, self._step_committed = None, 0, None
         self._done = self._failed = False
         self._broken = None
         self.end_reason = ""
@@ -728,6 +766,8 @@ class BinPackSuctionEnv(BaseEnv):
         self._action_mask = self._feasible_placements()
         if not self._action_mask.any():
             self._finish(f"box {est['cells'].tolist()} fits nowhere")
+        elif not self.high_level:
+            self._plan_low_level()
         return self._current
 
     def _pad_draws(self) -> tuple[np.ndarray, float, list[float]]:
@@ -915,6 +955,7 @@ class BinPackSuctionEnv(BaseEnv):
 
     def step(self, action):
         if not self.high_level:
+            self._step_committed = None
             return super().step(action)
         self._check_running()
         if action is None:
@@ -995,10 +1036,10 @@ class BinPackSuctionEnv(BaseEnv):
             near_top = max(near_top, self.wall_top_z)
         return near_top + box_h_m + self.motion_config.final_margin_m
 
-    def _pick_and_place(self, plan: np.ndarray) -> dict:
-        t0 = time.perf_counter()
-        steps0 = self.motion.control_steps
-        render0 = self.render_seconds
+    def _waypoints(self, plan) -> tuple[list, np.ndarray]:
+        """The eight TCP waypoints of the current box's pick and place for ``plan`` (a placement
+        row: orientation, x, y, z, a, b, c), turned the other way round where the arm cannot
+        reach one way (:func:`reachable_waypoints`), and the target's centre xy (m)."""
         cur = self._current
         ori, x, y, z, a, b, c = (int(v) for v in plan)
         cell = self.cell_size_m
@@ -1010,7 +1051,6 @@ class BinPackSuctionEnv(BaseEnv):
         place_z = o[2] + z * cell + h + RELEASE_GAP_M
         travel = self._travel_z(h)
         slow_z = min(travel, max(place_z, self._slow_descent_z(x, y, a, b, h)))
-
         label = f"box {cur['index']} at cells ({x}, {y}, {z}) orientation {ori}"
         waypoints = reachable_waypoints(
             self.motion,
@@ -1020,7 +1060,45 @@ class BinPackSuctionEnv(BaseEnv):
                 top, pick_yaw, target_xy, place_yaw, travel, slow_z, place_z, APPROACH_M
             ),
         )
-        rec = {
+        return waypoints, target_xy
+
+    def pick_place_script(self, waypoints: list) -> Iterator[tuple]:
+        """The control of one pick and place along its eight :meth:`_waypoints`: yields
+        ``("step", p, yaw, label)`` for each control step (the commanded TCP pose) and
+        ``("attach",)`` / ``("release",)`` where suction switches. High-level steps execute it;
+        :class:`tibin.maniskill_task.scripted.ScriptedPickPlace` turns it into low-level
+        actions. The settling moves read the TCP between steps: step the env before the next.
+
+        The descent's last part and the way back out of the gap run at
+        ``MotionConfig.final_speed_m_s``: the 30 cm tool swings when it leaves at full speed, and
+        its tube knocked a neighbour 8 mm aside (paper-m1 seed 3, stable, box 170 while box 182
+        was placed beside it)."""
+        m = self.motion
+        final = self.motion_config.final_speed_m_s
+
+        def move(i, settle=True, speed=None):
+            name, p, yw = waypoints[i]
+            return (("step", q, y, name) for q, y in m.targets(p, yw, settle=settle, speed_m_s=speed))
+
+        def hold(label):
+            return (("step", m.cmd_p, m.cmd_yaw, label) for _ in range(HOLD_STEPS))
+
+        yield from move(0, settle=False)  # above the box
+        yield from move(1)  # on the box
+        yield ("attach",)
+        yield from hold("attach")
+        for i in (2, 3, 4):  # lift, above the target, into the bin
+            yield from move(i, settle=waypoints[i][0] not in ("lift", "into the bin"))
+        yield from move(5, speed=final)  # release pose
+        yield from hold("before release")
+        yield ("release",)
+        yield from move(6, settle=False, speed=final)  # out of the gap
+        yield from move(7, settle=False)  # retreat
+
+    def _new_record(self, plan) -> dict:
+        cur = self._current
+        ori, x, y, z, a, b, c = (int(v) for v in plan)
+        return {
             "index": cur["index"],
             "true_cells": cur["true_cells"].tolist(),
             "true_size_m": cur["true_size_m"].tolist(),
@@ -1032,43 +1110,13 @@ class BinPackSuctionEnv(BaseEnv):
             "picked": False,
             "as_planned": False,
         }
-        actor = cur["actor"]
-        try:
-            (name, p, yw), (name2, p2, yw2) = waypoints[0], waypoints[1]
-            self.motion.move_to(p, yw, name, settle=False)
-            self.motion.move_to(p2, yw2, name2)
-            self.attach()
-            rec["picked"] = True
-            rel = actor.pose.sp.inv() * self.agent.tcp.pose.sp  # the cup in the box frame
-            rec["grip_offset_m"] = [float(v) for v in rel.p[:2]]
-            rec["grip_yaw_deg"] = math.degrees(yaw_of(rel.q))  # cup yaw in the box frame (~0)
-            if self.capture_storyboard:
-                self.storyboard.append((f"pick {cur['index']}", self._picture()))
-            self.motion.hold(HOLD_STEPS, "attach")
-            for name, p, yw in waypoints[2:5]:
-                self.motion.move_to(p, yw, name, settle=name not in ("lift", "into the bin"))
-            name, p, yw = waypoints[5]
-            self.motion.move_to(p, yw, name, speed_m_s=self.motion_config.final_speed_m_s)
-            self.motion.hold(HOLD_STEPS, "before release")
-            self.release()
-            if self.capture_storyboard:
-                self.storyboard.append((f"place {cur['index']}", self._picture()))
-            # out of the gap as slowly as into it: the 30 cm tool swings when it leaves at full
-            # speed, and its tube knocked a neighbour 8 mm aside (paper-m1 seed 3, stable, box
-            # 170 while box 182 was placed beside it)
-            name, p, yw = waypoints[6]
-            self.motion.move_to(p, yw, name, settle=False, speed_m_s=self.motion_config.final_speed_m_s)
-            name, p, yw = waypoints[7]
-            self.motion.move_to(p, yw, name, settle=False)
-        except SuctionError as err:
-            self.release()
-            rec["error"] = str(err)
-            self._failed = True
-            self.end_reason = f"box {cur['index']}: {err}"
-        except UnreachableError:
-            self.release()
-            raise
-        rec["actor"] = actor
+
+    def _close_record(self, rec: dict, target_xy, steps0: int, t0: float, render0: float) -> dict:
+        """The record's planned centre, errors and costs, appended to :attr:`records`; the pad is
+        empty until the next spawn."""
+        cur = self._current
+        cell, o, z = self.cell_size_m, self.container_origin_m, rec["position"][2]
+        rec["actor"] = cur["actor"]
         rec["planned_center_m"] = [
             float(target_xy[0]),
             float(target_xy[1]),
@@ -1082,6 +1130,172 @@ class BinPackSuctionEnv(BaseEnv):
         self._current = None
         self._action_mask[:] = False
         return rec
+
+    def _pick_and_place(self, plan: np.ndarray) -> dict:
+        t0 = time.perf_counter()
+        steps0 = self.motion.control_steps
+        render0 = self.render_seconds
+        cur = self._current
+        waypoints, target_xy = self._waypoints(plan)
+        rec = self._new_record(plan)
+        actor = cur["actor"]
+        try:
+            for event in self.pick_place_script(waypoints):
+                if event[0] == "step":
+                    self.motion._control_step(event[1], event[2], event[3])
+                elif event[0] == "attach":
+                    self.attach()
+                    rec["picked"] = True
+                    rel = actor.pose.sp.inv() * self.agent.tcp.pose.sp  # the cup in the box frame
+                    rec["grip_offset_m"] = [float(v) for v in rel.p[:2]]
+                    rec["grip_yaw_deg"] = math.degrees(yaw_of(rel.q))  # cup yaw in the box frame (~0)
+                    if self.capture_storyboard:
+                        self.storyboard.append((f"pick {cur['index']}", self._picture()))
+                else:
+                    self.release()
+                    if self.capture_storyboard:
+                        self.storyboard.append((f"place {cur['index']}", self._picture()))
+        except SuctionError as err:
+            self.release()
+            rec["error"] = str(err)
+            self._failed = True
+            self.end_reason = f"box {cur['index']}: {err}"
+        except UnreachableError:
+            self.release()
+            raise
+        return self._close_record(rec, target_xy, steps0, t0, render0)
+
+    # ------------------------------------------------------------------ low-level mode
+    def _planned_row(self, target) -> np.ndarray:
+        """The placement row (orientation, x, y, z, a, b, c) ``place_at(target)`` would make for
+        the current box, without placing it (the engine's footprint heights)."""
+        x, y, o = (int(v) for v in target)
+        z = int(self.engine.footprint_heights()[0, o, x, y])
+        l, w, h = (int(v) for v in self._current["cells"])
+        a, b = (l, w) if o == 0 else (w, l)
+        return np.array([o, x, y, z, a, b, h])
+
+    def _plan_low_level(self, restored: dict | None = None) -> None:
+        """Low-level mode: the planner's placement of the box just put on the pad (its target
+        pose goes into the observation), and its record, closed when the box is placed."""
+        if restored is None:
+            target = self.policy_action(self._planner)
+            if target is None:
+                self._finish("closed by the planner")
+                return
+            target = np.asarray(target, dtype=np.int64).reshape(3)
+            if not self._action_mask[tuple(target)]:
+                target = self._fallback_target()
+        else:
+            target = np.asarray(restored["target"], dtype=np.int64)
+        row = self._planned_row(target)
+        _, x, y, z, a, b, _ = (int(v) for v in row)
+        cell, o = self.cell_size_m, self.container_origin_m
+        h = float(self._current["measured_size_m"][2])
+        centre = o + np.array([(x + a / 2) * cell, (y + b / 2) * cell, z * cell + h / 2])
+        yaw = 0.0 if row[0] == 0 else math.pi / 2
+        rec = self._new_record(row)
+        rec["requested"], rec["invalid_action"] = target.tolist(), False
+        self._low = {
+            "target": target,
+            "row": row,
+            "target_xy": centre[:2].copy(),
+            "target_pose": np.concatenate([centre, _quat_z(yaw)]).astype(np.float32),
+            "rec": rec,
+            "steps0": self.motion.control_steps,
+            "t0": time.perf_counter(),
+            "render0": self.render_seconds,
+        }
+        if restored is not None:
+            for k in ("picked", "grip_offset_m", "grip_yaw_deg"):
+                if restored.get(k) is not None:
+                    rec[k] = restored[k]
+            self._low["steps0"] = restored["steps0"]
+        self._rest_steps = 0 if restored is None else restored["rest_steps"]
+
+    def _step_action(self, action):
+        """Low-level mode: suction from the action's last value (> 0: on; on with the cup off the
+        box's top holds nothing), the controller's step with the rest, then the placement of a
+        released box that has come to rest off the pad (committed to the engine as planned, its
+        record closed, the next box spawned)."""
+        if self.high_level or action is None or isinstance(action, dict):
+            return super()._step_action(action)
+        n = self.single_action_space.shape[0]
+        a = action.detach().cpu() if isinstance(action, torch.Tensor) else torch.as_tensor(np.asarray(action))
+        if tuple(a.shape) not in ((n,), (1, n)) or not a.dtype.is_floating_point:
+            raise ValueError(
+                f"a low-level action is ({n},) numbers: the controller's {n - 1} and suction last "
+                f"(> 0 on); got shape {tuple(a.shape)} {a.dtype}"
+            )
+        a = a.reshape(1, n).to(torch.float32)
+        on = bool(a[0, -1] > 0)
+        cur = self._current
+        if on and not self.suction.holding and cur is not None and not self._done:
+            try:
+                self.attach()
+            except SuctionError:
+                pass  # the cup is not on the box top: suction holds nothing
+            else:
+                rec = self._low["rec"]
+                rec["picked"] = True
+                rel = cur["actor"].pose.sp.inv() * self.agent.tcp.pose.sp
+                rec["grip_offset_m"] = [float(v) for v in rel.p[:2]]
+                rec["grip_yaw_deg"] = math.degrees(yaw_of(rel.q))
+        elif not on and self.suction.holding:
+            self.release()
+        super()._step_action(a[:, :-1])
+        self.motion.control_steps += 1
+        self._low_level_progress()
+        return a
+
+    def _on_pad(self, actor) -> bool:
+        p = actor.pose.p[0].numpy()
+        pad = self._pad_center
+        return bool(np.all(np.abs(p[:2] - pad[:2]) <= PAD_HALF_M) and p[2] < pad[2] + self.pick_max_side_m)
+
+    def _low_level_progress(self) -> None:
+        cur = self._current
+        if cur is None or self._done or self.suction.holding or self._on_pad(cur["actor"]):
+            self._rest_steps = 0
+            return
+        actor = cur["actor"]
+        lin = float(torch.linalg.norm(actor.linear_velocity[0]))
+        ang = float(torch.linalg.norm(actor.angular_velocity[0]))
+        self._rest_steps = self._rest_steps + 1 if lin < REST_LIN_M_S and ang < REST_ANG_RAD_S else 0
+        if self._rest_steps < REST_STEPS:
+            return
+        low = self._low
+        self._plan(low["target"])  # the box goes into the engine where it was planned
+        rec = self._close_record(low["rec"], low["target_xy"], low["steps0"], low["t0"], low["render0"])
+        self._step_committed = rec["as_planned"]
+        self._low, self._rest_steps = None, 0
+        self.spawn_next_box()
+
+    def _low_level_reward(self) -> float:
+        """The staged dense reward of low-level mode, 0..LOW_LEVEL_STAGES: reach (the cup to
+        the box top, 1 - tanh(5 d)), attached (1), carry (the box to its target centre,
+        1 - tanh(5 d)), at the target (within the tolerances: 1), released there (1), at rest
+        there (1 - tanh(10 v)); the full 6 in the step a box is placed as planned, 0 if not."""
+        if self._step_committed is not None:
+            return LOW_LEVEL_STAGES if self._step_committed else 0.0
+        cur, low = self._current, self._low
+        if cur is None or low is None or self._done:
+            return 0.0
+        actor = cur["actor"]
+        p = actor.pose.p[0].numpy().astype(np.float64)
+        top = p + np.array([0.0, 0.0, cur["true_size_m"][2] / 2])
+        tcp = self.agent.tcp.pose.p[0].numpy().astype(np.float64)
+        holding = self.suction.holding
+        rec = {**low["rec"], "actor": actor}
+        rec["planned_center_m"] = [*low["target_xy"], float(low["target_pose"][2])]
+        at_target = float(self._box_error(rec)["ok"])
+        carry = 1.0 - math.tanh(5.0 * float(np.linalg.norm(p - np.asarray(rec["planned_center_m"]))))
+        if holding:
+            return 1.0 + 1.0 + carry + at_target
+        if at_target and not self._on_pad(actor):
+            speed = float(torch.linalg.norm(actor.linear_velocity[0]))
+            return 1.0 + 1.0 + carry + 1.0 + 1.0 + (1.0 - math.tanh(10.0 * speed))
+        return 1.0 - math.tanh(5.0 * float(np.linalg.norm(tcp - top)))
 
     # ------------------------------------------------------------------ evaluation
     def _box_error(self, rec: dict) -> dict:
@@ -1172,6 +1386,8 @@ class BinPackSuctionEnv(BaseEnv):
             "invalid_action": t(self._step_invalid, torch.bool),
             "penalty": t(self._step_penalty),
             "executed_utilization_change": t(self._step_gain),
+            # low-level mode: a box was placed in this step (and placed_as_planned says how)
+            "box_committed": t(self._step_committed is not None, torch.bool),
         }
         return out
 
@@ -1195,7 +1411,12 @@ class BinPackSuctionEnv(BaseEnv):
         if self.obs_mode == "state":  # one flat vector: ManiSkill concatenates (1, D) pieces
             heightmap, voxels = heightmap.reshape(1, -1), voxels.reshape(1, -1)
             action_mask = action_mask.reshape(1, -1).to(torch.float32)
+        extra = {}
+        if not self.high_level:  # the planned pose of the box on the pad: centre (m), yaw quaternion
+            target = self._low["target_pose"] if self._low is not None else np.zeros(7, dtype=np.float32)
+            extra["target_pose"] = torch.as_tensor(target, dtype=torch.float32)[None]
         return dict(
+            **extra,
             tcp_pose=self.agent.tcp.pose.raw_pose,
             heightmap=heightmap,
             voxels=voxels,
@@ -1238,6 +1459,7 @@ class BinPackSuctionEnv(BaseEnv):
             "failed_at": -1 if self.failed_at is None else self.failed_at,
             "cmd_p": self.motion.cmd_p,
             "held_rel_pose": rel,
+            "low_plan": self._low_plan_vector(),
         }
         texts = {"end_reason": self.end_reason, "broken": self._broken or ""}
         # without the grid candidates: policies enable them on the engine, and query them afresh
@@ -1313,6 +1535,40 @@ class BinPackSuctionEnv(BaseEnv):
             self._action_mask = self._feasible_placements()
         else:
             self._action_mask[:] = False
+        self._low, self._rest_steps, self._step_committed = None, 0, None
+        v = progress["low_plan"]
+        if v is not None and self._current is not None and not self.high_level:
+            picked = bool(v[3])
+            self._plan_low_level(
+                {
+                    "target": v[:3].astype(np.int64),
+                    "picked": picked,
+                    "grip_offset_m": [float(v[4]), float(v[5])] if picked else None,
+                    "grip_yaw_deg": float(v[6]) if picked else None,
+                    "steps0": int(v[7]),
+                    "rest_steps": int(v[8]),
+                }
+            )
+
+    def _low_plan_vector(self) -> np.ndarray | None:
+        """Low-level mode: the current box's plan and its record so far, as
+        :data:`task_state.VECTORS` ``low_plan`` (None when there is none)."""
+        low = self._low
+        if low is None:
+            return None
+        rec = low["rec"]
+        grip = rec.get("grip_offset_m", [math.nan, math.nan])
+        return np.array(
+            [
+                *low["target"],
+                float(rec["picked"]),
+                *grip,
+                rec.get("grip_yaw_deg", math.nan),
+                low["steps0"],
+                self._rest_steps,
+            ],
+            dtype=np.float64,
+        )
 
     def _restored_record(self, k: int, r: dict) -> dict:
         """The placement record of box ``k`` from a task state (:data:`task_state.RECORD`)."""
@@ -1375,15 +1631,17 @@ class BinPackSuctionEnv(BaseEnv):
     # ------------------------------------------------------------------ rewards (module docstring)
     def compute_dense_reward(self, obs, action, info):
         """Percentage points of the bin volume: ``100 * executed_utilization_change - penalty``
-        (high-level; 0 with ``high_level=False``)."""
+        (high-level); with ``high_level=False`` the staged reward of :meth:`_low_level_reward`."""
         if not self.high_level:
-            return torch.zeros(1, dtype=torch.float32)
+            return torch.tensor([self._low_level_reward()], dtype=torch.float32)
         gain = info["executed_utilization_change"].to(torch.float32)
         return 100.0 * gain - info["penalty"].to(torch.float32)
 
     def compute_normalized_dense_reward(self, obs, action, info):
-        """``dense / 100``: fractions of the bin volume (at most 1 per step and per episode)."""
-        return self.compute_dense_reward(obs, action, info) / 100.0
+        """``dense / 100``: fractions of the bin volume (at most 1 per step and per episode);
+        low-level: ``dense / LOW_LEVEL_STAGES``, in [0, 1]."""
+        scale = 100.0 if self.high_level else LOW_LEVEL_STAGES
+        return self.compute_dense_reward(obs, action, info) / scale
 
     def compute_sparse_reward(self, obs, action, info):
         """1.0 where the episode ended with ``success``, else 0 (no -1 for ``fail``)."""

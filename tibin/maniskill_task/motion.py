@@ -26,7 +26,7 @@ orientation (the TCP frame's ``x`` axis at yaw 0 is world ``x``).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -213,7 +213,21 @@ class CartesianMotion:
         speed_m_s: float | None = None,
     ):
         """Straight line from the last commanded pose to ``p`` (yaw interpolated linearly), at
-        ``speed_m_s`` (default ``config.speed_m_s``)."""
+        ``speed_m_s`` (default ``config.speed_m_s``): the control steps of :meth:`targets`."""
+        for q, y in self.targets(p, yaw, settle, speed_m_s):
+            self._control_step(q, y, label)
+
+    def targets(
+        self,
+        p: Sequence[float],
+        yaw: float | None = None,
+        settle: bool = True,
+        speed_m_s: float | None = None,
+    ) -> Iterator[tuple[np.ndarray, float]]:
+        """The commanded ``(p, yaw)`` of each control step of a :meth:`move_to` (smoothstep
+        along the line; with ``settle``, up to ``config.max_settle_steps`` more at ``p`` until
+        the TCP is within ``config.settle_tol_m``: read between steps, so the caller steps the
+        env before asking for the next one). The last commanded pose is updated as they go."""
         if self.cmd_p is None:
             self.sync()
         p = np.asarray(p, dtype=np.float64)
@@ -230,13 +244,13 @@ class CartesianMotion:
         for i in range(1, n + 1):
             s = i / n
             s = s * s * (3 - 2 * s)  # smoothstep: zero velocity at both ends
-            self._control_step(start + s * (p - start), yaw0 + s * dyaw, label)
+            yield start + s * (p - start), yaw0 + s * dyaw
         self.cmd_p, self.cmd_yaw = p, yaw
         if settle:
             for _ in range(self.config.max_settle_steps):
                 if np.linalg.norm(self.tcp_p() - p) <= self.config.settle_tol_m:
                     break
-                self._control_step(p, yaw, label)
+                yield p, yaw
 
     def hold(self, steps: int, label: str = "hold") -> None:
         """Hold the last commanded pose for ``steps`` control steps."""

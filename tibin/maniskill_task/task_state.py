@@ -15,7 +15,7 @@ Keys (``N`` = the pool's boxes, :attr:`BinPackSuctionEnv.pool_size`):
 - ``engine/<name>``: :meth:`tibin.engine.PackingEngine.state_dict` flattened (the ``BinState``
   fields by name, the current item and its candidates, the last placement);
 - ``progress (1, 15)`` float64: :data:`PROGRESS` in that order; ``cmd_p (1, 3)``,
-  ``held_rel_pose (1, 7)`` float64: :data:`VECTORS` (NaN when unset);
+  ``held_rel_pose (1, 7)``, ``low_plan (1, 9)`` float64: :data:`VECTORS` (NaN when unset);
 - ``end_reason``, ``broken`` ``(1, 256)`` uint8: :data:`TEXTS`;
 - ``box/<field> (1, N * size)``: per box, :data:`MEASURED` (the camera's estimate when the box
   was put on the pad, for the boxes spawned so far) and :data:`RECORD` (its placement record,
@@ -49,8 +49,11 @@ PROGRESS = (
     "step_gain",  # the last step's change in executed utilization (fraction)
     "failed_at",  # the box whose placement saw the first failure, -1 if none
 )
-#: more progress: the commanded tool position (m), the held box's pose in the TCP frame (suction)
-VECTORS = {"cmd_p": 3, "held_rel_pose": 7}
+#: more progress: the commanded tool position (m), the TCP pose in the held box's frame (suction:
+#: p, q), and in low-level mode the current box's plan and record so far (target x, y,
+#: orientation, picked, grip offset x, y (m), grip yaw (deg), control steps at its spawn, control
+#: steps at rest)
+VECTORS = {"cmd_p": 3, "held_rel_pose": 7, "low_plan": 9}
 #: texts, each ``(1, 256)`` uint8 (UTF-8, zero padded): why the episode ended; why it was aborted
 TEXTS = ("end_reason", "broken")
 #: per-box fields of the measurement when a box is put on the pad: name -> (shape, dtype)
