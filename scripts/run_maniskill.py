@@ -95,6 +95,13 @@ def build_parser() -> OneLineParser:
         default=None,
         help="how much narrower than its cells a box is in x and y, in cells (default 0.3)",
     )
+    ap.add_argument(
+        "--realism",
+        default=None,
+        metavar="SWITCHES",
+        help="realism switches (tibin.maniskill_task.realism): depth-noise, seg-from-depth, off-grid, "
+        "mass, suction-limit, pose-noise, several joined by +, or all (default: none)",
+    )
     ap.add_argument("--out", default="runs/maniskill", help="output folder (runs/maniskill)")
     ap.add_argument("--no-video", action="store_true", help="no episode.mp4")
     ap.add_argument("--no-storyboard", action="store_true", help="no storyboard.png")
@@ -172,6 +179,7 @@ def _summary(env, wall_s: float, ends: list[dict | None]) -> dict:
     ]
     cells_ok = [r["measured_cells"] in (r["true_cells"], swapped(r["true_cells"])) for r in recs]
     picked = [r for r in recs if r["picked"]]
+    ends_all = ends
     # the records' errors are taken when each box was released; these at the end of the episode
     ends = [e for e in ends if e is not None]  # in the order of ``picked``
     final = [1e3 * e["error_xy_m"] for e in ends]
@@ -183,9 +191,15 @@ def _summary(env, wall_s: float, ends: list[dict | None]) -> dict:
     def mean(key, rs, scale=1.0):
         return float(np.mean([r[key] * scale for r in rs])) if rs else float("nan")
 
+    failures: dict[str, int] = {}
+    for r, e in zip(recs, ends_all):
+        why = env.failure_of(r, e)
+        if why is not None:
+            failures[why] = failures.get(why, 0) + 1
     return {
         "boxes": n,
         "as_planned": int(info["num_as_planned"][0]),
+        "failures": failures,
         "success": bool(info["success"][0]),
         "fail": bool(info["fail"][0]),
         "end_reason": env.end_reason,
@@ -224,6 +238,10 @@ def _table(s: dict) -> str:
         ("episode", verdict),
         ("support rule / clearance", f"{s['support_rule']} / {s['clearance_mm']:.1f} mm"),
         ("boxes placed / as planned", f"{s['boxes']} / {s['as_planned']}"),
+        (
+            "boxes out of tolerance, why",
+            ", ".join(f"{k} {v}" for k, v in sorted(s.get("failures", {}).items())) or "none",
+        ),
         ("planned utilization", f"{100 * s['planned_utilization']:.2f} %"),
         ("executed utilization", f"{100 * s['executed_utilization']:.2f} %"),
         (
@@ -305,6 +323,7 @@ def _main(argv: list[str]) -> int:
             cell_size_m=args.cell_size,
             num_boxes=args.boxes,
             perception=args.perception,
+            realism=args.realism,
             obs_mode="state_dict",
             sim_backend="cpu",
             render_backend="cpu",
@@ -370,12 +389,15 @@ def _main(argv: list[str]) -> int:
     if board is not None:  # the final panels: the boxes out of tolerance at the end in red
         board.finish([r["index"] for r, e in zip(u.records, ends) if e is None or not e["ok"]])
     s = _summary(u, wall, ends)
+    if code == 1:  # the box the arm could not reach
+        s["failures"]["unreachable"] = s["failures"].get("unreachable", 0) + 1
     if board is not None:
         s["picture_s"] += board.seconds
     s["make_s"] = make_s
     s["support_rule"] = u.container_spec.support_rule
     s["stable_margin_ticks"] = u.container_spec.stable_margin_ticks
     s["clearance_mm"] = 1e3 * u.clearance_m
+    s["realism"] = args.realism or "none"
     if error:
         s["error"] = error
     records = [{k: v for k, v in r.items() if k not in ("actor", "_logged")} for r in u.records]

@@ -332,6 +332,7 @@ class BinPackSuctionEnv(BaseEnv):
         pick_max_side_m: float = 0.12,
         strict: bool = False,
         planner: Any = "grid-flat",
+        realism: Any = None,
         **kwargs,
     ):
         if not (isinstance(cell_size_m, int | float) and math.isfinite(cell_size_m) and cell_size_m > 0):
@@ -339,6 +340,10 @@ class BinPackSuctionEnv(BaseEnv):
         if perception not in ("camera", "ground_truth"):
             raise ValueError(f"perception must be 'camera' or 'ground_truth', got {perception!r}")
         _check_backend(kwargs)
+        from .realism import parse_realism
+
+        #: the realism switches (:mod:`tibin.maniskill_task.realism`; all off by default)
+        self.realism = parse_realism(realism)
         if num_boxes is not None and (isinstance(num_boxes, bool) or int(num_boxes) < 1):
             raise ValueError(f"num_boxes must be >= 1, got {num_boxes!r}")
         self.container_spec, self._source, self.source_name = _parse_items(
@@ -371,6 +376,9 @@ class BinPackSuctionEnv(BaseEnv):
             from tibin.policies import make_policy
 
             self._planner = make_policy(planner) if isinstance(planner, str) else planner
+        self._dropped: set[int] = set()  # boxes suction dropped (realism suction_max_n)
+        self._held_v = None  # the held box's velocity at the last control step (m/s)
+        self._pool_size_m = np.zeros((0, 3))  # (pool_size, 3) the boxes' true sizes (m)
         self._low: dict | None = None  # low-level mode: the current box's plan and record
         self._rest_steps = 0  # low-level mode: control steps the released box has been at rest
         self._step_committed: bool | None = None  # low-level: a box was placed this step (as planned?)
@@ -537,6 +545,25 @@ class BinPackSuctionEnv(BaseEnv):
         c, cell = np.asarray(cells, dtype=np.float64), self.cell_size_m
         return np.array([c[0] * cell - self.clearance_m, c[1] * cell - self.clearance_m, c[2] * cell])
 
+    def _box_properties(self, seq: int, k: int, cells) -> tuple[np.ndarray, float, np.ndarray, float]:
+        """Box ``k``'s true size (m), density (kg/m^3), centre-of-mass offset (m, box frame) and
+        friction: the ideal ones, or with :attr:`realism` drawn from the box's own RNG
+        (:func:`~tibin.maniskill_task.realism.box_rng`; always eight draws in one order, so a
+        switch does not change another's draws)."""
+        from .realism import box_rng
+
+        r = self.realism
+        size = self._box_size_m(cells)
+        if not r.any:
+            return size, DENSITY_KG_M3, np.zeros(3), FRICTION
+        rng = box_rng(seq, k)
+        short, scale = rng.uniform(0.0, 1.0, 3), rng.uniform(0.0, 1.0)
+        com, fric = rng.uniform(-1.0, 1.0, 3), rng.uniform(0.0, 1.0)
+        size = size - short * r.size_offgrid_m
+        density = DENSITY_KG_M3 * (r.mass_scale[0] + scale * (r.mass_scale[1] - r.mass_scale[0]))
+        friction = FRICTION if r.friction is None else r.friction[0] + fric * (r.friction[1] - r.friction[0])
+        return size, float(density), com * r.com_offset * size / 2, float(friction)
+
     @staticmethod
     def _park_pose(k: int) -> sapien.Pose:
         x0, y0, z0 = PARK_ORIGIN_M
@@ -554,12 +581,15 @@ class BinPackSuctionEnv(BaseEnv):
         seq, sequence = self._episode_sequence(options)
         cells = np.asarray(sequence[: self._pool_length(sequence)], dtype=np.int64).reshape(-1, 3)
         self._check_pickable(cells)
-        mat = sapien.physx.PhysxMaterial(FRICTION, FRICTION, 0.0)
         self._pool = []
+        sizes = []
         for k, c in enumerate(cells):
-            half = (self._box_size_m(c) / 2).tolist()
+            size, density, com, friction = self._box_properties(seq, k, c)
+            sizes.append(size)
+            half = (size / 2).tolist()
+            mat = sapien.physx.PhysxMaterial(friction, friction, 0.0)
             b = self.scene.create_actor_builder()
-            b.add_box_collision(half_size=half, material=mat, density=DENSITY_KG_M3)
+            b.add_box_collision(half_size=half, material=mat, density=density)
             b.add_box_visual(
                 half_size=half, material=sapien.render.RenderMaterial(base_color=[0.6, 0.6, 0.6, 1])
             )
@@ -568,9 +598,12 @@ class BinPackSuctionEnv(BaseEnv):
             for shape in actor._bodies[0].collision_shapes:
                 shape.set_contact_offset(CONTACT_OFFSET_CELLS * self.cell_size_m)
                 shape.set_rest_offset(0.0)
+            if np.any(com):
+                actor._bodies[0].cmass_local_pose = sapien.Pose(p=com.tolist())
             self._park(actor, k)
             self._pool.append(actor)
         self._pool_cells = cells
+        self._pool_size_m = np.asarray(sizes, dtype=np.float64).reshape(-1, 3)
         self._sequence = sequence
         self._pool_key = (seq, len(sequence), cells.tobytes())
         self.boxes, self.records, self._measured, self._current = [], [], [], None
@@ -690,6 +723,7 @@ class BinPackSuctionEnv(BaseEnv):
         self._step_invalid, self._step_penalty, self._step_gain = False, 0.0, 0.0
         self._last_executed = 0.0
         self._low, self._rest_steps, self._step_committed = None, 0, None
+        self._dropped, self._held_v = set(), None
         self._done = self._failed = False
         self._broken = None
         self.end_reason = ""
@@ -746,7 +780,7 @@ class BinPackSuctionEnv(BaseEnv):
             return None
         self._next_item += 1
         cells = self._pool_cells[k].copy()
-        size = self._box_size_m(cells)
+        size = self._pool_size_m[k].copy()
         xy, yaw, colour = self._pad_draws()
         actor = self._pool[k]
         self._unpark(
@@ -755,7 +789,7 @@ class BinPackSuctionEnv(BaseEnv):
         self.boxes.append(actor)
         for _ in range(max(1, round(SPAWN_SETTLE_S * self.sim_freq))):
             self.scene.step()
-        est = self._measure(actor, size, cells)
+        est = self._measure(actor, size, cells, k)
         self._measured.append({**est, "colour": colour})
         self._current = {"index": k, "actor": actor, "true_cells": cells, "true_size_m": size, **est}
         items = torch.as_tensor(np.asarray(est["cells"], dtype=np.int32)[None])
@@ -779,8 +813,8 @@ class BinPackSuctionEnv(BaseEnv):
         colour = [*self._rng.uniform(0.25, 0.95, size=3).tolist(), 1.0]
         return xy, yaw, colour
 
-    def _measure(self, actor, size, cells) -> dict:
-        """Perception (or the ground truth with ``perception="ground_truth"``)."""
+    def _measure(self, actor, size, cells, index: int = 0) -> dict:
+        """Perception (or the ground truth with ``perception="ground_truth"``), of box ``index``."""
         t0 = time.perf_counter()
         if self.perception == "ground_truth":
             p = actor.pose.p[0].numpy().astype(np.float64)
@@ -800,11 +834,16 @@ class BinPackSuctionEnv(BaseEnv):
             data = rc.get_picture("PositionSegmentation")
             pos = data[..., :3].astype(np.float64) / 1000.0  # integer millimetres
             seg = data[..., 3]
+            model = np.asarray(rc.get_model_matrix(), dtype=np.float64)
+            box_id = int(actor._objs[0].per_scene_id)
+            r = self.realism
+            if r.depth_noise_m or r.depth_dropout or r.segmentation_from_depth:
+                pos, seg = self._realistic_picture(pos, seg, model, box_id, index)
             est = estimate_box(
                 pos,
                 seg,
-                np.asarray(rc.get_model_matrix(), dtype=np.float64),
-                int(actor._objs[0].per_scene_id),
+                model,
+                box_id,
                 PAD_TOP_M,
                 self.cell_size_m,
                 2 * math.tan(PICK_CAMERA_FOV / 2) / self.pick_camera_px,
@@ -820,6 +859,32 @@ class BinPackSuctionEnv(BaseEnv):
         self.perception_seconds += time.perf_counter() - t0
         return out
 
+    def _realistic_picture(self, pos, seg, model, box_id: int, index: int):
+        """The pick camera's picture with the realism switches: depth noise, dropouts (no depth,
+        no segment) and, with ``segmentation_from_depth``, the box's pixels found as those on
+        the pad more than ``SEGMENTATION_MIN_HEIGHT_M`` above it (the actor ids unused)."""
+        from .perception import lift_points, pixel_rays
+        from .realism import SEGMENTATION_MIN_HEIGHT_M, noise_rng
+
+        r = self.realism
+        rng = noise_rng(self._rng_seed, index, 0)
+        hit = pos[..., 2] < 0  # OpenGL: -z forward; 0 where the ray hits nothing
+        noise = rng.normal(0.0, r.depth_noise_m, hit.shape) if r.depth_noise_m else 0.0
+        dropped = rng.uniform(size=hit.shape) < r.depth_dropout
+        pos = pos.copy()
+        pos[..., 2] = np.where(hit & ~dropped, pos[..., 2] + noise, 0.0)
+        seg = np.where(dropped, 0, seg)
+        if r.segmentation_from_depth:
+            pitch = 2 * math.tan(PICK_CAMERA_FOV / 2) / self.pick_camera_px
+            depth = -pos[..., 2:3]
+            cam = np.concatenate([pixel_rays(pos.shape[:2], pitch) * depth, pos[..., 2:3]], axis=-1)
+            world = lift_points(cam.reshape(-1, 3), model).reshape(cam.shape)
+            pad = self._pad_center
+            on_pad = np.all(np.abs(world[..., :2] - pad[:2]) <= PAD_HALF_M, axis=-1)
+            above = world[..., 2] > pad[2] + SEGMENTATION_MIN_HEIGHT_M
+            seg = np.where(hit & ~dropped & on_pad & above, box_id, 0)
+        return pos, seg
+
     # ------------------------------------------------------------------ pictures
     def _picture(self) -> np.ndarray:
         t0 = time.perf_counter()
@@ -828,7 +893,25 @@ class BinPackSuctionEnv(BaseEnv):
         self.render_seconds += time.perf_counter() - t0
         return img.astype(np.uint8)
 
+    def _check_suction_load(self) -> None:
+        """Realism ``suction_max_n``: a held box whose weight plus the force to accelerate it
+        exceeds the cup's limit drops (its record's failure: ``dropped``)."""
+        limit = self.realism.suction_max_n
+        if limit is None or not self.suction.holding:
+            self._held_v = None
+            return
+        box = self.suction.box
+        v = box.linear_velocity[0].numpy().astype(np.float64)
+        a = np.zeros(3) if self._held_v is None else (v - self._held_v) / self.control_timestep
+        self._held_v = v
+        force = float(box._bodies[0].mass) * float(np.linalg.norm(a + [0.0, 0.0, 9.81]))
+        if force > limit:
+            self.suction.release()
+            self._held_v = None
+            self._dropped.add(self._pool.index(box))
+
     def _on_control_step(self) -> None:
+        self._check_suction_load()
         if self.capture_frames and self.motion.control_steps % self.frame_every == 0:
             self.frames.append(self._picture())
 
@@ -1001,23 +1084,48 @@ class BinPackSuctionEnv(BaseEnv):
         now = self._executed_utilization()
         self._step_gain, self._last_executed = now - self._last_executed, now
         info = self.get_info()
-        if bool(info["fail"][0]) and self.failed_at is None and self.records:
-            # the first step that left a box out of tolerance: name the boxes and the placement
-            # during which it happened (it overrides "N boxes done" / "sequence exhausted")
-            self.failed_at = int(self.records[-1]["index"])
-            bad = [r["index"] for r in self.records if not (r["picked"] and self._box_error(r)["ok"])]
-            self.failed_boxes = bad
-            if not (self._failed and self.end_reason):  # keep a pick failure's own reason
-                self.end_reason = (
-                    f"box(es) {bad} out of tolerance (moved, turned or toppled) while box "
-                    f"{self.failed_at} was placed"
-                )
+        self._note_failure(info)
         obs = self.get_obs(info, unflattened=True)
         reward = self.get_reward(obs=obs, action=action, info=info)
         obs = self._flatten_raw_obs(obs)
         terminated = info["success"] | info["fail"]
         self._last_obs = obs
         return obs, reward, terminated, torch.zeros(1, dtype=torch.bool), info
+
+    def _note_failure(self, info: dict) -> None:
+        """At the first step that left a box out of tolerance: name the boxes, why
+        (:meth:`failure_of`) and the placement during which it happened (it overrides "N boxes
+        done" / "sequence exhausted"; a pick failure keeps its own reason)."""
+        if not bool(info["fail"][0]) or self.failed_at is not None or not self.records:
+            return
+        self.failed_at = int(self.records[-1]["index"])
+        why = {r["index"]: self.failure_of(r) for r in self.records}
+        bad = [i for i, w in why.items() if w is not None]
+        self.failed_boxes = bad
+        if not (self._failed and self.end_reason):
+            named = ", ".join(f"{i} ({why[i]})" for i in bad)
+            self.end_reason = f"box(es) {named} out of tolerance while box {self.failed_at} was placed"
+
+    def failure_of(self, rec: dict, err: dict | None = None) -> str | None:
+        """Why a placed box is not as planned now, one of
+        :data:`~tibin.maniskill_task.realism.FAILURES`, or None when it is: ``dropped`` (suction
+        overloaded), ``not picked``, ``mis-measured`` (the camera's cells are not the box's),
+        ``toppled`` (tilted past ``tilt_tol_deg``), ``moved after release`` (within tolerance
+        when released, not now), else ``misplaced`` (out of tolerance when released).
+        ``unreachable`` ends the episode with an :class:`UnreachableError` instead."""
+        if rec.get("failure"):
+            return rec["failure"]
+        if not rec["picked"]:
+            return "not picked"
+        err = err or self._box_error(rec)
+        if err["ok"]:
+            return None
+        true, meas = rec["true_cells"], rec["measured_cells"]
+        if sorted(true[:2]) != sorted(meas[:2]) or true[2] != meas[2]:
+            return "mis-measured"
+        if err["tilt_deg"] >= self.tilt_tol_deg:
+            return "toppled"
+        return "moved after release" if rec.get("ok") else "misplaced"
 
     def _slow_descent_z(self, x: int, y: int, a: int, b: int, box_h_m: float) -> float:
         """TCP height (m) where the slow final descent of a box of height ``box_h_m`` onto the
@@ -1048,6 +1156,15 @@ class BinPackSuctionEnv(BaseEnv):
         top = np.asarray(cur["top_center_m"], dtype=np.float64)
         pick_yaw = float(cur["yaw"])
         target_xy = o[:2] + np.array([(x + a / 2) * cell, (y + b / 2) * cell])
+        goal_xy = target_xy
+        r = self.realism
+        if r.pick_noise_m or r.pick_noise_deg or r.place_noise_m:  # the arm's own errors
+            from .realism import noise_rng
+
+            pick, place = (noise_rng(self._rng_seed, cur["index"], what) for what in (1, 2))
+            top = top + np.array([*pick.normal(0.0, r.pick_noise_m, 2), 0.0])
+            pick_yaw += math.radians(float(pick.normal(0.0, r.pick_noise_deg)))
+            goal_xy = target_xy + place.normal(0.0, r.place_noise_m, 2)
         place_z = o[2] + z * cell + h + RELEASE_GAP_M
         travel = self._travel_z(h)
         slow_z = min(travel, max(place_z, self._slow_descent_z(x, y, a, b, h)))
@@ -1057,7 +1174,7 @@ class BinPackSuctionEnv(BaseEnv):
             label,
             place_yaws(ori, pick_yaw),
             lambda place_yaw: pick_place_waypoints(
-                top, pick_yaw, target_xy, place_yaw, travel, slow_z, place_z, APPROACH_M
+                top, pick_yaw, goal_xy, place_yaw, travel, slow_z, place_z, APPROACH_M
             ),
         )
         return waypoints, target_xy
@@ -1123,6 +1240,9 @@ class BinPackSuctionEnv(BaseEnv):
             float(o[2] + z * cell + cur["true_size_m"][2] / 2),
         ]
         rec.update(self._box_error(rec))
+        if rec["index"] in self._dropped:
+            rec["failure"] = "dropped"
+            rec["ok"] = False
         rec["as_planned"] = bool(rec["picked"] and rec["ok"])
         rec["control_steps"] = self.motion.control_steps - steps0
         rec["wall_s"] = time.perf_counter() - t0 - (self.render_seconds - render0)
@@ -1245,6 +1365,7 @@ class BinPackSuctionEnv(BaseEnv):
             self.release()
         super()._step_action(a[:, :-1])
         self.motion.control_steps += 1
+        self._check_suction_load()
         self._low_level_progress()
         return a
 
@@ -1270,6 +1391,7 @@ class BinPackSuctionEnv(BaseEnv):
         self._step_committed = rec["as_planned"]
         self._low, self._rest_steps = None, 0
         self.spawn_next_box()
+        self._note_failure(self.evaluate())
 
     def _low_level_reward(self) -> float:
         """The staged dense reward of low-level mode, 0..LOW_LEVEL_STAGES: reach (the cup to
@@ -1337,17 +1459,16 @@ class BinPackSuctionEnv(BaseEnv):
             "ok": bool(ok),
         }
 
+    def _box_ok(self, rec: dict) -> bool:
+        """A placed box is within tolerance now (picked, not dropped, its pose right)."""
+        return bool(rec["picked"] and not rec.get("failure") and self._box_error(rec)["ok"])
+
     def _executed_utilization(self) -> float:
-        vol = sum(int(np.prod(r["size"])) for r in self.records if r["picked"] and self._box_error(r)["ok"])
+        vol = sum(int(np.prod(r["size"])) for r in self.records if self._box_ok(r))
         return vol / self.container_spec.volume
 
     def evaluate(self) -> dict:
-        oks = []
-        for r in self.records:
-            if r["picked"]:
-                oks.append(self._box_error(r)["ok"])
-            else:
-                oks.append(False)
+        oks = [self._box_ok(r) for r in self.records]
         n_ok = int(sum(oks))
         vol_ok = sum(int(np.prod(r["size"])) for r, ok in zip(self.records, oks) if ok)
         all_ok = all(oks)
@@ -1388,8 +1509,20 @@ class BinPackSuctionEnv(BaseEnv):
             "executed_utilization_change": t(self._step_gain),
             # low-level mode: a box was placed in this step (and placed_as_planned says how)
             "box_committed": t(self._step_committed is not None, torch.bool),
+            # why the first box out of tolerance is: 0 none, else 1 + its index in realism.FAILURES
+            "failure_code": t(self._failure_code(oks), torch.int32),
         }
         return out
+
+    def _failure_code(self, oks: list[bool]) -> int:
+        from .realism import FAILURES
+
+        if self._broken:
+            return 1 + FAILURES.index("unreachable")
+        for r, ok in zip(self.records, oks):
+            if not ok:
+                return 1 + FAILURES.index(self.failure_of(r))
+        return 0
 
     def _get_obs_extra(self, info: dict):
         s = self.engine.state
@@ -1463,8 +1596,15 @@ class BinPackSuctionEnv(BaseEnv):
         }
         texts = {"end_reason": self.end_reason, "broken": self._broken or ""}
         # without the grid candidates: policies enable them on the engine, and query them afresh
+        from .realism import FAILURES
+
+        measured = [{**m, "dropped": k in self._dropped} for k, m in enumerate(self._measured)]
+        records = [
+            {**r, "failure_code": 1 + FAILURES.index(r["failure"]) if r.get("failure") else 0}
+            for r in self.records
+        ]
         return task_state.pack(
-            self.engine.state_dict(grid=False), progress, texts, self._measured, self.records, len(self._pool)
+            self.engine.state_dict(grid=False), progress, texts, measured, records, len(self._pool)
         )
 
     def set_state_dict(self, state: dict, env_idx=None):
@@ -1496,6 +1636,8 @@ class BinPackSuctionEnv(BaseEnv):
         self._next_item = n
         self.boxes = self._pool[:n]
         self._measured = [{**m, "cells": m["cells"].astype(np.int64)} for m in measured]
+        self._dropped = {k for k, m in enumerate(measured) if m["dropped"]}
+        self._held_v = None
         self.records = [self._restored_record(k, r) for k, r in enumerate(records)]
         cur = progress["current"]
         self._current = None
@@ -1503,7 +1645,7 @@ class BinPackSuctionEnv(BaseEnv):
             m = self._measured[cur]
             est = {k: m[k] for k in ("measured_size_m", "cells", "top_center_m", "yaw", "num_points")}
             true_cells = self._pool_cells[cur].copy()
-            size = self._box_size_m(true_cells)
+            size = self._pool_size_m[cur].copy()
             self._current = {
                 "index": cur,
                 "actor": self._pool[cur],
@@ -1518,9 +1660,7 @@ class BinPackSuctionEnv(BaseEnv):
         self._step_gain = progress["step_gain"]
         self.failed_at = None if progress["failed_at"] < 0 else progress["failed_at"]
         self.failed_boxes = (
-            []
-            if self.failed_at is None
-            else [r["index"] for r in self.records if not (r["picked"] and self._box_error(r)["ok"])]
+            [] if self.failed_at is None else [r["index"] for r in self.records if not self._box_ok(r)]
         )
         self.motion.cmd_p, self.motion.cmd_yaw = progress["cmd_p"], progress["cmd_yaw"]
         self.motion.control_steps = progress["control_steps"]
@@ -1577,7 +1717,7 @@ class BinPackSuctionEnv(BaseEnv):
         rec = {
             "index": k,
             "true_cells": true_cells.tolist(),
-            "true_size_m": self._box_size_m(true_cells).tolist(),
+            "true_size_m": self._pool_size_m[k].tolist(),
             "measured_cells": m["cells"].tolist(),
             "measured_size_m": [float(v) for v in m["measured_size_m"]],
         }
@@ -1599,6 +1739,10 @@ class BinPackSuctionEnv(BaseEnv):
         if rec["picked"]:
             rec["grip_offset_m"] = [float(v) for v in r["grip_offset_m"]]
             rec["grip_yaw_deg"] = r["grip_yaw_deg"]
+        if r["failure_code"]:
+            from .realism import FAILURES
+
+            rec["failure"] = FAILURES[r["failure_code"] - 1]
         rec["actor"] = self._pool[k]
         return rec
 

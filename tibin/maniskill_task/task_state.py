@@ -59,6 +59,7 @@ TEXTS = ("end_reason", "broken")
 #: per-box fields of the measurement when a box is put on the pad: name -> (shape, dtype)
 MEASURED = {
     "colour": ((4,), torch.float64),
+    "dropped": ((), torch.bool),  # suction dropped it (realism suction_max_n)
     "cells": ((3,), torch.int32),
     "measured_size_m": ((3,), torch.float64),
     "top_center_m": ((3,), torch.float64),
@@ -84,6 +85,7 @@ RECORD = {
     "tilt_deg": ((), torch.float64),
     "control_steps": ((), torch.int32),
     "wall_s": ((), torch.float64),
+    "failure_code": ((), torch.int32),  # a failure known when it happened: 1 + realism.FAILURES index
 }
 END_REASON_BYTES = 256
 
