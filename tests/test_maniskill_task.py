@@ -279,7 +279,7 @@ def test_a_box_knocked_out_of_place_fails_the_episode_and_names_the_box(env):
     _, _, terminated, _, info = env.step([20, 15, 0])
     assert bool(info["fail"][0]) and bool(terminated[0]) and not bool(info["success"][0])
     assert u.failed_at == 1 and u.failed_boxes == [0]
-    assert "box(es) [0] out of tolerance" in u.end_reason and "while box 1 was placed" in u.end_reason
+    assert "box(es) 0 (moved after release) out of tolerance while box 1 was placed" == u.end_reason
     env.reset(seed=0)
     assert u.failed_at is None and u.failed_boxes == []
 
@@ -413,7 +413,7 @@ def test_runner_table_says_failed_and_where():
     s = {
         "success": False,
         "fail": True,
-        "end_reason": "box(es) [3] out of tolerance (moved, turned or toppled) while box 5 was placed",
+        "end_reason": "box(es) 3 (toppled) out of tolerance while box 5 was placed",
         "failed_at_box": 5,
         "support_rule": "partial",
         "clearance_mm": 3.0,
@@ -434,9 +434,13 @@ def test_runner_table_says_failed_and_where():
         s[k] = 0.1
     for k in ("mean_size_error_mm", "max_size_error_mm", "cells_measured_right", "wall_s_per_box"):
         s[k] = 0.1
-    s.update(perception_s_per_box=0.01, control_steps_per_box=70, picture_s=0.0)
-    first = _runner()._table(s).splitlines()[0]
-    assert first.split()[0] == "episode" and "FAILED at box 5" in first and "[3]" in first
+    s.update(perception_s_per_box=0.01, control_steps_per_box=70, picture_s=0.0, failures={"toppled": 1})
+    table = _runner()._table(s).splitlines()
+    first = table[0]
+    assert first.split()[0] == "episode" and "FAILED at box 5" in first and "3 (toppled)" in first
+    assert any(
+        line.startswith("boxes out of tolerance, why") and line.endswith("toppled 1") for line in table
+    )
 
 
 def test_runner_writes_results_and_storyboard(tmp_path, capsys):
