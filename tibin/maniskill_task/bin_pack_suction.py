@@ -163,8 +163,8 @@ from mani_skill.utils.registration import register_env
 from mani_skill.utils.structs.types import DefaultMaterialsConfig, SceneConfig, SimConfig
 
 from ..types import PENALTY_OTHER_POINT
-from . import task_state
 from .agents import PandaSuction  # noqa: F401  (registers the agent)
+from .low_level import LOW_LEVEL_STAGES, REST_STEPS, LowLevelMode
 from .motion import (
     CartesianMotion,
     MotionConfig,
@@ -173,12 +173,21 @@ from .motion import (
     UnreachableError,
     pick_place_waypoints,
     place_yaws,
+    quat_z,
     reachable_waypoints,
     yaw_of,
 )
 from .perception import PerceptionError, estimate_box
+from .task_state import TaskStateMixin
 
-__all__ = ["BinPackSuctionEnv", "UnreachableError", "SuctionError", "PerceptionError"]
+__all__ = [
+    "BinPackSuctionEnv",
+    "UnreachableError",
+    "SuctionError",
+    "PerceptionError",
+    "LOW_LEVEL_STAGES",
+    "REST_STEPS",
+]
 
 #: Wall and floor thickness of the container, metres (the audit's default, 1 cell at 1 cm cells).
 WALL_M = 0.01
@@ -229,25 +238,12 @@ SOLVER_POSITION_ITERATIONS = 80
 SIM_FREQ_HZ = 200
 #: Sim seconds after a spawn before the camera measures the box.
 SPAWN_SETTLE_S = 0.05
-#: Low-level mode: a released box off the pad is placed once it has been at rest (linear speed
-#: under 1 cm/s, angular under 0.1 rad/s: ManiSkill's ``Actor.is_static`` defaults) this many
-#: control steps in a row (0.15 s at 20 Hz).
-REST_STEPS = 3
-REST_LIN_M_S = 0.01
-REST_ANG_RAD_S = 0.1
-#: Low-level mode: stages of the dense reward, each worth at most 1 (reach, attach, carry, at
-#: the target, released there, at rest): the most a step earns, and the normalizer.
-LOW_LEVEL_STAGES = 6.0
 #: Where the pool's boxes wait for their turn (world m): kinematic, invisible, 1 m under the
 #: ground (kinematic bodies do not collide with static ones such as the ground), on a grid of
 #: this pitch behind the robot so that no two overlap.
 PARK_ORIGIN_M = (-3.0, -3.0, -1.0)
 PARK_PITCH_M = 0.2
 PARK_ROW = 40
-
-
-def _quat_z(yaw: float) -> list[float]:
-    return [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
 
 
 def _rot_angle_deg(q) -> float:
@@ -300,8 +296,9 @@ def _parse_items(items, container_dims, support_rule, allow_rotation, stable_mar
 
 
 @register_env("BinPackSuction-v1", max_episode_steps=100_000)
-class BinPackSuctionEnv(BaseEnv):
+class BinPackSuctionEnv(LowLevelMode, TaskStateMixin, BaseEnv):
     __doc__ = __doc__
+    PAD_HALF_M = PAD_HALF_M
 
     SUPPORTED_ROBOTS = ["panda_suction"]
     SUPPORTED_REWARD_MODES = ("dense", "normalized_dense", "sparse", "none")
@@ -784,7 +781,7 @@ class BinPackSuctionEnv(BaseEnv):
         xy, yaw, colour = self._pad_draws()
         actor = self._pool[k]
         self._unpark(
-            actor, sapien.Pose(p=[xy[0], xy[1], PAD_TOP_M + size[2] / 2 + 1e-4], q=_quat_z(yaw)), colour
+            actor, sapien.Pose(p=[xy[0], xy[1], PAD_TOP_M + size[2] / 2 + 1e-4], q=quat_z(yaw)), colour
         )
         self.boxes.append(actor)
         for _ in range(max(1, round(SPAWN_SETTLE_S * self.sim_freq))):
@@ -1285,140 +1282,6 @@ class BinPackSuctionEnv(BaseEnv):
             raise
         return self._close_record(rec, target_xy, steps0, t0, render0)
 
-    # ------------------------------------------------------------------ low-level mode
-    def _planned_row(self, target) -> np.ndarray:
-        """The placement row (orientation, x, y, z, a, b, c) ``place_at(target)`` would make for
-        the current box, without placing it (the engine's footprint heights)."""
-        x, y, o = (int(v) for v in target)
-        z = int(self.engine.footprint_heights()[0, o, x, y])
-        l, w, h = (int(v) for v in self._current["cells"])
-        a, b = (l, w) if o == 0 else (w, l)
-        return np.array([o, x, y, z, a, b, h])
-
-    def _plan_low_level(self, restored: dict | None = None) -> None:
-        """Low-level mode: the planner's placement of the box just put on the pad (its target
-        pose goes into the observation), and its record, closed when the box is placed."""
-        if restored is None:
-            target = self.policy_action(self._planner)
-            if target is None:
-                self._finish("closed by the planner")
-                return
-            target = np.asarray(target, dtype=np.int64).reshape(3)
-            if not self._action_mask[tuple(target)]:
-                target = self._fallback_target()
-        else:
-            target = np.asarray(restored["target"], dtype=np.int64)
-        row = self._planned_row(target)
-        _, x, y, z, a, b, _ = (int(v) for v in row)
-        cell, o = self.cell_size_m, self.container_origin_m
-        h = float(self._current["measured_size_m"][2])
-        centre = o + np.array([(x + a / 2) * cell, (y + b / 2) * cell, z * cell + h / 2])
-        yaw = 0.0 if row[0] == 0 else math.pi / 2
-        rec = self._new_record(row)
-        rec["requested"], rec["invalid_action"] = target.tolist(), False
-        self._low = {
-            "target": target,
-            "row": row,
-            "target_xy": centre[:2].copy(),
-            "target_pose": np.concatenate([centre, _quat_z(yaw)]).astype(np.float32),
-            "rec": rec,
-            "steps0": self.motion.control_steps,
-            "t0": time.perf_counter(),
-            "render0": self.render_seconds,
-        }
-        if restored is not None:
-            for k in ("picked", "grip_offset_m", "grip_yaw_deg"):
-                if restored.get(k) is not None:
-                    rec[k] = restored[k]
-            self._low["steps0"] = restored["steps0"]
-        self._rest_steps = 0 if restored is None else restored["rest_steps"]
-
-    def _step_action(self, action):
-        """Low-level mode: suction from the action's last value (> 0: on; on with the cup off the
-        box's top holds nothing), the controller's step with the rest, then the placement of a
-        released box that has come to rest off the pad (committed to the engine as planned, its
-        record closed, the next box spawned)."""
-        if self.high_level or action is None or isinstance(action, dict):
-            return super()._step_action(action)
-        n = self.single_action_space.shape[0]
-        a = action.detach().cpu() if isinstance(action, torch.Tensor) else torch.as_tensor(np.asarray(action))
-        if tuple(a.shape) not in ((n,), (1, n)) or not a.dtype.is_floating_point:
-            raise ValueError(
-                f"a low-level action is ({n},) numbers: the controller's {n - 1} and suction last "
-                f"(> 0 on); got shape {tuple(a.shape)} {a.dtype}"
-            )
-        a = a.reshape(1, n).to(torch.float32)
-        on = bool(a[0, -1] > 0)
-        cur = self._current
-        if on and not self.suction.holding and cur is not None and not self._done:
-            try:
-                self.attach()
-            except SuctionError:
-                pass  # the cup is not on the box top: suction holds nothing
-            else:
-                rec = self._low["rec"]
-                rec["picked"] = True
-                rel = cur["actor"].pose.sp.inv() * self.agent.tcp.pose.sp
-                rec["grip_offset_m"] = [float(v) for v in rel.p[:2]]
-                rec["grip_yaw_deg"] = math.degrees(yaw_of(rel.q))
-        elif not on and self.suction.holding:
-            self.release()
-        super()._step_action(a[:, :-1])
-        self.motion.control_steps += 1
-        self._check_suction_load()
-        self._low_level_progress()
-        return a
-
-    def _on_pad(self, actor) -> bool:
-        p = actor.pose.p[0].numpy()
-        pad = self._pad_center
-        return bool(np.all(np.abs(p[:2] - pad[:2]) <= PAD_HALF_M) and p[2] < pad[2] + self.pick_max_side_m)
-
-    def _low_level_progress(self) -> None:
-        cur = self._current
-        if cur is None or self._done or self.suction.holding or self._on_pad(cur["actor"]):
-            self._rest_steps = 0
-            return
-        actor = cur["actor"]
-        lin = float(torch.linalg.norm(actor.linear_velocity[0]))
-        ang = float(torch.linalg.norm(actor.angular_velocity[0]))
-        self._rest_steps = self._rest_steps + 1 if lin < REST_LIN_M_S and ang < REST_ANG_RAD_S else 0
-        if self._rest_steps < REST_STEPS:
-            return
-        low = self._low
-        self._plan(low["target"])  # the box goes into the engine where it was planned
-        rec = self._close_record(low["rec"], low["target_xy"], low["steps0"], low["t0"], low["render0"])
-        self._step_committed = rec["as_planned"]
-        self._low, self._rest_steps = None, 0
-        self.spawn_next_box()
-        self._note_failure(self.evaluate())
-
-    def _low_level_reward(self) -> float:
-        """The staged dense reward of low-level mode, 0..LOW_LEVEL_STAGES: reach (the cup to
-        the box top, 1 - tanh(5 d)), attached (1), carry (the box to its target centre,
-        1 - tanh(5 d)), at the target (within the tolerances: 1), released there (1), at rest
-        there (1 - tanh(10 v)); the full 6 in the step a box is placed as planned, 0 if not."""
-        if self._step_committed is not None:
-            return LOW_LEVEL_STAGES if self._step_committed else 0.0
-        cur, low = self._current, self._low
-        if cur is None or low is None or self._done:
-            return 0.0
-        actor = cur["actor"]
-        p = actor.pose.p[0].numpy().astype(np.float64)
-        top = p + np.array([0.0, 0.0, cur["true_size_m"][2] / 2])
-        tcp = self.agent.tcp.pose.p[0].numpy().astype(np.float64)
-        holding = self.suction.holding
-        rec = {**low["rec"], "actor": actor}
-        rec["planned_center_m"] = [*low["target_xy"], float(low["target_pose"][2])]
-        at_target = float(self._box_error(rec)["ok"])
-        carry = 1.0 - math.tanh(5.0 * float(np.linalg.norm(p - np.asarray(rec["planned_center_m"]))))
-        if holding:
-            return 1.0 + 1.0 + carry + at_target
-        if at_target and not self._on_pad(actor):
-            speed = float(torch.linalg.norm(actor.linear_velocity[0]))
-            return 1.0 + 1.0 + carry + 1.0 + 1.0 + (1.0 - math.tanh(10.0 * speed))
-        return 1.0 - math.tanh(5.0 * float(np.linalg.norm(tcp - top)))
-
     # ------------------------------------------------------------------ evaluation
     def _box_error(self, rec: dict) -> dict:
         actor = rec["actor"]
@@ -1532,7 +1395,7 @@ class BinPackSuctionEnv(BaseEnv):
         if cur is not None:
             cells = torch.as_tensor(np.asarray(cur["cells"], dtype=np.float32))[None]
             top = np.asarray(cur["top_center_m"], dtype=np.float32)
-            pose = torch.as_tensor(np.concatenate([top, np.asarray(_quat_z(cur["yaw"]), dtype=np.float32)]))[
+            pose = torch.as_tensor(np.concatenate([top, np.asarray(quat_z(cur["yaw"]), dtype=np.float32)]))[
                 None
             ]
         else:
@@ -1558,219 +1421,6 @@ class BinPackSuctionEnv(BaseEnv):
             holding=torch.tensor([float(self.suction.holding)]),
             action_mask=action_mask,
         )
-
-    # ------------------------------------------------------------------ state (task_state.py)
-    def get_state_dict(self):
-        """ManiSkill's state dict (the robot, every box of the pool, the controller) and, under
-        ``"task"``, the rest of a bin mid-episode (:mod:`tibin.maniskill_task.task_state`)."""
-        state = super().get_state_dict()
-        state["task"] = self._task_state()
-        return state
-
-    def _task_state(self) -> dict:
-        held, rel = -1, None
-        if self.suction.holding:
-            held = self._pool.index(self.suction.box)
-            t = self.suction.tcp_in_box
-            rel = np.concatenate([np.asarray(t.p, dtype=np.float64), np.asarray(t.q, dtype=np.float64)])
-        progress = {
-            "next_item": self._next_item,
-            "num_records": len(self.records),
-            "current": -1 if self._current is None else self._current["index"],
-            "done": self._done,
-            "failed": self._failed,
-            "held": held,
-            "last_executed": self._last_executed,
-            "cmd_yaw": self.motion.cmd_yaw,
-            "control_steps": self.motion.control_steps,
-            # in two 16-bit halves: ManiSkill's flat state (get_state) is float32
-            "rng_seed_hi": self._rng_seed >> 16,
-            "rng_seed_lo": self._rng_seed & 0xFFFF,
-            "step_invalid": self._step_invalid,
-            "step_penalty": self._step_penalty,
-            "step_gain": self._step_gain,
-            "failed_at": -1 if self.failed_at is None else self.failed_at,
-            "cmd_p": self.motion.cmd_p,
-            "held_rel_pose": rel,
-            "low_plan": self._low_plan_vector(),
-        }
-        texts = {"end_reason": self.end_reason, "broken": self._broken or ""}
-        # without the grid candidates: policies enable them on the engine, and query them afresh
-        from .realism import FAILURES
-
-        measured = [{**m, "dropped": k in self._dropped} for k, m in enumerate(self._measured)]
-        records = [
-            {**r, "failure_code": 1 + FAILURES.index(r["failure"]) if r.get("failure") else 0}
-            for r in self.records
-        ]
-        return task_state.pack(
-            self.engine.state_dict(grid=False), progress, texts, measured, records, len(self._pool)
-        )
-
-    def set_state_dict(self, state: dict, env_idx=None):
-        """Restore a :meth:`get_state_dict` of this env's item sequence (the same pool of boxes):
-        the simulator's part by ManiSkill, the bin, plan, records and suction from ``"task"``.
-        ``ValueError`` (nothing changed) for a state without a task part or of another pool."""
-        if not isinstance(state, dict) or "task" not in state:
-            raise ValueError(
-                "a BinPackSuction-v1 state has a 'task' part (the bin, the plan and the records): "
-                "give what env.get_state_dict() returned"
-            )
-        engine_state, progress, texts, measured, records = task_state.unpack(
-            state["task"], self.engine.state_dict(grid=False), len(self._pool)
-        )
-        self.suction.release()
-        for actor in self._pool:  # ManiSkill sets the velocities of dynamic bodies only
-            actor._bodies[0].kinematic = False
-        super().set_state_dict({k: v for k, v in state.items() if k != "task"}, env_idx)
-        n = progress["next_item"]
-        for k, actor in enumerate(self._pool):
-            if k >= n:
-                self._park(actor, k)
-            else:
-                rb = self._render_body(actor)
-                rb.visibility = 1.0
-                for shape in rb.render_shapes:
-                    shape.material.base_color = [float(v) for v in measured[k]["colour"]]
-        self.engine.load_state_dict(engine_state)
-        self._next_item = n
-        self.boxes = self._pool[:n]
-        self._measured = [{**m, "cells": m["cells"].astype(np.int64)} for m in measured]
-        self._dropped = {k for k, m in enumerate(measured) if m["dropped"]}
-        self._held_v = None
-        self.records = [self._restored_record(k, r) for k, r in enumerate(records)]
-        cur = progress["current"]
-        self._current = None
-        if cur >= 0:
-            m = self._measured[cur]
-            est = {k: m[k] for k in ("measured_size_m", "cells", "top_center_m", "yaw", "num_points")}
-            true_cells = self._pool_cells[cur].copy()
-            size = self._pool_size_m[cur].copy()
-            self._current = {
-                "index": cur,
-                "actor": self._pool[cur],
-                "true_cells": true_cells,
-                "true_size_m": size,
-            }
-            self._current.update(est)
-        self._done, self._failed = progress["done"], progress["failed"]
-        self.end_reason, self._broken = texts["end_reason"], texts["broken"] or None
-        self._last_executed = progress["last_executed"]
-        self._step_invalid, self._step_penalty = progress["step_invalid"], progress["step_penalty"]
-        self._step_gain = progress["step_gain"]
-        self.failed_at = None if progress["failed_at"] < 0 else progress["failed_at"]
-        self.failed_boxes = (
-            [] if self.failed_at is None else [r["index"] for r in self.records if not self._box_ok(r)]
-        )
-        self.motion.cmd_p, self.motion.cmd_yaw = progress["cmd_p"], progress["cmd_yaw"]
-        self.motion.control_steps = progress["control_steps"]
-        self._rng_seed = (progress["rng_seed_hi"] << 16) | progress["rng_seed_lo"]
-        self._rng = np.random.default_rng(self._rng_seed)
-        for _ in range(n):  # the pad poses drawn so far
-            self._pad_draws()
-        if progress["held"] >= 0:
-            rel = progress["held_rel_pose"]
-            self.suction.hold(self._pool[progress["held"]], sapien.Pose(p=rel[:3], q=rel[3:]))
-        if self._current is not None and not self._done:
-            self._action_mask = self._feasible_placements()
-        else:
-            self._action_mask[:] = False
-        self._low, self._rest_steps, self._step_committed = None, 0, None
-        v = progress["low_plan"]
-        if v is not None and self._current is not None and not self.high_level:
-            picked = bool(v[3])
-            self._plan_low_level(
-                {
-                    "target": v[:3].astype(np.int64),
-                    "picked": picked,
-                    "grip_offset_m": [float(v[4]), float(v[5])] if picked else None,
-                    "grip_yaw_deg": float(v[6]) if picked else None,
-                    "steps0": int(v[7]),
-                    "rest_steps": int(v[8]),
-                }
-            )
-
-    def _low_plan_vector(self) -> np.ndarray | None:
-        """Low-level mode: the current box's plan and its record so far, as
-        :data:`task_state.VECTORS` ``low_plan`` (None when there is none)."""
-        low = self._low
-        if low is None:
-            return None
-        rec = low["rec"]
-        grip = rec.get("grip_offset_m", [math.nan, math.nan])
-        return np.array(
-            [
-                *low["target"],
-                float(rec["picked"]),
-                *grip,
-                rec.get("grip_yaw_deg", math.nan),
-                low["steps0"],
-                self._rest_steps,
-            ],
-            dtype=np.float64,
-        )
-
-    def _restored_record(self, k: int, r: dict) -> dict:
-        """The placement record of box ``k`` from a task state (:data:`task_state.RECORD`)."""
-        true_cells = self._pool_cells[k]
-        m = self._measured[k]
-        rec = {
-            "index": k,
-            "true_cells": true_cells.tolist(),
-            "true_size_m": self._pool_size_m[k].tolist(),
-            "measured_cells": m["cells"].tolist(),
-            "measured_size_m": [float(v) for v in m["measured_size_m"]],
-        }
-        for name in (
-            "orientation",
-            "picked",
-            "as_planned",
-            "ok",
-            "invalid_action",
-            "control_steps",
-            "wall_s",
-        ):
-            rec[name] = r[name]
-        for name in ("position", "size", "requested"):
-            rec[name] = [int(v) for v in r[name]]
-        for name in ("error_xy_m", "error_z_m", "error_yaw_deg", "tilt_deg"):
-            rec[name] = r[name]
-        rec["planned_center_m"] = [float(v) for v in r["planned_center_m"]]
-        if rec["picked"]:
-            rec["grip_offset_m"] = [float(v) for v in r["grip_offset_m"]]
-            rec["grip_yaw_deg"] = r["grip_yaw_deg"]
-        if r["failure_code"]:
-            from .realism import FAILURES
-
-            rec["failure"] = FAILURES[r["failure_code"] - 1]
-        rec["actor"] = self._pool[k]
-        return rec
-
-    def set_state(self, state, env_idx=None):
-        """A flat :meth:`get_state` vector back into :meth:`set_state_dict`: cut as the current
-        state dict is laid out (ManiSkill's own ``set_state`` reads only the actors and the
-        articulations, and would drop the controller and the task parts)."""
-        from mani_skill.utils import common
-
-        template = self.get_state_dict()
-        flat = torch.as_tensor(state)
-        if flat.ndim == 1:
-            flat = flat[None]
-        expected = int(common.flatten_state_dict(template, use_torch=True).shape[1])
-        if flat.ndim != 2 or flat.shape[0] != 1 or flat.shape[1] != expected:
-            raise ValueError(f"a flat state of this env is (1, {expected}), got {tuple(flat.shape)}")
-        pos = 0
-
-        def cut(t):
-            nonlocal pos
-            if isinstance(t, dict):
-                return {k: cut(v) for k, v in t.items()}
-            d = int(t.reshape(t.shape[0], -1).shape[1]) if t.ndim > 1 else 1
-            piece = flat[:, pos : pos + d].to(t.dtype).reshape(t.shape)
-            pos += d
-            return piece
-
-        self.set_state_dict(cut(template), env_idx)
 
     # ------------------------------------------------------------------ rewards (module docstring)
     def compute_dense_reward(self, obs, action, info):

@@ -100,6 +100,11 @@ def tool_down_quat(yaw: float) -> np.ndarray:
     return np.array([0.0, math.cos(h), math.sin(h), 0.0])
 
 
+def quat_z(yaw: float) -> list[float]:
+    """``(w, x, y, z)`` of the turn by ``yaw`` (rad) about world ``z``."""
+    return [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+
+
 def yaw_of(q) -> float:
     """Yaw (about world z) of a unit quaternion ``(w, x, y, z)``: angle of its rotated x axis."""
     w, x, y, z = (float(v) for v in q)

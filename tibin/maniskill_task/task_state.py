@@ -1,5 +1,8 @@
 """The task state of ``BinPackSuction-v1`` beyond the simulator's: what ``get_state_dict()`` adds.
 
+:func:`pack` / :func:`unpack` are the format; :class:`TaskStateMixin` holds the env's
+``get_state_dict`` / ``set_state_dict`` / ``set_state`` that use it.
+
 ManiSkill's state dict holds the poses and velocities of the robot and of every box of the pool
 (``actors/box_K``). A bin mid-episode is more than that: the packing engine's tensors, which box
 is on the pad and what the camera measured of it, the plan and the record of every placed box,
@@ -219,3 +222,220 @@ def unpack(
         rows(MEASURED, progress["next_item"]),
         rows(RECORD, progress["num_records"]),
     )
+
+
+class TaskStateMixin:
+    """``get_state_dict`` / ``set_state_dict`` / ``set_state`` of ``BinPackSuctionEnv`` with the
+    task's part (a mixin: it reads and restores the env's engine, pool, records and suction)."""
+
+    def get_state_dict(self):
+        """ManiSkill's state dict (the robot, every box of the pool, the controller) and, under
+        ``"task"``, the rest of a bin mid-episode (this module)."""
+        state = super().get_state_dict()
+        state["task"] = self._task_state()
+        return state
+
+    def _task_state(self) -> dict:
+        held, rel = -1, None
+        if self.suction.holding:
+            held = self._pool.index(self.suction.box)
+            t = self.suction.tcp_in_box
+            rel = np.concatenate([np.asarray(t.p, dtype=np.float64), np.asarray(t.q, dtype=np.float64)])
+        progress = {
+            "next_item": self._next_item,
+            "num_records": len(self.records),
+            "current": -1 if self._current is None else self._current["index"],
+            "done": self._done,
+            "failed": self._failed,
+            "held": held,
+            "last_executed": self._last_executed,
+            "cmd_yaw": self.motion.cmd_yaw,
+            "control_steps": self.motion.control_steps,
+            # in two 16-bit halves: ManiSkill's flat state (get_state) is float32
+            "rng_seed_hi": self._rng_seed >> 16,
+            "rng_seed_lo": self._rng_seed & 0xFFFF,
+            "step_invalid": self._step_invalid,
+            "step_penalty": self._step_penalty,
+            "step_gain": self._step_gain,
+            "failed_at": -1 if self.failed_at is None else self.failed_at,
+            "cmd_p": self.motion.cmd_p,
+            "held_rel_pose": rel,
+            "low_plan": self._low_plan_vector(),
+        }
+        texts = {"end_reason": self.end_reason, "broken": self._broken or ""}
+        # without the grid candidates: policies enable them on the engine, and query them afresh
+        from .realism import FAILURES
+
+        measured = [{**m, "dropped": k in self._dropped} for k, m in enumerate(self._measured)]
+        records = [
+            {**r, "failure_code": 1 + FAILURES.index(r["failure"]) if r.get("failure") else 0}
+            for r in self.records
+        ]
+        return pack(self.engine.state_dict(grid=False), progress, texts, measured, records, len(self._pool))
+
+    def set_state_dict(self, state: dict, env_idx=None):
+        """Restore a :meth:`get_state_dict` of this env's item sequence (the same pool of boxes):
+        the simulator's part by ManiSkill, the bin, plan, records and suction from ``"task"``.
+        ``ValueError`` (nothing changed) for a state without a task part or of another pool."""
+        if not isinstance(state, dict) or "task" not in state:
+            raise ValueError(
+                "a BinPackSuction-v1 state has a 'task' part (the bin, the plan and the records): "
+                "give what env.get_state_dict() returned"
+            )
+        engine_state, progress, texts, measured, records = unpack(
+            state["task"], self.engine.state_dict(grid=False), len(self._pool)
+        )
+        self.suction.release()
+        for actor in self._pool:  # ManiSkill sets the velocities of dynamic bodies only
+            actor._bodies[0].kinematic = False
+        super().set_state_dict({k: v for k, v in state.items() if k != "task"}, env_idx)
+        n = progress["next_item"]
+        for k, actor in enumerate(self._pool):
+            if k >= n:
+                self._park(actor, k)
+            else:
+                rb = self._render_body(actor)
+                rb.visibility = 1.0
+                for shape in rb.render_shapes:
+                    shape.material.base_color = [float(v) for v in measured[k]["colour"]]
+        self.engine.load_state_dict(engine_state)
+        self._next_item = n
+        self.boxes = self._pool[:n]
+        self._measured = [{**m, "cells": m["cells"].astype(np.int64)} for m in measured]
+        self._dropped = {k for k, m in enumerate(measured) if m["dropped"]}
+        self._held_v = None
+        self.records = [self._restored_record(k, r) for k, r in enumerate(records)]
+        cur = progress["current"]
+        self._current = None
+        if cur >= 0:
+            m = self._measured[cur]
+            est = {k: m[k] for k in ("measured_size_m", "cells", "top_center_m", "yaw", "num_points")}
+            true_cells = self._pool_cells[cur].copy()
+            size = self._pool_size_m[cur].copy()
+            self._current = {
+                "index": cur,
+                "actor": self._pool[cur],
+                "true_cells": true_cells,
+                "true_size_m": size,
+            }
+            self._current.update(est)
+        self._done, self._failed = progress["done"], progress["failed"]
+        self.end_reason, self._broken = texts["end_reason"], texts["broken"] or None
+        self._last_executed = progress["last_executed"]
+        self._step_invalid, self._step_penalty = progress["step_invalid"], progress["step_penalty"]
+        self._step_gain = progress["step_gain"]
+        self.failed_at = None if progress["failed_at"] < 0 else progress["failed_at"]
+        self.failed_boxes = (
+            [] if self.failed_at is None else [r["index"] for r in self.records if not self._box_ok(r)]
+        )
+        self.motion.cmd_p, self.motion.cmd_yaw = progress["cmd_p"], progress["cmd_yaw"]
+        self.motion.control_steps = progress["control_steps"]
+        self._rng_seed = (progress["rng_seed_hi"] << 16) | progress["rng_seed_lo"]
+        self._rng = np.random.default_rng(self._rng_seed)
+        for _ in range(n):  # the pad poses drawn so far
+            self._pad_draws()
+        if progress["held"] >= 0:
+            rel = progress["held_rel_pose"]
+            import sapien
+
+            self.suction.hold(self._pool[progress["held"]], sapien.Pose(p=rel[:3], q=rel[3:]))
+        if self._current is not None and not self._done:
+            self._action_mask = self._feasible_placements()
+        else:
+            self._action_mask[:] = False
+        self._low, self._rest_steps, self._step_committed = None, 0, None
+        v = progress["low_plan"]
+        if v is not None and self._current is not None and not self.high_level:
+            picked = bool(v[3])
+            self._plan_low_level(
+                {
+                    "target": v[:3].astype(np.int64),
+                    "picked": picked,
+                    "grip_offset_m": [float(v[4]), float(v[5])] if picked else None,
+                    "grip_yaw_deg": float(v[6]) if picked else None,
+                    "steps0": int(v[7]),
+                    "rest_steps": int(v[8]),
+                }
+            )
+
+    def _low_plan_vector(self) -> np.ndarray | None:
+        """Low-level mode: the current box's plan and its record so far, as
+        :data:`VECTORS` ``low_plan`` (None when there is none)."""
+        low = self._low
+        if low is None:
+            return None
+        rec = low["rec"]
+        grip = rec.get("grip_offset_m", [math.nan, math.nan])
+        return np.array(
+            [
+                *low["target"],
+                float(rec["picked"]),
+                *grip,
+                rec.get("grip_yaw_deg", math.nan),
+                low["steps0"],
+                self._rest_steps,
+            ],
+            dtype=np.float64,
+        )
+
+    def _restored_record(self, k: int, r: dict) -> dict:
+        """The placement record of box ``k`` from a task state (:data:`RECORD`)."""
+        true_cells = self._pool_cells[k]
+        m = self._measured[k]
+        rec = {
+            "index": k,
+            "true_cells": true_cells.tolist(),
+            "true_size_m": self._pool_size_m[k].tolist(),
+            "measured_cells": m["cells"].tolist(),
+            "measured_size_m": [float(v) for v in m["measured_size_m"]],
+        }
+        for name in (
+            "orientation",
+            "picked",
+            "as_planned",
+            "ok",
+            "invalid_action",
+            "control_steps",
+            "wall_s",
+        ):
+            rec[name] = r[name]
+        for name in ("position", "size", "requested"):
+            rec[name] = [int(v) for v in r[name]]
+        for name in ("error_xy_m", "error_z_m", "error_yaw_deg", "tilt_deg"):
+            rec[name] = r[name]
+        rec["planned_center_m"] = [float(v) for v in r["planned_center_m"]]
+        if rec["picked"]:
+            rec["grip_offset_m"] = [float(v) for v in r["grip_offset_m"]]
+            rec["grip_yaw_deg"] = r["grip_yaw_deg"]
+        if r["failure_code"]:
+            from .realism import FAILURES
+
+            rec["failure"] = FAILURES[r["failure_code"] - 1]
+        rec["actor"] = self._pool[k]
+        return rec
+
+    def set_state(self, state, env_idx=None):
+        """A flat :meth:`get_state` vector back into :meth:`set_state_dict`: cut as the current
+        state dict is laid out (ManiSkill's own ``set_state`` reads only the actors and the
+        articulations, and would drop the controller and the task parts)."""
+        from mani_skill.utils import common
+
+        template = self.get_state_dict()
+        flat = torch.as_tensor(state)
+        if flat.ndim == 1:
+            flat = flat[None]
+        expected = int(common.flatten_state_dict(template, use_torch=True).shape[1])
+        if flat.ndim != 2 or flat.shape[0] != 1 or flat.shape[1] != expected:
+            raise ValueError(f"a flat state of this env is (1, {expected}), got {tuple(flat.shape)}")
+        pos = 0
+
+        def cut(t):
+            nonlocal pos
+            if isinstance(t, dict):
+                return {k: cut(v) for k, v in t.items()}
+            d = int(t.reshape(t.shape[0], -1).shape[1]) if t.ndim > 1 else 1
+            piece = flat[:, pos : pos + d].to(t.dtype).reshape(t.shape)
+            pos += d
+            return piece
+
+        self.set_state_dict(cut(template), env_idx)
