@@ -10,7 +10,6 @@ traceback reaches the terminal. The last tests check the shared pieces directly:
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import subprocess
@@ -18,6 +17,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from _runner_script import load_runner
 
 from tibin.cli import main
 
@@ -365,11 +365,7 @@ def test_a_good_eval_after_the_checks_still_writes_its_files(case_dir, capsys):
 # --------------------------------------------------------------------------------------------
 # scripts/run_maniskill.py: its --out folder is checked before ManiSkill starts
 # --------------------------------------------------------------------------------------------
-def _runner():
-    spec = importlib.util.spec_from_file_location("run_maniskill", ROOT / "scripts" / "run_maniskill.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+_runner = load_runner
 
 
 @pytest.mark.parametrize(

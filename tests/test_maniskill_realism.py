@@ -10,12 +10,12 @@ SAPIEN / ManiSkill.
 
 from __future__ import annotations
 
-import importlib.util
 import math
 from pathlib import Path
 
 import numpy as np
 import pytest
+from _runner_script import load_runner
 
 from tibin.maniskill_task.realism import FAILURES, SWITCHES, Realism, parse_realism
 
@@ -195,11 +195,7 @@ def test_every_failure_reason_is_named():
         e.close()
 
 
-def _runner():
-    spec = importlib.util.spec_from_file_location("run_maniskill", ROOT / "scripts" / "run_maniskill.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+_runner = load_runner
 
 
 def test_the_runner_takes_switches_and_counts_failures(tmp_path, capsys):

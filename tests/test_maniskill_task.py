@@ -6,7 +6,6 @@ first render). Skipped without SAPIEN / ManiSkill (``pip install 'tibin[robot]'`
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import subprocess
@@ -16,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _runner_script import load_runner
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -380,11 +380,7 @@ def test_low_level_control_and_suction():
         e.close()
 
 
-def _runner():
-    spec = importlib.util.spec_from_file_location("run_maniskill", ROOT / "scripts" / "run_maniskill.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+_runner = load_runner
 
 
 @pytest.mark.parametrize(

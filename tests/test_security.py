@@ -7,7 +7,6 @@ loads a ``.pt`` (item files, ``--policy`` / ``--compare checkpoint:``, ``--resum
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import re
 import zipfile
@@ -106,9 +105,9 @@ def test_an_evil_checkpoint_is_refused_everywhere_and_its_payload_does_not_run(t
 
 def test_the_robot_runner_refuses_an_evil_checkpoint(tmp_path, capsys):
     pytest.importorskip("mani_skill")
-    spec = importlib.util.spec_from_file_location("run_maniskill", ROOT / "scripts" / "run_maniskill.py")
-    runner = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(runner)
+    from _runner_script import load_runner
+
+    runner = load_runner()
     path, marker = _evil_checkpoint(tmp_path)
     argv = [
         "--policy",

@@ -9,13 +9,13 @@ one 4-box run of ``scripts/run_maniskill.py``.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 from pathlib import Path
 
 import numpy as np
 import pytest
+from _runner_script import load_runner
 from PIL import Image
 
 from tibin.maniskill_task import storyboard as sb
@@ -25,11 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 DIMS, ORIGIN_M, CELL_M = (40, 30, 20), (0.22, -0.23, 0.01), 0.01
 
 
-def _runner():
-    spec = importlib.util.spec_from_file_location("run_maniskill", ROOT / "scripts" / "run_maniskill.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+_runner = load_runner
 
 
 def _record(index=3, as_planned=True, picked=True, **kw):
