@@ -106,7 +106,12 @@ def _table(rows: list[dict], switches, rules, seeds) -> str:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--switches", nargs="+", choices=CHOICES, default=list(CHOICES))
+    ap.add_argument(
+        "--switches",
+        nargs="+",
+        default=list(CHOICES),
+        help=f"switch names, several joined by + for one run of them together ({', '.join(CHOICES)})",
+    )
     ap.add_argument(
         "--rules",
         nargs="+",

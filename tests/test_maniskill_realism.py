@@ -222,3 +222,36 @@ def test_the_runner_takes_switches_and_counts_failures(tmp_path, capsys):
 
     s = json.loads((tmp_path / "b" / "results.json").read_text())["summary"]
     assert s["realism"] == "pose-noise" and s["failures"] == {} and s["success"]
+
+
+def test_the_realism_benchmark_runs_and_tables(tmp_path, monkeypatch, capsys):
+    """benchmarks/robot_realism.py: one episode per switch x rule x seed in its own runner
+    process, every summary in the JSON, the table's counts from them; bad switches exit 2."""
+    import importlib.util
+    import json
+
+    bench = ROOT / "benchmarks"
+    monkeypatch.syspath_prepend(str(bench))  # it imports _machine from beside itself
+    spec = importlib.util.spec_from_file_location("robot_realism", bench / "robot_realism.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    out, md = tmp_path / "r.json", tmp_path / "r.md"
+    assert mod.main(["--switches", "lidar", "--out", str(out), "--markdown", str(md)]) == 2
+    assert "unknown realism switch 'lidar'" in capsys.readouterr().err
+    argv = ["--switches", "none", "suction-limit+mass", "--rules", "stable", "--seeds", "0", "--boxes", "2"]
+    assert mod.main([*argv, "--out", str(out), "--markdown", str(md)]) == 0
+    data = json.loads(out.read_text())
+    assert data["finished"] and [(r["switch"], r["rule"], r["seed"]) for r in data["rows"]] == [
+        ("none", "stable", 0),
+        ("suction-limit+mass", "stable", 0),
+    ]
+    assert all(r["boxes"] >= 1 and "executed_utilization" in r for r in data["rows"])
+    table = md.read_text()
+    assert "| `none` | 1 / 1," in table and "| `suction-limit+mass` |" in table
+    rows = [
+        {"switch": "x", "rule": "full", "boxes": 3, "success": False, "executed_utilization": 0.1,
+         "planned_utilization": 0.2, "failures": {"dropped": 2}},
+        {"switch": "x", "rule": "full", "boxes": 3, "success": True, "executed_utilization": 0.3,
+         "planned_utilization": 0.2, "failures": {}},
+    ]  # fmt: skip
+    assert "| `x` | 1 / 2, 20.0 / 20.0 %, dropped 2 |" in mod._table(rows, ["x"], ["full"], [0, 1])
