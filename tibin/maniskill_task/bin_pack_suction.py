@@ -123,6 +123,12 @@ the inner floor corner (default ``(0.22, -0.23, 0.01)``). Boxes are ``clearance_
 one is lowered between them, and the walls stand ``clearance_m / 2`` outside the cell grid (the
 same gap to a wall as to a neighbour); heights are exact.
 
+**Realism** (``realism``: a :class:`~tibin.maniskill_task.realism.Realism`, a switch name, names
+joined by ``+`` or ``"all"``; off by default): depth noise and dropouts, segmentation from depth,
+boxes off the grid, mass / centre-of-mass / friction ranges, a suction force limit, pick and place
+pose noise (:mod:`tibin.maniskill_task.realism`). A box not as planned gets a reason
+(:meth:`~BinPackSuctionEnv.failure_of`; ``info["failure_code"]``, the end reason).
+
 **Boxes, states, trajectories** (as ManiSkill's own tasks): every box an episode can use is built
 in ``_load_scene``, ``box_0`` ... ``box_{N-1}`` for the first ``N`` items of the episode's
 sequence (:attr:`~BinPackSuctionEnv.pool_size`: as many as the bin can take by volume, and the
