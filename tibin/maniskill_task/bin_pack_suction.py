@@ -109,7 +109,9 @@ earns the full 6 if it is placed as planned, 0 if not. ``normalized_dense`` is `
 ``num_placed``, ``num_as_planned``, ``planned_utilization``, ``executed_utilization`` (planned
 cell volume of the boxes within tolerance / bin volume), ``executed_utilization_change`` (its
 change since the previous step or reset), ``action_mask (1, L, W, 2)`` (the box now on the pad),
-``invalid_action`` and ``penalty`` (of the last step), and for the last box:
+``invalid_action`` and ``penalty`` (of the last step), ``failure_code`` (why the first box out
+of tolerance is: 0 none, else 1 + its index in ``realism.FAILURES``), ``box_committed``
+(low-level mode: a box was placed in this step), and for the last box:
 ``box_true_size_m (1, 3)``, ``box_measured_size_m (1, 3)``, ``box_measured_cells (1, 3)``,
 ``box_true_cells (1, 3)``, ``placement_error_xy_m``, ``placement_error_z_m``,
 ``placement_error_yaw_deg``, ``placement_tilt_deg``, ``placed_as_planned``. Per-box records
