@@ -139,13 +139,17 @@ def pack(
     out["box"] = {}
     for fields, rows in ((MEASURED, measured), (RECORD, records)):
         for name, (shape, dtype) in fields.items():
-            fill = math.nan if dtype.is_floating_point else 0
-            t = torch.full((num_boxes, *shape), fill, dtype=dtype)
-            for k, row in enumerate(rows):
-                if row.get(name) is not None:
-                    t[k] = _as_tensor(row[name], dtype).reshape(shape)
-            out["box"][name] = t.reshape(1, -1)
+            np_dtype = _NUMPY[dtype]
+            fill = np.full(shape, math.nan if dtype.is_floating_point else 0, dtype=np_dtype)
+            col = np.empty((num_boxes, *shape), dtype=np_dtype)
+            col[len(rows) :] = fill
+            if rows:  # one NumPy conversion per field (a state is taken at every recorded step)
+                col[: len(rows)] = [fill if row.get(name) is None else np.asarray(row[name]) for row in rows]
+            out["box"][name] = torch.from_numpy(col.reshape(1, -1))
     return out
+
+
+_NUMPY = {torch.int32: np.int32, torch.float64: np.float64, torch.bool: np.bool_}
 
 
 def unpack(
