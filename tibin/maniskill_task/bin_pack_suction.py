@@ -545,6 +545,13 @@ class BinPackSuctionEnv(LowLevelMode, TaskStateMixin, BaseEnv):
         n = min(len(sequence), int(np.searchsorted(volume, self.container_spec.volume, side="right")) + 1)
         return n if self.num_boxes is None else min(n, self.num_boxes)
 
+    def _pool_of(self, options) -> tuple[int, np.ndarray, np.ndarray]:
+        """``(sequence index, item sequence, the pool's cells (N, 3))`` of an episode reset with
+        ``options``: what :meth:`_build_pool` builds and :meth:`reset` compares with."""
+        seq, sequence = self._episode_sequence(options)
+        cells = np.asarray(sequence[: self._pool_length(sequence)], dtype=np.int64).reshape(-1, 3)
+        return seq, sequence, cells
+
     def _box_size_m(self, cells) -> np.ndarray:
         """True size (m) of a box of ``cells``: ``clearance_m`` narrower than its cells in x, y."""
         c, cell = np.asarray(cells, dtype=np.float64), self.cell_size_m
@@ -583,8 +590,7 @@ class BinPackSuctionEnv(LowLevelMode, TaskStateMixin, BaseEnv):
         actor in ``_load_scene``; :meth:`reset` reconfigures when the sequence changes), each
         ``box_K`` parked (:meth:`_park`) until its turn: the state dict always names the same
         actors, and ``segmentation_id_map`` holds them all."""
-        seq, sequence = self._episode_sequence(options)
-        cells = np.asarray(sequence[: self._pool_length(sequence)], dtype=np.int64).reshape(-1, 3)
+        seq, sequence, cells = self._pool_of(options)
         self._check_pickable(cells)
         self._pool = []
         sizes = []
@@ -648,8 +654,7 @@ class BinPackSuctionEnv(LowLevelMode, TaskStateMixin, BaseEnv):
         names another item sequence than the one the pool was built for."""
         options = dict(options or {})
         if self._pool_key is not None and not options.get("reconfigure", False):
-            seq, sequence = self._episode_sequence(options)
-            cells = np.asarray(sequence[: self._pool_length(sequence)], dtype=np.int64).reshape(-1, 3)
+            seq, sequence, cells = self._pool_of(options)
             if (seq, len(sequence), cells.tobytes()) != self._pool_key:
                 options["reconfigure"] = True
         return super().reset(seed=seed, options=options)
