@@ -2,7 +2,8 @@
 
 **Task Description:**
 Online 3D bin packing executed by a robot. Boxes appear one at a time on a pick pad next to an
-open container (default 40 x 30 x 20 cm inner size, 1 cm cells). A fixed RGB-D camera above
+open container (default 40 x 30 x 20 cm inner size, 1 cm cells), or arrive on a moving belt
+(realism ``conveyor``). A fixed RGB-D camera above
 the pad measures each box (size and pose from depth + segmentation,
 :mod:`tibin.maniskill_task.perception`); the measured size in cells goes to tibin's packing
 engine (:class:`tibin.engine.PackingEngine`), a policy chooses the placement, an
@@ -128,8 +129,12 @@ same gap to a wall as to a neighbour); heights are exact.
 **Realism** (``realism``: a :class:`~tibin.maniskill_task.realism.Realism`, a switch name, names
 joined by ``+`` or ``"all"``; off by default): depth noise and dropouts, segmentation from depth,
 boxes off the grid, mass / centre-of-mass / friction ranges, a suction force limit, pick and place
-pose noise (:mod:`tibin.maniskill_task.realism`). A box not as planned gets a reason
-(:meth:`~BinPackSuctionEnv.failure_of`; ``info["failure_code"]``, the end reason).
+pose noise, boxes arriving on a moving conveyor (:mod:`tibin.maniskill_task.realism`). A box not as
+planned gets a reason (:meth:`~BinPackSuctionEnv.failure_of`; ``info["failure_code"]``, the end
+reason). On the conveyor (:mod:`tibin.maniskill_task.conveyor`) the pad is a belt
+(``env.conveyor``); a box arrives moving with it, is measured on the move and picked on the move
+(the pick's poses follow the belt's travel since the picture); ``box_pose`` in the observation is
+where the box is now (:meth:`~BinPackSuctionEnv.tracked_top_m`).
 
 **Boxes, states, trajectories** (as ManiSkill's own tasks): every box an episode can use is built
 in ``_load_scene``, ``box_0`` ... ``box_{N-1}`` for the first ``N`` items of the episode's
@@ -381,6 +386,8 @@ class BinPackSuctionEnv(LowLevelMode, TaskStateMixin, BaseEnv):
             from tibin.policies import make_policy
 
             self._planner = make_policy(planner) if isinstance(planner, str) else planner
+        #: the belt boxes arrive on (realism ``conveyor_speed_m_s``; None: they wait on the pad)
+        self.conveyor = None
         self._dropped: set[int] = set()  # boxes suction dropped (realism suction_max_n)
         self._held_v = None  # the held box's velocity at the last control step (m/s)
         self._pool_size_m = np.zeros((0, 3))  # (pool_size, 3) the boxes' true sizes (m)
@@ -516,12 +523,18 @@ class BinPackSuctionEnv(LowLevelMode, TaskStateMixin, BaseEnv):
                 wall,
             )
         pad = self._pad_center
-        self._static_box(
-            [PAD_HALF_M, PAD_HALF_M, PAD_TOP_M / 2],
-            [pad[0], pad[1], PAD_TOP_M / 2],
-            "pick_pad",
-            [0.8, 0.8, 0.75, 1.0],
-        )
+        if self.realism.conveyor_speed_m_s > 0:  # the belt is the pad: boxes arrive moving
+            from .conveyor import Conveyor
+
+            self.conveyor = Conveyor(self.realism.conveyor_speed_m_s, pad, PAD_HALF_M, PAD_TOP_M)
+            self.conveyor.build(self.scene, [0.25, 0.25, 0.27, 1.0])
+        else:
+            self._static_box(
+                [PAD_HALF_M, PAD_HALF_M, PAD_TOP_M / 2],
+                [pad[0], pad[1], PAD_TOP_M / 2],
+                "pick_pad",
+                [0.8, 0.8, 0.75, 1.0],
+            )
         self.motion = CartesianMotion(self, self.motion_config, on_step=self._on_control_step)
         self.suction = Suction(self, self.motion_config)
         self._home_qpos = None
@@ -706,7 +719,12 @@ class BinPackSuctionEnv(LowLevelMode, TaskStateMixin, BaseEnv):
                     (f"container corner ({x:.2f}, {y:.2f}) turned", (x, y, o[2] + hmin), math.pi / 2),
                 ]
         pad = self._pad_center
-        for dx in (-self.pick_xy_range_m, self.pick_xy_range_m):
+        far = self.pick_xy_range_m
+        if self.conveyor is not None:  # picked anywhere up to the belt's end
+            from .conveyor import BELT_TRAVEL_M
+
+            far += BELT_TRAVEL_M
+        for dx in (-self.pick_xy_range_m, far):
             pts.append(
                 (f"pick pad ({pad[0] + dx:.2f}, {pad[1]:.2f})", (pad[0] + dx, pad[1], pad[2] + cell), 0.0)
             )
@@ -793,13 +811,19 @@ class BinPackSuctionEnv(LowLevelMode, TaskStateMixin, BaseEnv):
         size = self._pool_size_m[k].copy()
         xy, yaw, colour = self._pad_draws()
         actor = self._pool[k]
+        if self.conveyor is not None:
+            self.conveyor.restart()
         self._unpark(
             actor, sapien.Pose(p=[xy[0], xy[1], PAD_TOP_M + size[2] / 2 + 1e-4], q=quat_z(yaw)), colour
         )
+        if self.conveyor is not None:  # it arrives moving with the belt
+            actor._bodies[0].set_linear_velocity(self.conveyor.velocity_m_s().tolist())
         self.boxes.append(actor)
         for _ in range(max(1, round(SPAWN_SETTLE_S * self.sim_freq))):
+            self._before_simulation_step()
             self.scene.step()
         est = self._measure(actor, size, cells, k)
+        est["belt_m"] = 0.0 if self.conveyor is None else self.conveyor.travel_m()  # at the picture
         self._measured.append({**est, "colour": colour})
         self._current = {"index": k, "actor": actor, "true_cells": cells, "true_size_m": size, **est}
         items = torch.as_tensor(np.asarray(est["cells"], dtype=np.int32)[None])
@@ -813,6 +837,32 @@ class BinPackSuctionEnv(LowLevelMode, TaskStateMixin, BaseEnv):
         elif not self.high_level:
             self._plan_low_level()
         return self._current
+
+    def _before_simulation_step(self):
+        if self.conveyor is not None:
+            self.conveyor.advance(1.0 / self.sim_freq)
+
+    def tracked_top_m(self, cur: dict | None = None) -> np.ndarray:
+        """The measured top-face centre of the box on the pad (``cur``, default the current one)
+        where it is now: on a conveyor, moved by the belt's travel since the picture."""
+        cur = self._current if cur is None else cur
+        top = np.asarray(cur["top_center_m"], dtype=np.float64)
+        return top if self.conveyor is None else top + self.conveyor.offset_m(cur["belt_m"])
+
+    def _belt_frame(self, cur: dict):
+        """The conveyor belt's frame for the pick's moves (:meth:`CartesianMotion.targets`):
+        its offset since box ``cur``'s picture, ahead by a control step and
+        :data:`~tibin.maniskill_task.conveyor.TRACKING_LEAD_S`; None without a conveyor."""
+        if self.conveyor is None:
+            return None
+        from .conveyor import TRACKING_LEAD_S
+
+        belt, since, dt = self.conveyor, float(cur["belt_m"]), self.control_timestep
+
+        def frame(ahead: bool) -> np.ndarray:
+            return belt.offset_m(since, dt + TRACKING_LEAD_S if ahead else 0.0)
+
+        return frame
 
     def _pad_draws(self) -> tuple[np.ndarray, float, list[float]]:
         """The next box's random pose on the pad (xy, yaw) and colour, from the episode's RNG
@@ -1202,20 +1252,32 @@ class BinPackSuctionEnv(LowLevelMode, TaskStateMixin, BaseEnv):
         was placed beside it)."""
         m = self.motion
         final = self.motion_config.final_speed_m_s
+        belt = self._belt_frame(self._current)  # on a conveyor the pick tracks the belt
 
-        def move(i, settle=True, speed=None):
+        last = {}  # the last commanded pose (world)
+
+        def move(i, settle=True, speed=None, frame=None):
             name, p, yw = waypoints[i]
-            return (("step", q, y, name) for q, y in m.targets(p, yw, settle=settle, speed_m_s=speed))
+            for q, y in m.targets(p, yw, settle=settle, speed_m_s=speed, frame=frame):
+                last["p"] = q
+                yield ("step", q, y, name)
 
-        def hold(label):
-            return (("step", m.cmd_p, m.cmd_yaw, label) for _ in range(HOLD_STEPS))
+        def hold(label, frame=None):
+            for _ in range(HOLD_STEPS):
+                last["p"] = m.cmd_p if frame is None else m.cmd_p + frame(True)
+            yield ("step", last["p"], m.cmd_yaw, label)
 
-        yield from move(0, settle=False)  # above the box
-        yield from move(1)  # on the box
+        if belt is not None:  # the last commanded pose in the belt's frame
+            m.cmd_p = m.cmd_p - belt(False)
+        yield from move(0, settle=False, frame=belt)  # above the box
+        yield from move(1, frame=belt)  # on the box
         yield ("attach",)
-        yield from hold("attach")
-        for i in (2, 3, 4):  # lift, above the target, into the bin
-            yield from move(i, settle=waypoints[i][0] not in ("lift", "into the bin"))
+        yield from hold("attach", frame=belt)
+        yield from move(2, settle=False, frame=belt)  # lift
+        if belt is not None:  # back in the world: where the last command put the tool
+            m.cmd_p = np.array(last["p"], dtype=np.float64)
+        for i in (3, 4):  # above the target, into the bin
+            yield from move(i, settle=waypoints[i][0] != "into the bin")
         yield from move(5, speed=final)  # release pose
         yield from hold("before release")
         yield ("release",)
@@ -1407,7 +1469,7 @@ class BinPackSuctionEnv(LowLevelMode, TaskStateMixin, BaseEnv):
         cur = self._current
         if cur is not None:
             cells = torch.as_tensor(np.asarray(cur["cells"], dtype=np.float32))[None]
-            top = np.asarray(cur["top_center_m"], dtype=np.float32)
+            top = self.tracked_top_m(cur).astype(np.float32)
             pose = torch.as_tensor(np.concatenate([top, np.asarray(quat_z(cur["yaw"]), dtype=np.float32)]))[
                 None
             ]

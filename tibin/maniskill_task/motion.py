@@ -228,13 +228,24 @@ class CartesianMotion:
         yaw: float | None = None,
         settle: bool = True,
         speed_m_s: float | None = None,
+        frame: Callable[[bool], np.ndarray] | None = None,
     ) -> Iterator[tuple[np.ndarray, float]]:
         """The commanded ``(p, yaw)`` of each control step of a :meth:`move_to` (smoothstep
         along the line; with ``settle``, up to ``config.max_settle_steps`` more at ``p`` until
         the TCP is within ``config.settle_tol_m``: read between steps, so the caller steps the
-        env before asking for the next one). The last commanded pose is updated as they go."""
+        env before asking for the next one). The last commanded pose is updated as they go.
+
+        ``frame``: the move (``p`` and the last commanded pose) is given in a frame that
+        translates, a conveyor belt's: ``frame(ahead)`` is its origin in the world (m, ``(3,)``),
+        where the commanded pose should see it (``ahead=True``: at the end of the coming control
+        step and the drive's lag) or now (``False``: the settle check). The yielded poses are in
+        the world."""
         if self.cmd_p is None:
             self.sync()
+
+        def world(q, ahead=True):
+            return q if frame is None else q + frame(ahead)
+
         p = np.asarray(p, dtype=np.float64)
         yaw = self.cmd_yaw if yaw is None else float(yaw)
         dt = self.env.control_timestep
@@ -249,13 +260,13 @@ class CartesianMotion:
         for i in range(1, n + 1):
             s = i / n
             s = s * s * (3 - 2 * s)  # smoothstep: zero velocity at both ends
-            yield start + s * (p - start), yaw0 + s * dyaw
+            yield world(start + s * (p - start)), yaw0 + s * dyaw
         self.cmd_p, self.cmd_yaw = p, yaw
         if settle:
             for _ in range(self.config.max_settle_steps):
-                if np.linalg.norm(self.tcp_p() - p) <= self.config.settle_tol_m:
+                if np.linalg.norm(self.tcp_p() - world(p, ahead=False)) <= self.config.settle_tol_m:
                     break
-                yield p, yaw
+                yield world(p), yaw
 
     def hold(self, steps: int, label: str = "hold") -> None:
         """Hold the last commanded pose for ``steps`` control steps."""

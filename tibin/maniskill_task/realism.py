@@ -28,11 +28,17 @@ Each switch and what it models:
     The arm's pick pose (cup on the box top) off by a Gaussian draw (std, m and deg) in x, y and
     yaw, and its place target off in x, y: a calibration and control error the planner knows
     nothing of.
+``conveyor_speed_m_s`` (``conveyor``)
+    Boxes arrive on a moving belt instead of waiting on the pad
+    (:mod:`tibin.maniskill_task.conveyor`): each is put on the belt moving with it, measured on
+    the move and picked on the move by conveyor tracking (the belt's travel since the picture
+    added to the pick's commanded poses). A pick the arm does not keep up with misses the box
+    (``not picked``) or grips it off centre and places it off target (``misplaced``).
 
 Draws: the box properties (sizes, masses, centres of mass, friction) are the box's own, from
 the item sequence and the box's index (``_box_rng``), so the pool is built once per sequence;
 the noise of each measurement and pose from the episode seed and the box's index, so an episode
-replays exactly. A conveyor (boxes arriving moving) is not modelled yet.
+replays exactly.
 """
 
 from __future__ import annotations
@@ -47,6 +53,12 @@ __all__ = ["Realism", "SWITCHES", "FAILURES", "parse_realism"]
 
 #: segmentation from depth: a pixel is the box's when its point is this far above the pad (m)
 SEGMENTATION_MIN_HEIGHT_M = 0.004
+
+#: the fastest belt (m/s) whose boxes the arm picks inside the pick window: at 0.1 m/s a box is
+#: picked about 0.2 m downstream of the camera (the arm takes about 2 s to get there), and the
+#: belt ends at :data:`tibin.maniskill_task.conveyor.BELT_TRAVEL_M` (0.3 m, the arm's reach).
+#: A faster belt needs a longer window than this layout has, or a cell that stops the belt.
+MAX_CONVEYOR_SPEED_M_S = 0.12
 
 #: the failure reasons of a box (``info["failure_code"]``: 0 none, then these in order)
 FAILURES = (
@@ -75,6 +87,7 @@ class Realism:
     pick_noise_m: float = 0.0
     pick_noise_deg: float = 0.0
     place_noise_m: float = 0.0
+    conveyor_speed_m_s: float = 0.0
 
     def __post_init__(self):
         def check(name, ok, what):
@@ -86,6 +99,9 @@ class Realism:
 
         for name in ("depth_noise_m", "size_offgrid_m", "pick_noise_m", "pick_noise_deg", "place_noise_m"):
             check(name, number(getattr(self, name)) and getattr(self, name) >= 0, "a number >= 0")
+        speed = self.conveyor_speed_m_s
+        ok = number(speed) and 0 <= speed <= MAX_CONVEYOR_SPEED_M_S
+        check("conveyor_speed_m_s", ok, f"a speed in [0, {MAX_CONVEYOR_SPEED_M_S}] m/s")
         check("depth_dropout", number(self.depth_dropout) and 0 <= self.depth_dropout < 1, "in [0, 1)")
         check("com_offset", number(self.com_offset) and 0 <= self.com_offset <= 1, "in [0, 1]")
         lo, hi = self.mass_scale
@@ -127,6 +143,8 @@ SWITCHES: dict[str, Realism] = {
     "suction-limit": Realism(suction_max_n=0.2),
     # a calibrated arm: 0.5 mm and 0.5 deg at the pick, 0.5 mm at the place
     "pose-noise": Realism(pick_noise_m=0.0005, pick_noise_deg=0.5, place_noise_m=0.0005),
+    # a slow parcel belt (sorting belts run 0.1-0.5 m/s): picked on the move
+    "conveyor": Realism(conveyor_speed_m_s=0.1),
 }
 
 

@@ -68,6 +68,7 @@ MEASURED = {
     "top_center_m": ((3,), torch.float64),
     "yaw": ((), torch.float64),
     "num_points": ((), torch.int32),
+    "belt_m": ((), torch.float64),  # the conveyor's travel at the picture (0 without one)
 }
 #: per-box fields of a placement record (``env.records[k]``) kept in the state
 RECORD = {
@@ -313,7 +314,8 @@ class TaskStateMixin:
         self._current = None
         if cur >= 0:
             m = self._measured[cur]
-            est = {k: m[k] for k in ("measured_size_m", "cells", "top_center_m", "yaw", "num_points")}
+            keys = ("measured_size_m", "cells", "top_center_m", "yaw", "num_points", "belt_m")
+            est = {k: m[k] for k in keys}
             true_cells = self._pool_cells[cur].copy()
             size = self._pool_size_m[cur].copy()
             self._current = {
