@@ -148,9 +148,9 @@ def test_pick_place_release_at_the_planned_pose(env, monkeypatch):
     moves, names = [], []
     targets, waypoints = u.motion.targets, u._waypoints
 
-    def spy(p, yaw=None, settle=True, speed_m_s=None):  # each move of the pick-and-place script
+    def spy(p, yaw=None, settle=True, speed_m_s=None, frame=None):  # each move of the script
         moves.append((float(p[2]), speed_m_s))
-        return targets(p, yaw, settle, speed_m_s)
+        return targets(p, yaw, settle, speed_m_s, frame)
 
     def spy_waypoints(plan):
         out = waypoints(plan)

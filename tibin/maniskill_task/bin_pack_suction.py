@@ -454,7 +454,14 @@ class BinPackSuctionEnv(LowLevelMode, TaskStateMixin, BaseEnv):
 
     @property
     def _pad_center(self) -> np.ndarray:
-        return np.array([PAD_XY_M[0], PAD_XY_M[1], PAD_TOP_M])
+        """Where boxes arrive (world m, the pad's top): the pad's centre, under the pick camera;
+        on a conveyor upstream of it (:func:`~tibin.maniskill_task.conveyor.arrival_xy_m`)."""
+        xy = np.asarray(PAD_XY_M, dtype=np.float64)
+        if self.realism.conveyor_speed_m_s > 0:
+            from .conveyor import arrival_xy_m
+
+            xy = arrival_xy_m(xy, self.realism.conveyor_speed_m_s)
+        return np.array([xy[0], xy[1], PAD_TOP_M])
 
     @property
     def _container_center(self) -> np.ndarray:

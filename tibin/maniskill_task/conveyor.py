@@ -1,7 +1,9 @@
 """The conveyor of ``BinPackSuction-v1`` (realism ``conveyor_speed_m_s``): boxes arrive moving.
 
 With the switch on, the pick pad is a belt: a kinematic plate, as high as the pad, that runs
-along world ``+x`` at ``conveyor_speed_m_s`` under the pick camera. Each box is put on the belt
+along world ``+x`` at ``conveyor_speed_m_s`` under the pick camera, which stands upstream of the
+pad's centre by the belt's travel in :data:`PICK_DELAY_S` (:func:`arrival_xy_m`): a box is seen
+there and picked about where the pad would hold it. Each box is put on the belt
 already moving with it; the camera measures it once, on the move (the picture is one instant:
 no motion blur), and the arm picks it *on the move*, as industrial conveyor tracking does: the
 belt's travel since the picture (its encoder, :meth:`Conveyor.travel_m`) is added to every
@@ -22,7 +24,14 @@ from __future__ import annotations
 import numpy as np
 import sapien
 
-__all__ = ["Conveyor", "BELT_TRAVEL_M", "BELT_HALF_LENGTH_M", "TRACKING_LEAD_S"]
+__all__ = [
+    "Conveyor",
+    "BELT_TRAVEL_M",
+    "BELT_HALF_LENGTH_M",
+    "TRACKING_LEAD_S",
+    "PICK_DELAY_S",
+    "arrival_xy_m",
+]
 
 #: How far the belt runs for one box before it stops (m): the box's way from the camera to the
 #: end of the pick window. At 0.1 m/s the box is picked about 0.2 m downstream (the arm's move
@@ -38,8 +47,22 @@ BELT_HALF_LENGTH_M = 0.4
 #: 0.005 s, at most 0.16 mm; lead 0.05 s, 3-4.5 mm ahead, and the third box missed (the cup
 #: pressed on the box's top ahead of it and dragged it back on the belt).
 TRACKING_LEAD_S = 0.005
+#: How long after its picture a box is picked, about (s): at 0.1 m/s the cup attached 0.185-0.2 m
+#: downstream of the picture (``paper-m1`` sequence 0, 12 boxes). The camera (where boxes arrive)
+#: stands this far upstream of the pick pad's centre at the belt's speed, so that boxes are
+#: picked where they are without a belt, at the arm's ideal pick pose. Picked 0.2 m further on, on
+#: a camera over the pad's centre, the arm's redundant joint drifted box by box (the pose
+#: controller's IK starts from the current joints): the base joint from -0.1 to -1.9 rad over 37
+#: boxes, and the hand touched box 37 of ``paper-m1`` sequence 1 while lowering it (it toppled).
+PICK_DELAY_S = 1.9
 #: The belt's direction of travel (world).
 DIRECTION = np.array([1.0, 0.0, 0.0])
+
+
+def arrival_xy_m(pad_xy_m, speed_m_s: float) -> np.ndarray:
+    """Where boxes arrive on a belt of ``speed_m_s`` (world xy, m): under the camera,
+    :data:`PICK_DELAY_S` of belt travel upstream of the pick pad's centre ``pad_xy_m``."""
+    return np.asarray(pad_xy_m, dtype=np.float64)[:2] - DIRECTION[:2] * float(speed_m_s) * PICK_DELAY_S
 
 
 class Conveyor:
