@@ -184,6 +184,7 @@ from .motion import (
     Suction,
     SuctionError,
     UnreachableError,
+    add_null_space_bias,
     pick_place_waypoints,
     place_yaws,
     quat_z,
@@ -543,6 +544,11 @@ class BinPackSuctionEnv(LowLevelMode, TaskStateMixin, BaseEnv):
                 [0.8, 0.8, 0.75, 1.0],
             )
         self.motion = CartesianMotion(self, self.motion_config, on_step=self._on_control_step)
+        gain = self.motion_config.null_space_gain
+        if gain is None and self.conveyor is not None:
+            from .conveyor import NULL_SPACE_GAIN as gain
+        if gain and self.agent.control_mode == "pd_ee_pose":
+            add_null_space_bias(self.motion.controller.kinematics, lambda: self._home_qpos, float(gain))
         self.suction = Suction(self, self.motion_config)
         self._home_qpos = None
         self._build_pool(options)

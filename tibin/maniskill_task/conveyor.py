@@ -55,6 +55,12 @@ TRACKING_LEAD_S = 0.005
 #: controller's IK starts from the current joints): the base joint from -0.1 to -1.9 rad over 37
 #: boxes, and the hand touched box 37 of ``paper-m1`` sequence 1 while lowering it (it toppled).
 PICK_DELAY_S = 1.9
+#: The arm's null-space pull toward its home joints on a conveyor, per control step
+#: (:func:`tibin.maniskill_task.motion.add_null_space_bias`). The pick that follows the belt is a
+#: new path each time, and without it the arm's redundant joint drifted box by box: ``paper-m1``
+#: sequence 1, the base joint from -0.1 to -1.9 rad in 6 boxes (without a belt it stays within
+#: -0.44..0.35 rad); see docs/robot.md for the gains tried.
+NULL_SPACE_GAIN = 0.05
 #: The belt's direction of travel (world).
 DIRECTION = np.array([1.0, 0.0, 0.0])
 

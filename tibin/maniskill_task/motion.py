@@ -79,6 +79,10 @@ class MotionConfig:
     suction_stiffness: float = 1e4
     suction_damping: float = 1e2
     attach_tol_m: float = 0.01
+    #: the arm's pull toward its home joints in the null space of the tool pose, per control step
+    #: (:func:`add_null_space_bias`); None: 0 (ManiSkill's IK as it is) unless boxes arrive on a
+    #: conveyor, ``tibin.maniskill_task.conveyor.NULL_SPACE_GAIN`` there
+    null_space_gain: float | None = None
 
 
 def _pose_text(p, yaw: float) -> str:
@@ -274,6 +278,35 @@ class CartesianMotion:
             self.sync()
         for _ in range(steps):
             self._control_step(self.cmd_p, self.cmd_yaw, label)
+
+
+def add_null_space_bias(kinematics, rest_qpos: Callable[[], torch.Tensor | None], gain: float) -> None:
+    """Give ``kinematics`` (ManiSkill's ``Kinematics`` of a ``pd_ee_pose`` controller, CPU) a
+    redundancy resolution: the Panda has 7 joints for the tool's 6-dof pose, and ManiSkill's IK
+    starts from the current joints, so the one joint motion that leaves the tool where it is
+    (the elbow swinging about the shoulder-wrist line) is never corrected and drifts with the
+    path. After each IK solution ``q`` the arm is moved by ``gain`` of the way to ``rest_qpos()``
+    within the Jacobian's null space, ``q + gain (I - J^+ J)(q_rest - q)``, and the IK is solved
+    again from there (the null-space step changes the tool pose to second order), as a Franka
+    controller's null-space stiffness does. Nothing changes where ``rest_qpos()`` is None or a
+    step fails."""
+    solve = kinematics.compute_ik
+    model, link = kinematics.pmodel, kinematics.end_link_idx
+
+    def compute_ik(pose, q0, *args, **kwargs):
+        out = solve(pose, q0, *args, **kwargs)
+        rest = rest_qpos()
+        if out is None or rest is None or kinematics.use_gpu_ik or kwargs.get("is_delta_pose"):
+            return out
+        q = out[0].detach().cpu().numpy().astype(np.float64)
+        model.compute_full_jacobian(q)
+        jac = np.asarray(model.get_link_jacobian(link, local=False), dtype=np.float64)  # (6, 7)
+        null = np.eye(q.size) - np.linalg.pinv(jac) @ jac
+        q1 = q + gain * null @ (np.asarray(rest, dtype=np.float64).reshape(-1) - q)
+        again = solve(pose, torch.as_tensor(q1, dtype=q0.dtype)[None], *args, **kwargs)
+        return out if again is None else again
+
+    kinematics.compute_ik = compute_ik
 
 
 class Suction:
