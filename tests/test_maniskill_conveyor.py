@@ -136,3 +136,34 @@ def test_the_scripted_low_level_controller_picks_from_the_belt():
         assert committed == [True] * 3
     finally:
         e.close()
+
+
+def test_the_null_space_pull_keeps_the_arm_near_its_home_joints():
+    """Picks that follow the belt drift the Panda's redundant joint box by box unless the pose
+    controller's IK pulls it home in the null space (``MotionConfig.null_space_gain``)."""
+    from tibin.maniskill_task.motion import MotionConfig
+
+    drift = {}
+    for gain in (0.0, None):  # None: the conveyor's default pull
+        e = gym.make(
+            "BinPackSuction-v1",
+            items="paper-m1",
+            num_boxes=8,
+            realism="conveyor",
+            perception="ground_truth",
+            motion=MotionConfig(null_space_gain=gain),
+            **KW,
+        )
+        try:
+            u = e.unwrapped
+            e.reset(seed=1, options={"sequence": 1})
+            home = float(u._home_qpos[0, 0])
+            policy, base = make_policy("grid-flat"), []
+            for _ in range(8):
+                e.step(u.policy_action(policy))
+                base.append(abs(float(u.agent.robot.get_qpos()[0, 0]) - home))
+            assert all(r["as_planned"] for r in u.records)
+            drift[gain] = max(base)
+        finally:
+            e.close()
+    assert drift[None] < 0.6 < 1.0 < drift[0.0], drift  # measured: 0.39 and 1.89 rad
