@@ -53,6 +53,7 @@ from tibin._io import (
     run_cli,
     write_json_atomic,
 )
+from tibin.maniskill_task.realism import SWITCHES
 from tibin.maniskill_task.storyboard import DEFAULT_BOXES as STORYBOARD_BOXES  # SAPIEN loads on use
 from tibin.types import SUPPORT_RULES
 
@@ -99,8 +100,9 @@ def build_parser() -> OneLineParser:
         "--realism",
         default=None,
         metavar="SWITCHES",
-        help="realism switches (tibin.maniskill_task.realism): depth-noise, seg-from-depth, off-grid, "
-        "mass, suction-limit, pose-noise, several joined by +, or all (default: none)",
+        help="realism switches (tibin.maniskill_task.realism): "
+        + ", ".join(SWITCHES)
+        + ", several joined by +, or all (default: none)",
     )
     ap.add_argument("--out", default="runs/maniskill", help="output folder (runs/maniskill)")
     ap.add_argument("--no-video", action="store_true", help="no episode.mp4")
