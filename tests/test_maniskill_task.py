@@ -39,6 +39,7 @@ import gymnasium as gym  # noqa: E402
 
 import tibin.maniskill_task  # noqa: E402,F401
 from tibin.items import ItemError  # noqa: E402
+from tibin.maniskill_task.bin_pack_suction import HOLD_STEPS  # noqa: E402
 from tibin.maniskill_task.motion import UnreachableError  # noqa: E402
 from tibin.policies import make_policy  # noqa: E402
 from tibin.setting import ROBOT_SUPPORT_RULE  # noqa: E402
@@ -157,11 +158,20 @@ def test_pick_place_release_at_the_planned_pose(env, monkeypatch):
         names.extend(w[0] for w in out[0])
         return out
 
+    labels, control_step = [], u.motion._control_step
+
+    def spy_step(p, yaw, label):
+        labels.append(label)
+        control_step(p, yaw, label)
+
     monkeypatch.setattr(u.motion, "targets", spy)
     monkeypatch.setattr(u, "_waypoints", spy_waypoints)
+    monkeypatch.setattr(u.motion, "_control_step", spy_step)
     _, reward, terminated, _, info = env.step([10, 12, 1])
     monkeypatch.undo()
     assert len(moves) == len(names) == 8  # one straight move per waypoint
+    # the box held still after the attach and before the release, HOLD_STEPS control steps each
+    assert labels.count("attach") == labels.count("before release") == HOLD_STEPS == 2
     assert names[-4:] == ["into the bin", "release", "out of the gap", "retreat"], names
     moves = [(name, *m) for name, m in zip(names, moves)]
     (_, z_in, v_in), (_, z_rel, v_rel), (_, z_out, v_out), (_, _, v_back) = moves[-4:]

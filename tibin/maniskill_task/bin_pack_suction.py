@@ -1278,7 +1278,7 @@ class BinPackSuctionEnv(LowLevelMode, TaskStateMixin, BaseEnv):
         def hold(label, frame=None):
             for _ in range(HOLD_STEPS):
                 last["p"] = m.cmd_p if frame is None else m.cmd_p + frame(True)
-            yield ("step", last["p"], m.cmd_yaw, label)
+                yield ("step", last["p"], m.cmd_yaw, label)
 
         if belt is not None:  # the last commanded pose in the belt's frame
             m.cmd_p = m.cmd_p - belt(False)
