@@ -1297,15 +1297,23 @@ class BinPackSuctionEnv(LowLevelMode, TaskStateMixin, BaseEnv):
         yield from move(6, settle=False, speed=final)  # out of the gap
         yield from move(7, settle=False)  # retreat
 
+    def _record_head(self, k: int) -> dict:
+        """What the placement record of box ``k`` says of the box itself: its index, its true
+        cells and size, and what the camera measured (a new record and a restored one)."""
+        m = self._measured[k]
+        return {
+            "index": k,
+            "true_cells": self._pool_cells[k].tolist(),
+            "true_size_m": self._pool_size_m[k].tolist(),
+            "measured_cells": m["cells"].tolist(),
+            "measured_size_m": [float(v) for v in m["measured_size_m"]],
+        }
+
     def _new_record(self, plan) -> dict:
-        cur = self._current
+        """The record of the current box's placement ``plan``, before the arm moves."""
         ori, x, y, z, a, b, c = (int(v) for v in plan)
         return {
-            "index": cur["index"],
-            "true_cells": cur["true_cells"].tolist(),
-            "true_size_m": cur["true_size_m"].tolist(),
-            "measured_cells": cur["cells"].tolist(),
-            "measured_size_m": [float(v) for v in cur["measured_size_m"]],
+            **self._record_head(self._current["index"]),
             "orientation": ori,
             "position": [x, y, z],
             "size": [a, b, c],

@@ -386,15 +386,7 @@ class TaskStateMixin:
 
     def _restored_record(self, k: int, r: dict) -> dict:
         """The placement record of box ``k`` from a task state (:data:`RECORD`)."""
-        true_cells = self._pool_cells[k]
-        m = self._measured[k]
-        rec = {
-            "index": k,
-            "true_cells": true_cells.tolist(),
-            "true_size_m": self._pool_size_m[k].tolist(),
-            "measured_cells": m["cells"].tolist(),
-            "measured_size_m": [float(v) for v in m["measured_size_m"]],
-        }
+        rec = self._record_head(k)
         for name in (
             "orientation",
             "picked",
