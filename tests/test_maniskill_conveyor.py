@@ -166,4 +166,4 @@ def test_the_null_space_pull_keeps_the_arm_near_its_home_joints():
             drift[gain] = max(base)
         finally:
             e.close()
-    assert drift[None] < 0.6 < 1.0 < drift[0.0], drift  # measured: 0.39 and 1.89 rad
+    assert drift[None] < 0.6 < 1.0 < drift[0.0], drift  # measured: 0.39 and 1.95 rad

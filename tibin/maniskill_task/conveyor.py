@@ -43,23 +43,21 @@ BELT_HALF_LENGTH_M = 0.4
 #: How far ahead of the coming control step the pick's commanded poses are put (s): the lag of
 #: the arm's ``pd_ee_pose`` drive behind a target moving at constant speed. Measured on
 #: ``paper-m1`` sequence 0 under ``stable``, 12 boxes on a 0.1 m/s belt (the cup's offset from the
-#: box's top centre when suction attaches): lead 0, 0.3-0.5 mm behind (one box 3.1 mm); lead
-#: 0.005 s, at most 0.16 mm; lead 0.05 s, 3-4.5 mm ahead, and the third box missed (the cup
-#: pressed on the box's top ahead of it and dragged it back on the belt).
+#: box's top centre when suction attaches): lead 0, 0.35-0.5 mm behind, and the third box is
+#: missed; lead 0.005 s, at most 0.09 mm; lead 0.05 s, 3.4-4.5 mm ahead, and the second box is
+#: placed 12.8 mm off and topples.
 TRACKING_LEAD_S = 0.005
 #: How long after its picture a box is picked, about (s): at 0.1 m/s the cup attached 0.185-0.2 m
 #: downstream of the picture (``paper-m1`` sequence 0, 12 boxes). The camera (where boxes arrive)
 #: stands this far upstream of the pick pad's centre at the belt's speed, so that boxes are
-#: picked where they are without a belt, at the arm's ideal pick pose. Picked 0.2 m further on, on
-#: a camera over the pad's centre, the arm's redundant joint drifted box by box (the pose
-#: controller's IK starts from the current joints): the base joint from -0.1 to -1.9 rad over 37
-#: boxes, and the hand touched box 37 of ``paper-m1`` sequence 1 while lowering it (it toppled).
+#: picked where they are without a belt, at the arm's usual pick pose (docs/robot.md: with the
+#: camera over the pad's centre, and the picks 0.2 m further on, a box toppled in 1 of 3 seeds).
 PICK_DELAY_S = 1.9
 #: The arm's null-space pull toward its home joints on a conveyor, per control step
 #: (:func:`tibin.maniskill_task.motion.add_null_space_bias`). The pick that follows the belt is a
-#: new path each time, and without it the arm's redundant joint drifted box by box: ``paper-m1``
-#: sequence 1, the base joint from -0.1 to -1.9 rad in 6 boxes (without a belt it stays within
-#: -0.44..0.35 rad); see docs/robot.md for the gains tried.
+#: new path each time, and without it the arm's redundant joint drifts box by box: ``paper-m1``
+#: sequence 1, the base joint 1.95 rad from home within 7 boxes, 0.39 rad with it (without a belt
+#: it stays within -0.44..0.35 rad; docs/robot.md).
 NULL_SPACE_GAIN = 0.05
 #: The belt's direction of travel (world).
 DIRECTION = np.array([1.0, 0.0, 0.0])
