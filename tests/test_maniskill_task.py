@@ -36,6 +36,7 @@ pytest.importorskip("sapien")
 pytest.importorskip("mani_skill")
 
 import gymnasium as gym  # noqa: E402
+import sapien  # noqa: E402
 
 import tibin.maniskill_task  # noqa: E402,F401
 from tibin.items import ItemError  # noqa: E402
@@ -198,6 +199,28 @@ def test_pick_place_release_at_the_planned_pose(env, monkeypatch):
     assert float(reward[0]) == pytest.approx(100 * 36 / 24000)  # dense: percentage points of the bin
     assert u.engine.state.heights[0, 10:13, 12:16].tolist() == [[3] * 4] * 3
     assert info["next_box_true_cells"][0].tolist() == [3, 2, 2]  # the next box is waiting
+
+
+def test_a_box_asleep_is_judged_once_and_again_when_it_wakes(env, monkeypatch):
+    """evaluate() (every control step in low-level mode) re-checks only the placed boxes that
+    PhysX has awake; a sleeping box keeps its verdict until something moves it."""
+    u = env.unwrapped
+    env.reset(seed=1)
+    policy = make_policy("grid-flat")
+    for _ in range(2):
+        env.step(u.policy_action(policy))
+    for _ in range(40):  # the simulation alone, until the placed boxes sleep
+        u._step_action(None)
+    assert all(r["actor"]._bodies[0].is_sleeping for r in u.records)
+    judged, box_error = [], u._box_error
+    monkeypatch.setattr(u, "_box_error", lambda rec: judged.append(rec["index"]) or box_error(rec))
+    assert int(u.evaluate()["num_as_planned"][0]) == 2
+    judged.clear()
+    assert int(u.evaluate()["num_as_planned"][0]) == 2 and judged == []  # asleep: not re-checked
+    first = u.records[0]["actor"]
+    pose = first.pose.sp
+    first.set_pose(sapien.Pose(p=pose.p + np.array([0.0, 0.0, 0.02]), q=pose.q))  # wakes it
+    assert int(u.evaluate()["num_as_planned"][0]) == 1 and set(judged) == {0}  # (and its reason)
 
 
 def test_three_box_episode_with_a_heuristic_succeeds(env):

@@ -390,6 +390,7 @@ class BinPackSuctionEnv(LowLevelMode, TaskStateMixin, BaseEnv):
         #: the belt boxes arrive on (realism ``conveyor_speed_m_s``; None: they wait on the pad)
         self.conveyor = None
         self._dropped: set[int] = set()  # boxes suction dropped (realism suction_max_n)
+        self._asleep_ok: dict[int, bool] = {}  # placed box -> within tolerance, while PhysX sleeps it
         self._held_v = None  # the held box's velocity at the last control step (m/s)
         self._pool_size_m = np.zeros((0, 3))  # (pool_size, 3) the boxes' true sizes (m)
         self._low: dict | None = None  # low-level mode: the current box's plan and record
@@ -765,6 +766,7 @@ class BinPackSuctionEnv(LowLevelMode, TaskStateMixin, BaseEnv):
         self._last_executed = 0.0
         self._low, self._rest_steps, self._step_committed = None, 0, None
         self._dropped, self._held_v = set(), None
+        self._asleep_ok = {}
         self._done = self._failed = False
         self._broken = None
         self.end_reason = ""
@@ -1419,8 +1421,23 @@ class BinPackSuctionEnv(LowLevelMode, TaskStateMixin, BaseEnv):
         }
 
     def _box_ok(self, rec: dict) -> bool:
-        """A placed box is within tolerance now (picked, not dropped, its pose right)."""
-        return bool(rec["picked"] and not rec.get("failure") and self._box_error(rec)["ok"])
+        """A placed box is within tolerance now (picked, not dropped, its pose right).
+
+        A box asleep in PhysX has not moved since it fell asleep (anything that touches or
+        moves it wakes it), so its verdict is kept while it sleeps (:attr:`_asleep_ok`): the
+        pose check costs about 70 us a box, and ``evaluate()`` runs at every control step in
+        low-level mode, where a bin of 80 boxes spent 5.7 ms on it against 1.2-2.2 ms of physics."""
+        if not rec["picked"] or rec.get("failure"):
+            return False
+        k, asleep = rec["index"], rec["actor"]._bodies[0].is_sleeping
+        if asleep and k in self._asleep_ok:
+            return self._asleep_ok[k]
+        ok = bool(self._box_error(rec)["ok"])
+        if asleep:
+            self._asleep_ok[k] = ok
+        else:
+            self._asleep_ok.pop(k, None)
+        return ok
 
     def _executed_utilization(self) -> float:
         vol = sum(int(np.prod(r["size"])) for r in self.records if self._box_ok(r))
