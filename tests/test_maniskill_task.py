@@ -201,26 +201,28 @@ def test_pick_place_release_at_the_planned_pose(env, monkeypatch):
     assert info["next_box_true_cells"][0].tolist() == [3, 2, 2]  # the next box is waiting
 
 
-def test_a_box_asleep_is_judged_once_and_again_when_it_wakes(env, monkeypatch):
-    """evaluate() (every control step in low-level mode) re-checks only the placed boxes that
-    PhysX has awake; a sleeping box keeps its verdict until something moves it."""
+def test_a_box_is_judged_again_only_when_its_pose_changes(env, monkeypatch):
+    """evaluate() (every control step in low-level mode) re-checks a placed box only when its
+    pose differs from the one it was last judged at: boxes at rest are not re-checked, and a
+    box moved in any way is, even one that has come to rest, asleep, since it was moved."""
     u = env.unwrapped
     env.reset(seed=1)
     policy = make_policy("grid-flat")
     for _ in range(2):
         env.step(u.policy_action(policy))
-    for _ in range(40):  # the simulation alone, until the placed boxes sleep
+    for _ in range(40):  # the simulation alone, until the placed boxes rest
         u._step_action(None)
-    assert all(r["actor"]._bodies[0].is_sleeping for r in u.records)
     judged, box_error = [], u._box_error
     monkeypatch.setattr(u, "_box_error", lambda rec: judged.append(rec["index"]) or box_error(rec))
     assert int(u.evaluate()["num_as_planned"][0]) == 2
     judged.clear()
-    assert int(u.evaluate()["num_as_planned"][0]) == 2 and judged == []  # asleep: not re-checked
-    first = u.records[0]["actor"]
-    pose = first.pose.sp
-    first.set_pose(sapien.Pose(p=pose.p + np.array([0.0, 0.0, 0.02]), q=pose.q))  # wakes it
-    assert int(u.evaluate()["num_as_planned"][0]) == 1 and set(judged) == {0}  # (and its reason)
+    assert int(u.evaluate()["num_as_planned"][0]) == 2 and judged == []  # at rest: not re-checked
+    second = u.records[1]["actor"]
+    pose = second.pose.sp
+    second.set_pose(sapien.Pose(p=pose.p + np.array([0.1, 0.0, 0.0]), q=pose.q))  # to a free spot
+    for _ in range(40):  # it comes to rest there, unjudged (and falls asleep again)
+        u._step_action(None)
+    assert int(u.evaluate()["num_as_planned"][0]) == 1 and set(judged) == {1}  # (and its reason)
 
 
 def test_three_box_episode_with_a_heuristic_succeeds(env):

@@ -390,7 +390,7 @@ class BinPackSuctionEnv(LowLevelMode, TaskStateMixin, BaseEnv):
         #: the belt boxes arrive on (realism ``conveyor_speed_m_s``; None: they wait on the pad)
         self.conveyor = None
         self._dropped: set[int] = set()  # boxes suction dropped (realism suction_max_n)
-        self._asleep_ok: dict[int, bool] = {}  # placed box -> within tolerance, while PhysX sleeps it
+        self._judged: dict[int, tuple] = {}  # placed box -> (the pose it was judged at, within tolerance)
         self._held_v = None  # the held box's velocity at the last control step (m/s)
         self._pool_size_m = np.zeros((0, 3))  # (pool_size, 3) the boxes' true sizes (m)
         self._low: dict | None = None  # low-level mode: the current box's plan and record
@@ -766,7 +766,7 @@ class BinPackSuctionEnv(LowLevelMode, TaskStateMixin, BaseEnv):
         self._last_executed = 0.0
         self._low, self._rest_steps, self._step_committed = None, 0, None
         self._dropped, self._held_v = set(), None
-        self._asleep_ok = {}
+        self._judged = {}
         self._done = self._failed = False
         self._broken = None
         self.end_reason = ""
@@ -1381,10 +1381,16 @@ class BinPackSuctionEnv(LowLevelMode, TaskStateMixin, BaseEnv):
         return self._close_record(rec, target_xy, steps0, t0, render0)
 
     # ------------------------------------------------------------------ evaluation
+    @staticmethod
+    def _box_pose(actor) -> tuple[np.ndarray, np.ndarray]:
+        """A box's world position and ``(w, x, y, z)`` quaternion, float64: its entity's pose,
+        the one ManiSkill's ``actor.pose`` wraps in batched tensors (read directly, 1 us instead
+        of 35)."""
+        sp = actor._objs[0].pose
+        return np.asarray(sp.p, dtype=np.float64), np.asarray(sp.q, dtype=np.float64)
+
     def _box_error(self, rec: dict) -> dict:
-        actor = rec["actor"]
-        p = actor.pose.p[0].numpy().astype(np.float64)
-        q = actor.pose.q[0].numpy().astype(np.float64)
+        p, q = self._box_pose(rec["actor"])
         planned = np.asarray(rec["planned_center_m"])
         err_xy = float(np.linalg.norm(p[:2] - planned[:2]))
         err_z = float(abs(p[2] - planned[2]))
@@ -1423,20 +1429,19 @@ class BinPackSuctionEnv(LowLevelMode, TaskStateMixin, BaseEnv):
     def _box_ok(self, rec: dict) -> bool:
         """A placed box is within tolerance now (picked, not dropped, its pose right).
 
-        A box asleep in PhysX has not moved since it fell asleep (anything that touches or
-        moves it wakes it), so its verdict is kept while it sleeps (:attr:`_asleep_ok`): the
-        pose check costs about 70 us a box, and ``evaluate()`` runs at every control step in
-        low-level mode, where a bin of 80 boxes spent 5.7 ms on it against 1.2-2.2 ms of physics."""
+        The verdict of a box whose pose is bit for bit the one it was last judged at is kept
+        (:attr:`_judged`; a box at rest, asleep in PhysX, keeps its pose): ``evaluate()`` runs at
+        every control step in low-level mode, where a bin of 80 boxes spent 5.7 ms judging them
+        all against 1.2-2.2 ms of physics."""
         if not rec["picked"] or rec.get("failure"):
             return False
-        k, asleep = rec["index"], rec["actor"]._bodies[0].is_sleeping
-        if asleep and k in self._asleep_ok:
-            return self._asleep_ok[k]
+        p, q = self._box_pose(rec["actor"])
+        key = (*p.tolist(), *q.tolist())
+        seen = self._judged.get(rec["index"])
+        if seen is not None and seen[0] == key:
+            return seen[1]
         ok = bool(self._box_error(rec)["ok"])
-        if asleep:
-            self._asleep_ok[k] = ok
-        else:
-            self._asleep_ok.pop(k, None)
+        self._judged[rec["index"]] = (key, ok)
         return ok
 
     def _executed_utilization(self) -> float:

@@ -308,7 +308,7 @@ class TaskStateMixin:
         self.boxes = self._pool[:n]
         self._measured = [{**m, "cells": m["cells"].astype(np.int64)} for m in measured]
         self._dropped = {k for k, m in enumerate(measured) if m["dropped"]}
-        self._asleep_ok = {}
+        self._judged = {}
         self._held_v = None
         self.records = [self._restored_record(k, r) for k, r in enumerate(records)]
         cur = progress["current"]
