@@ -840,7 +840,7 @@ class BinPackSuctionEnv(LowLevelMode, TaskStateMixin, BaseEnv):
         est = self._measure(actor, size, cells, k)
         est["belt_m"] = 0.0 if self.conveyor is None else self.conveyor.travel_m()  # at the picture
         self._measured.append({**est, "colour": colour})
-        self._current = {"index": k, "actor": actor, "true_cells": cells, "true_size_m": size, **est}
+        self._current = self._current_box(k)
         items = torch.as_tensor(np.asarray(est["cells"], dtype=np.int32)[None])
         if not self.container_spec.fits_empty(est["cells"]):
             self._finish(f"measured box {est['cells'].tolist()} cells is larger than the container")
@@ -852,6 +852,17 @@ class BinPackSuctionEnv(LowLevelMode, TaskStateMixin, BaseEnv):
         elif not self.high_level:
             self._plan_low_level()
         return self._current
+
+    def _current_box(self, k: int) -> dict:
+        """Box ``k`` on the pad: its actor, its true cells and size, and what the camera measured
+        of it (``self._measured[k]``; a spawn and a restored state)."""
+        return {
+            "index": k,
+            "actor": self._pool[k],
+            "true_cells": self._pool_cells[k].copy(),
+            "true_size_m": self._pool_size_m[k].copy(),
+            **self._measured[k],
+        }
 
     def _before_simulation_step(self):
         if self.conveyor is not None:

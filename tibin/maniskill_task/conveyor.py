@@ -118,12 +118,9 @@ class Conveyor:
     def advance(self, dt_s: float) -> None:
         """Move the plate by one physics step ``dt_s`` (a kinematic target: PhysX gives the
         plate the velocity, so friction carries what rests on it); stopped at the belt's end."""
-        if self.actor is None:
+        if self.actor is None or not self.running:
             return
-        travel = self.travel_m()
-        if travel >= BELT_TRAVEL_M - 1e-9:
-            return
-        travel = min(BELT_TRAVEL_M, travel + self.speed_m_s * dt_s)
+        travel = min(BELT_TRAVEL_M, self.travel_m() + self.speed_m_s * dt_s)
         self.actor._bodies[0].kinematic_target = self._pose(travel)
 
     def offset_m(self, since_m: float, lead_s: float = 0.0) -> np.ndarray:

@@ -312,20 +312,7 @@ class TaskStateMixin:
         self._held_v = None
         self.records = [self._restored_record(k, r) for k, r in enumerate(records)]
         cur = progress["current"]
-        self._current = None
-        if cur >= 0:
-            m = self._measured[cur]
-            keys = ("measured_size_m", "cells", "top_center_m", "yaw", "num_points", "belt_m")
-            est = {k: m[k] for k in keys}
-            true_cells = self._pool_cells[cur].copy()
-            size = self._pool_size_m[cur].copy()
-            self._current = {
-                "index": cur,
-                "actor": self._pool[cur],
-                "true_cells": true_cells,
-                "true_size_m": size,
-            }
-            self._current.update(est)
+        self._current = self._current_box(cur) if cur >= 0 else None
         self._done, self._failed = progress["done"], progress["failed"]
         self.end_reason, self._broken = texts["end_reason"], texts["broken"] or None
         self._last_executed = progress["last_executed"]
