@@ -193,9 +193,9 @@ class Args:
     events; nothing else in the folder); without it such a run is refused"""
     init_from: str | None = None
     """fine-tune: start the model's weights from this checkpoint (``checkpoint:PATH`` or
-    ``pretrained:NAME``), trained for the same container, support rule, rotation and model shape
-    (action mode, grid actions, widths, encoder, prior on/off; a checkpoint without ``--patch``
-    may start a run with it); the optimizer, the reward normaliser and the step count start afresh"""
+    ``pretrained:NAME``), trained for the same container, rotation and model shape (action mode,
+    grid actions, widths, encoder, prior on/off; a checkpoint without ``--patch`` may start a run
+    with it), under any support rule; the optimizer, the reward normaliser and the step count start afresh"""
     stop_after_updates: int | None = None
     """stop after this many updates of this process, without saving (as if killed; for tests)"""
     quiet: bool = False

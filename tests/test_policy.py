@@ -1,6 +1,7 @@
 """PPO pieces against plain loops, checkpoints, exact resume, determinism, and a tiny learning run."""
 
 import csv
+import dataclasses
 import math
 
 import numpy as np
@@ -286,6 +287,17 @@ def test_init_from_starts_from_the_checkpoints_weights(tmp_path, capsys):
         for path in (final, tmp_path / "w" / "ppo-1" / "final.pt")
     ]
     assert [e.placements for e in runs[0].episodes] == [e.placements for e in runs[1].episodes]
+    # fine-tuning may move an agent to another support rule (same container and rotation) ...
+    train_mod.train(
+        tiny_args(
+            tmp_path / "s", total_timesteps=16 * 8, learning_rate=0.0, init_from=str(final), support="stable"
+        )
+    )
+    s = load_checkpoint(tmp_path / "s" / "ppo-1" / "final.pt")
+    assert s["setting"]["support_rule"] == "stable" and all(torch.equal(a[k], s["model"][k]) for k in a)
+    # ... but evaluating it under the rule it was not trained for is still refused
+    with pytest.raises(CheckpointError, match="trained for support_rule partial, not stable"):
+        make_policy(f"checkpoint:{final}", dataclasses.replace(get_preset("pct").spec(), support_rule="stable"))
     # another width, another container: one line, exit code 2
     base = [
         "--preset",

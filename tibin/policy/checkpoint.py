@@ -217,11 +217,14 @@ def load_model_state(model, state: dict, where: str) -> None:
         ) from None
 
 
-def check_setting(data: dict, spec, where: str) -> None:
-    """Raise :class:`CheckpointError` unless the checkpoint was trained for ``spec``."""
+def check_setting(data: dict, spec, where: str, same_rule: bool = True) -> None:
+    """Raise :class:`CheckpointError` unless the checkpoint was trained for ``spec``
+    (``same_rule=False``: for its container and rotation, under any support rule, as a
+    fine-tuning start may be)."""
     s = data["setting"]
     mine = setting_of(spec, s["items"])
-    for key in ("container_dims", "support_rule", "allow_rotation"):
+    keys = ("container_dims", "support_rule", "allow_rotation") if same_rule else ("container_dims", "allow_rotation")
+    for key in keys:
         if s[key] != mine[key]:
             raise CheckpointError(
                 f"{where} was trained for {key} {s[key]}, not {mine[key]} "
@@ -229,7 +232,7 @@ def check_setting(data: dict, spec, where: str) -> None:
             )
     # checkpoints written before the margin existed were never trained under stable
     theirs = s.get("stable_margin_ticks", STABLE_MARGIN_TICKS)
-    if spec.support_rule == "stable" and theirs != mine["stable_margin_ticks"]:
+    if s["support_rule"] == spec.support_rule == "stable" and theirs != mine["stable_margin_ticks"]:
         raise CheckpointError(
             f"{where} was trained for the stable rule's margin {theirs} ticks, not "
             f"{mine['stable_margin_ticks']} (--stable-margin)"
@@ -310,7 +313,8 @@ def init_model_from(model: ActorCritic, name: str, spec, run_args: dict, default
     """Load the weights of checkpoint ``name`` (``checkpoint:PATH`` / ``pretrained:NAME``)
     into ``model``, a run's model with arguments ``run_args`` (``defaults``: the arguments'
     defaults, for keys an older checkpoint lacks). The checkpoint must be for ``spec``'s
-    setting and the same :data:`MODEL_SHAPE_ARGS`, except that a checkpoint without ``patch``
+    container and rotation, under any support rule (fine-tuning may move an agent to another
+    rule), with the same :data:`MODEL_SHAPE_ARGS`, except that a checkpoint without ``patch``
     may start a run with it (the new layer starts at zero) and one with a smaller ``hidden`` a
     wider run (:func:`~tibin.policy.model.widen_state`): either way the first policy is the
     checkpoint's. :class:`CheckpointError` (one line) otherwise."""
@@ -320,7 +324,7 @@ def init_model_from(model: ActorCritic, name: str, spec, run_args: dict, default
 
     path = resolve_checkpoint(name)
     data = load_checkpoint(path)
-    check_setting(data, spec, str(path))
+    check_setting(data, spec, str(path), same_rule=False)
     mine = run_args
     keys = [k for k in MODEL_SHAPE_ARGS if k != "grid_actions" or mine["action_mode"] == "grid"]
     saved = {**{k: defaults[k] for k in keys}, **data["args"]}
