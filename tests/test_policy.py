@@ -392,28 +392,33 @@ def test_space_reward_is_volume_minus_waste():
         )
 
 
-# pretrained name -> (preset it was trained on, held-out episodes the test packs: the short
-# zhao2021 episodes, ~10 items, need many for a stable mean; the margin over ep-priority these
-# episodes must show, well under the README's 100-episode gains of 3.7 and ~10 points)
+# pretrained name -> (preset it was trained on, its support rule where not the preset's,
+# held-out episodes the test packs: the short zhao2021 episodes, ~10 items, need many for a
+# stable mean; the heuristic it must beat (its prior's rule, or the best tibin heuristic where
+# it had none); the margin these episodes must show, well under the README's 100-episode gains)
 SHIPPED = {
-    "paper-m1": ("paper-m1", 8, 0.04),
-    "paper-m2": ("paper-m2", 30, 0.08),
-    "zhao2021": ("zhao2021", 400, 0.05),
-    "zhao2021-cut1": ("zhao2021-cut1", 200, 0.1),
-    "zhao2021-cut2": ("zhao2021-cut2", 200, 0.07),
+    "paper-m1": ("paper-m1", None, 8, "ep-priority", 0.04),
+    "paper-m2": ("paper-m2", None, 30, "ep-priority", 0.08),
+    "zhao2021": ("zhao2021", None, 400, "ep-priority", 0.05),
+    "zhao2021-cut1": ("zhao2021-cut1", None, 200, "ep-priority", 0.1),
+    "zhao2021-cut2": ("zhao2021-cut2", None, 200, "ep-priority", 0.07),
 }
 
 
 @pytest.mark.parametrize("name", sorted(SHIPPED))
 def test_shipped_pretrained_agents_load_and_match_their_table(name):
-    """Each file in tibin/policy/pretrained/ loads for its setting and, on a few held-out
-    episodes (the README's eval seed), packs better than ep-priority by the margin."""
-    preset_name, n, margin = SHIPPED[name]
+    """Each file in tibin/policy/pretrained/ loads for its setting, refuses another support
+    rule, and on a few held-out episodes (the README's eval seed) packs better than its
+    heuristic by the margin."""
+    preset_name, rule, n, heuristic, margin = SHIPPED[name]
     preset = get_preset(preset_name)
-    spec = preset.spec()
+    spec = preset.spec() if rule is None else dataclasses.replace(preset.spec(), support_rule=rule)
+    other = dataclasses.replace(spec, support_rule="full" if spec.support_rule != "full" else "partial")
+    with pytest.raises(CheckpointError, match="trained for support_rule"):
+        make_policy(f"pretrained:{name}", other)
     src = preset.make_source(seed=10_000)
     mine = evaluate(spec, src, make_policy(f"pretrained:{name}", spec), list(range(n)), num_bins=min(n, 100))
-    base = evaluate(spec, src, make_policy("ep-priority"), list(range(n)), num_bins=min(n, 100))
+    base = evaluate(spec, src, make_policy(heuristic), list(range(n)), num_bins=min(n, 100))
     u, ub = (np.mean([e.utilization for e in r.episodes]) for r in (mine, base))
     assert u >= ub + margin, (u, ub)
 
