@@ -296,8 +296,9 @@ def test_init_from_starts_from_the_checkpoints_weights(tmp_path, capsys):
     s = load_checkpoint(tmp_path / "s" / "ppo-1" / "final.pt")
     assert s["setting"]["support_rule"] == "stable" and all(torch.equal(a[k], s["model"][k]) for k in a)
     # ... but evaluating it under the rule it was not trained for is still refused
+    s_spec = get_preset("pct").spec()
     with pytest.raises(CheckpointError, match="trained for support_rule partial, not stable"):
-        make_policy(f"checkpoint:{final}", dataclasses.replace(get_preset("pct").spec(), support_rule="stable"))
+        make_policy(f"checkpoint:{final}", dataclasses.replace(s_spec, support_rule="stable"))
     # another width, another container: one line, exit code 2
     base = [
         "--preset",

@@ -223,8 +223,8 @@ def check_setting(data: dict, spec, where: str, same_rule: bool = True) -> None:
     fine-tuning start may be)."""
     s = data["setting"]
     mine = setting_of(spec, s["items"])
-    keys = ("container_dims", "support_rule", "allow_rotation") if same_rule else ("container_dims", "allow_rotation")
-    for key in keys:
+    keys = ("container_dims", "support_rule", "allow_rotation")
+    for key in keys if same_rule else [k for k in keys if k != "support_rule"]:
         if s[key] != mine[key]:
             raise CheckpointError(
                 f"{where} was trained for {key} {s[key]}, not {mine[key]} "
