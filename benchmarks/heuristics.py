@@ -24,6 +24,10 @@ Usage::
     python benchmarks/heuristics.py                    # the full run (minutes)
     python benchmarks/heuristics.py --quick            # smoke run
     python benchmarks/heuristics.py --settings rs cut_1 --policies dblf heightmap-min
+    python benchmarks/heuristics.py --settings paper-m1 pct --support stable   # the robot's rule
+
+``--support RULE`` packs every setting under that rule instead of its own (the published
+figures stay those of the settings' own rules).
 
 The JSON goes to ``--out`` (atomically), the two tables to ``--markdown``. ``shared/`` is found
 beside the repository (``--shared DIR`` overrides it); its data is read in place, never copied.
@@ -46,6 +50,7 @@ from tibin.evaluate import evaluate, summary
 from tibin.heuristics import HEURISTICS
 from tibin.policies import make_policy
 from tibin.setting import resolve_setting
+from tibin.types import SUPPORT_RULES
 
 DEFAULT_OUT = Path("benchmarks/results/heuristics.json")
 DEFAULT_MARKDOWN = Path("benchmarks/results/heuristics.md")
@@ -115,10 +120,11 @@ PUBLISHED_NOTES = (
 
 
 # ---------------------------------------------------------------------------------- settings
-def build_setting(name: str, quick: bool, shared: Path) -> dict[str, Any]:
-    """spec, source, indices, num_bins and a description of one setting."""
+def build_setting(name: str, quick: bool, shared: Path, support_rule: str | None = None) -> dict[str, Any]:
+    """spec, source, indices, num_bins and a description of one setting (under
+    ``support_rule`` instead of its own where given)."""
     if name in PRESET_SETTINGS:
-        setting = resolve_setting(preset=name, seed=SEED)
+        setting = resolve_setting(preset=name, seed=SEED, support_rule=support_rule)
         n = PRESET_EPISODES_QUICK if quick else PRESET_EPISODES
         return {
             "spec": setting.spec,
@@ -136,7 +142,7 @@ def build_setting(name: str, quick: bool, shared: Path) -> dict[str, Any]:
     setting = resolve_setting(
         items=path,
         container_dims=ZHAO_BIN,
-        support_rule="drl2021",
+        support_rule=support_rule or "drl2021",
         allow_rotation=False,
         first=ZHAO_FIRST,
         last=last,
@@ -252,6 +258,12 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--policies", nargs="+", default=list(HEURISTICS), choices=list(HEURISTICS))
     ap.add_argument("--settings", nargs="+", default=list(SETTINGS), choices=list(SETTINGS))
     ap.add_argument(
+        "--support",
+        choices=SUPPORT_RULES,
+        default=None,
+        help="pack every setting under this rule (default: its own)",
+    )
+    ap.add_argument(
         "--shared", type=Path, default=DEFAULT_SHARED, help="the shared/ folder (default: %(default)s)"
     )
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT, help="JSON results (default: %(default)s)")
@@ -265,7 +277,7 @@ def main(argv=None) -> int:
     load_start = load_average()
     names = [s for s in SETTINGS if s in args.settings]  # fixed order
     policies = list(dict.fromkeys(args.policies))
-    settings = {s: build_setting(s, args.quick, args.shared) for s in names}
+    settings = {s: build_setting(s, args.quick, args.shared, args.support) for s in names}
     warm_s = warm_up(settings, policies)
     print(f"warm-up (kernel compilation, excluded): {warm_s:.1f} s", flush=True)
 
@@ -315,6 +327,8 @@ def main(argv=None) -> int:
     print(f"total {total_s:.1f} s")
 
     mode = " (--quick: numbers mean little)" if args.quick else ""
+    if args.support:
+        mode += f", every setting under `{args.support}`"
     md = (
         f"# tibin heuristics{mode}\n\n{machine['date']}, {machine['processor']}, "
         f"{machine['cpu_count']} CPUs, total {total_s:.0f} s\n\n"
