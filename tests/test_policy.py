@@ -403,6 +403,8 @@ SHIPPED = {
     "zhao2021": ("zhao2021", None, 400, "ep-priority", 0.05),
     "zhao2021-cut1": ("zhao2021-cut1", None, 200, "ep-priority", 0.1),
     "zhao2021-cut2": ("zhao2021-cut2", None, 200, "ep-priority", 0.07),
+    "pct": ("pct", None, 200, "grid-flat", 0.05),
+    "pct-stable": ("pct", "stable", 200, "grid-flat", 0.05),
 }
 
 
