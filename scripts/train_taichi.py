@@ -54,7 +54,7 @@ from tibin import distributed  # noqa: E402
 from tibin._io import write_json_atomic  # noqa: E402
 from tibin.env import BinPackVectorEnv  # noqa: E402
 from tibin.evaluate import evaluate, format_table, summary  # noqa: E402
-from tibin.features import NUM_FEATURES  # noqa: E402
+from tibin.features import LEGACY_NUM_FEATURES, NUM_FEATURES  # noqa: E402
 from tibin.items import ItemError, SeededGenerator, get_preset  # noqa: E402
 from tibin.memory import require_memory  # noqa: E402
 from tibin.policies import POLICY_HELP, is_policy_name, make_policy  # noqa: E402
@@ -147,9 +147,10 @@ class Args:
     """heuristic prior of the actor: each action's logit is lowered by this (learned) scale times
     the number of feasible actions the priority sorting ranks better, so that the untrained
     policy already prefers ep-priority's choice; 0 = no prior (the paper's agent)"""
-    prior_rule: Literal["priority", "flat"] = "priority"
+    prior_rule: Literal["priority", "flat", "safe"] = "priority"
     """the rule of the prior and of the imitation teacher: priority (ep-priority's priority
-    sorting, grid-priority's in grid mode) or flat (grid-flat's linear score)"""
+    sorting, grid-priority's in grid mode), flat (grid-flat's linear score) or safe
+    (grid-safe's: grid-flat's and the safe_share feature; needs --num-features 15)"""
     bc_coef: float = 0.0
     """weight of an imitation loss (cross-entropy towards the best-ranked feasible action, the
     choice of the ``--prior-rule`` heuristic) added to the PPO loss; 0 = pure PPO"""
@@ -166,6 +167,10 @@ class Args:
     patch: int = 0
     """local view: each action also sees a patch x patch window of the height map at its footprint
     (0 = off; the largest item side + 2 covers every footprint and its neighbours)"""
+    num_features: int = NUM_FEATURES
+    """action features the model reads: the first N of ``tibin.features.FEATURE_NAMES``
+    (15 with ``safe_share``, the stable rule's safe load share of the placed item's top; 14
+    without it, as the agents trained before it)"""
     device: str = "cpu"
     """torch device of the model, the buffers and the env state (cpu, cuda or cuda:N)"""
     taichi_arch: Literal["cpu", "cuda", "vulkan"] = "cpu"
@@ -194,8 +199,9 @@ class Args:
     init_from: str | None = None
     """fine-tune: start the model's weights from this checkpoint (``checkpoint:PATH`` or
     ``pretrained:NAME``), trained for the same container, rotation and model shape (action mode,
-    grid actions, widths, encoder, prior on/off; a checkpoint without ``--patch`` may start a run
-    with it), under any support rule; the optimizer, the reward normaliser and the step count start afresh"""
+    grid actions, widths, encoder, prior on/off; a checkpoint without ``--patch``, with fewer
+    ``--num-features`` or a smaller ``--hidden`` may start a run with them), under any support
+    rule; the optimizer, the reward normaliser and the step count start afresh"""
     stop_after_updates: int | None = None
     """stop after this many updates of this process, without saving (as if killed; for tests)"""
     quiet: bool = False
@@ -290,6 +296,16 @@ def check_args(args: Args) -> None:
         need(real(getattr(args, name)) and getattr(args, name) >= 0, name, "finite and >= 0")
     need(real(args.bc_fraction) and 0 < args.bc_fraction <= 1, "bc_fraction", "in (0, 1]")
     need(real(args.prior), "prior", "finite")
+    need(
+        isinstance(args.num_features, int) and LEGACY_NUM_FEATURES <= args.num_features <= NUM_FEATURES,
+        "num_features",
+        f"an integer in {LEGACY_NUM_FEATURES}..{NUM_FEATURES}",
+    )
+    need(
+        args.prior_rule != "safe" or args.num_features == NUM_FEATURES,
+        "num_features",
+        f"{NUM_FEATURES} with --prior-rule safe (its rule weighs safe_share)",
+    )
     if args.target_kl is not None:
         need(isinstance(args.target_kl, (int, float)) and args.target_kl > 0, "target_kl", "> 0")
     if args.stop_after_updates is not None:

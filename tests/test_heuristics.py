@@ -1,11 +1,13 @@
 """Each heuristic picks what its definition says, checked by brute force on the NumPy reference."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
 
 from tibin.evaluate import evaluate, summary
-from tibin.features import FLAT_WEIGHTS
+from tibin.features import FLAT_WEIGHTS, SAFE_WEIGHTS
 from tibin.heuristics import HEURISTICS, GridScore
 from tibin.items import UniformItemGenerator
 from tibin.policies import make_policy
@@ -76,9 +78,9 @@ def _expected(name: str, ref: ReferenceBin, item):
     return None if best is None else best[1]
 
 
-# grid-flat (a weighted sum of the env's features) is checked below: as dbl-grid with
-# lexicographic weights, and as the argmin of its score recomputed in float64
-@pytest.mark.parametrize("name", [n for n in HEURISTICS if n not in ("random", "grid-flat")])
+# grid-flat and grid-safe (weighted sums of the env's features) are checked below: as dbl-grid
+# with lexicographic weights, and as the argmin of their scores recomputed in float64
+@pytest.mark.parametrize("name", [n for n in HEURISTICS if n not in ("random", "grid-flat", "grid-safe")])
 def test_heuristic_choices_match_brute_force(name):
     result = evaluate(SPEC, SOURCE, make_policy(name), [0, 1, 2], num_bins=2)
     for ep in result.episodes:
@@ -106,14 +108,16 @@ def test_grid_score_with_lexicographic_weights_is_dbl_grid():
     assert sum(len(e.placements) for e in ours.episodes) > 30
 
 
-def test_grid_flat_picks_the_lowest_weighted_feature_sum():
+@pytest.mark.parametrize("name, weights", [("grid-flat", FLAT_WEIGHTS), ("grid-safe", SAFE_WEIGHTS)])
+@pytest.mark.parametrize("rule", ["partial", "stable"])
+def test_grid_score_heuristics_pick_the_lowest_weighted_feature_sum(name, weights, rule):
     from tibin.engine import PackingEngine
     from tibin.features import FEATURE_NAMES, grid_action_features
 
-    assert set(FLAT_WEIGHTS) <= set(FEATURE_NAMES)
-    w = np.array([FLAT_WEIGHTS.get(n, 0.0) for n in FEATURE_NAMES])
-    policy = make_policy("grid-flat")
-    engine = PackingEngine(SPEC, 4)
+    assert set(weights) <= set(FEATURE_NAMES)
+    w = np.array([weights.get(n, 0.0) for n in FEATURE_NAMES])
+    policy = make_policy(name)
+    engine = PackingEngine(dataclasses.replace(SPEC, support_rule=rule), 4)
     mask = torch.ones(4, dtype=torch.bool)
     chosen = 0
     for t in range(40):

@@ -13,7 +13,7 @@ from tibin import kernels as K
 from tibin.cli import main as cli_main
 from tibin.env import BinPackVectorEnv
 from tibin.evaluate import evaluate
-from tibin.features import FEATURE_NAMES, NUM_FEATURES
+from tibin.features import FEATURE_NAMES, LEGACY_NUM_FEATURES, NUM_FEATURES
 from tibin.items import get_preset
 from tibin.policies import make_policy
 from tibin.policy.agent import PPOPolicy
@@ -314,6 +314,49 @@ def test_init_from_starts_from_the_checkpoints_weights(tmp_path, capsys):
     assert "--hidden 32, this run 16" in err and "Traceback" not in err
     assert train_mod.main([*base, "--preset", "zhao2021", "--hidden", "32", "--channels", "4"]) == 2
     assert "trained for" in capsys.readouterr().err
+
+
+def test_init_from_a_model_that_reads_fewer_features(tmp_path, capsys):
+    """A run that reads ``safe_share`` may start from a model trained without it (the agents
+    shipped before it): the new input weights start at zero, so the first policy places every
+    box where the old one does; the other way round is refused in one line."""
+    old = tmp_path / "a" / "ppo-1" / "final.pt"
+    kw = dict(
+        support="stable", action_mode="grid", grid_actions=16, grid_selection="corners", invalid_action="mask"
+    )
+    train_mod.train(
+        tiny_args(tmp_path / "a", total_timesteps=16 * 8 * 2, num_features=LEGACY_NUM_FEATURES, **kw)
+    )
+    assert load_checkpoint(old)["model"]["action_in.weight"].shape[1] == LEGACY_NUM_FEATURES
+    train_mod.train(
+        tiny_args(
+            tmp_path / "b", total_timesteps=16 * 8, learning_rate=0.0, init_from=f"checkpoint:{old}", **kw
+        )
+    )
+    new = tmp_path / "b" / "ppo-1" / "final.pt"
+    a, b = load_checkpoint(old)["model"], load_checkpoint(new)["model"]
+    assert load_checkpoint(new)["args"]["num_features"] == NUM_FEATURES
+    w = b["action_in.weight"]
+    assert w.shape[1] == NUM_FEATURES and torch.equal(w[:, :LEGACY_NUM_FEATURES], a["action_in.weight"])
+    assert not w[:, LEGACY_NUM_FEATURES:].any()
+    assert all(torch.equal(a[k], b[k]) for k in a if k != "action_in.weight")
+    spec = dataclasses.replace(get_preset("pct").spec(), support_rule="stable")
+    held_out = get_preset("pct").make_source(0).reseeded(321)
+    runs = [
+        evaluate(spec, held_out, make_policy(f"checkpoint:{p}", spec), range(8), num_bins=8)
+        for p in (old, new)
+    ]
+    assert [e.placements for e in runs[0].episodes] == [e.placements for e in runs[1].episodes]
+    # a model that reads safe_share cannot start one that does not
+    argv = ["--preset", "pct", "--support", "stable", "--out-dir", str(tmp_path / "c"), "--quiet"]
+    argv += ["--action-mode", "grid", "--grid-actions", "16", "--grid-selection", "corners"]
+    argv += ["--invalid-action", "mask", "--hidden", "32", "--channels", "4", "--total-timesteps", "64"]
+    argv += ["--init-from", f"checkpoint:{new}", "--num-features", str(LEGACY_NUM_FEATURES)]
+    assert train_mod.main(argv) == 2
+    err = capsys.readouterr().err
+    assert f"--num-features {NUM_FEATURES}, this run {LEGACY_NUM_FEATURES}" in err and "Traceback" not in err
+    assert train_mod.main([*argv[:-2], "--num-features", "99"]) == 2
+    assert "--num-features must be an integer in 14..15" in capsys.readouterr().err
 
 
 def test_training_script_bad_input_is_one_line(tmp_path, capsys):

@@ -29,7 +29,15 @@ from hypothesis import strategies as st
 
 from tibin import kernels
 from tibin.engine import PackingEngine
-from tibin.reference import ReferenceBin, cell_rects, centre_ticks, quadrant_test, rect_inside
+from tibin.reference import (
+    ReferenceBin,
+    cell_rects,
+    centre_ticks,
+    quadrant_test,
+    rect_area,
+    rect_empty,
+    rect_inside,
+)
 from tibin.types import (
     EMPTY_SAFE_RECT,
     MAX_STABLE_MARGIN_TICKS,
@@ -530,6 +538,54 @@ def test_random_stable_packings_in_the_engine_stand(margin: int):
         whys |= {part.strip() for w in tops.whys for part in w.split(",")}
     assert {"floor", "one supporter", "2 supporters", "3 supporters"} <= whys, whys
     assert {"Q cut by the supporter's", "contacts cut", "Q grown"} <= whys, whys
+
+
+@pytest.mark.parametrize("rule", ["stable", "partial"])
+def test_the_safe_share_feature_matches_the_reference(rule: str):
+    """The ``safe_share`` action feature of every grid candidate (the safe load rectangle the
+    placed box would get, over its footprint) equals the reference's ``safe_rect`` on random
+    packings, under ``stable`` and under ``partial`` (where it is 0 for the candidates that
+    ``stable`` refuses), with 1-cell items; and it is not constant (floor, cut, refused)."""
+    from tibin.features import FEATURE_NAMES, grid_action_features
+
+    spec = spec_of((9, 7, 10), rule, rotation=True)
+    B, K = 3, 126
+    eng = PackingEngine(spec, B, grid_actions=K, grid_selection="all")
+    refs = [ReferenceBin(spec) for _ in range(B)]
+    rng = np.random.default_rng(11)
+    live = np.ones(B, dtype=bool)
+    col = FEATURE_NAMES.index("safe_share")
+    seen = set()
+    for _ in range(60):
+        items = rng.integers(1, 5, (B, 3)).astype(np.int32)
+        items[:, 2] = rng.integers(1, 3, B)
+        m = torch.as_tensor(live)
+        eng.show(torch.as_tensor(items), m, candidates=False)
+        count = eng.show_grid(m).numpy()
+        share = grid_action_features(eng)[..., col]
+        target = torch.zeros((B, 3), dtype=torch.int32)
+        for b in np.flatnonzero(live):
+            kept, _ = refs[b].grid_candidates(items[b], K, "all")
+            assert len(kept) == count[b]
+            for k, g in enumerate(kept):
+                a, bb = (items[b, 0], items[b, 1]) if g.orientation == 0 else (items[b, 1], items[b, 0])
+                q = refs[b].safe_rect(g.x, g.y, int(a), int(bb), g.cand.z)
+                want = 0.0 if rect_empty(q) else rect_area(q) / (a * bb * TICKS_PER_CELL**2)
+                assert share[b, k].item() == pytest.approx(want), (b, k, g, q)
+                seen.add(
+                    "floor" if g.cand.z == 0 else "refused" if want == 0 else "cut" if want < 1 else "whole"
+                )
+            assert (share[b, count[b] :] == 0).all()
+            if not count[b]:
+                live[b] = False
+                continue
+            g = choose(kept, "any", lambda n: int(rng.integers(n)))
+            target[b] = torch.tensor([g.x, g.y, g.orientation])
+            refs[b].place_at(items[b], g.x, g.y, g.orientation)
+        if not live.any():
+            break
+        eng.place_at(target, torch.as_tensor(live))
+    assert {"floor", "cut", "whole"} <= seen and ("refused" in seen) == (rule == "partial"), seen
 
 
 @pytest.mark.parametrize("rule", ["partial", "none"])

@@ -742,6 +742,23 @@ class PackingEngine:
         self._k.surface_change(rows, self.state.heights, *args, self.spec.z_len, gap, bump)
         return gap, bump
 
+    def safe_area(self, x, y, a, b, z, valid, bins=None) -> torch.Tensor:
+        """int32 ``(n, K)``: the area in ticks^2 (``tibin.types.TICKS_PER_CELL`` per cell side)
+        of the ``stable`` rule's safe load rectangle that a box at footprint ``x, y, a, b``
+        resting at ``z`` (int ``(n, K)``; ``z`` the footprint's maximum height) would get in bin
+        ``bins[r]`` for row ``r`` (:meth:`tibin.reference.ReferenceBin.safe_rect`), whatever
+        the engine's rule; 0 where that rectangle is empty and where ``valid`` (bool ``(n, K)``)
+        is false (``bins``: ``(n,)`` indices; all bins in order when ``None``)."""
+        args = [t.to(device=self.device, dtype=torch.int32).contiguous() for t in (x, y, a, b, z, valid)]
+        rows = self._arange if bins is None else torch.as_tensor(bins, device=self.device)
+        rows = rows.to(torch.int32).contiguous()
+        if args[0].ndim != 2 or args[0].shape[0] != rows.shape[0]:
+            raise ValueError(f"footprints must have shape ({rows.shape[0]}, K), got {tuple(args[0].shape)}")
+        area = torch.zeros(args[0].shape, dtype=torch.int32, device=self.device)
+        s = self.state
+        self._k.safe_area(rows, s.heights, s.top_id, s.top_safe, *args, self.spec.stable_margin_ticks, area)
+        return area
+
     # ------------------------------------------------------------------ summaries
     @property
     def num_items(self) -> torch.Tensor:

@@ -53,7 +53,7 @@ class BinPackVectorEnv(VectorEnv):
         ``heights``         ``(B, L, W)`` int32: height map.
         ``item``            ``(B, 3)`` int32: the current item ``(l, w, h)`` (0s when a file
                             sequence has ended).
-        ``action_features`` ``(B, A, 14)`` float32: per action, :data:`FEATURE_NAMES`.
+        ``action_features`` ``(B, A, 15)`` float32: per action, :data:`FEATURE_NAMES`.
         ``action_mask``     ``(B, A)`` int8: 1 where the action is feasible.
 
     Action (``A`` = :attr:`num_actions` per bin): ``MultiDiscrete([A] * B)``. ``step`` takes a

@@ -5,7 +5,8 @@ One ``(B, A, NUM_FEATURES)`` float32 tensor per step, for the 6 HHPPO actions
 engine's candidate records and the surface kernel. The env's observation, the heuristics that
 score candidates (``grid-flat``), the agent's model and prior, and the robot all use these, so
 they all see the same numbers. :func:`linear_score` is the weighted sum the ``grid-flat``
-heuristic and the agent's prior take; :data:`FLAT_WEIGHTS` are ``grid-flat``'s tuned weights.
+and ``grid-safe`` heuristics and the agent's prior take; :data:`FLAT_WEIGHTS` are ``grid-flat``'s
+tuned weights, :data:`SAFE_WEIGHTS` ``grid-safe``'s.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from __future__ import annotations
 import torch
 
 from . import kernels
-from .types import NUM_ACTIONS
+from .types import NUM_ACTIONS, TICKS_PER_CELL
 
 FEATURE_NAMES = (
     "feasible",
@@ -30,8 +31,12 @@ FEATURE_NAMES = (
     "rank",  # feasible candidates ranked before / feasible candidates (0 = ep-priority choice)
     "gap_change",  # change of the 1-cell-wide gap volume next to the item / item volume
     "bump_change",  # change of the height map's bumpiness around the item / (side sum * H)
+    "safe_share",  # the stable rule's safe load rectangle of the placed item / its footprint
 )
 NUM_FEATURES = len(FEATURE_NAMES)
+#: the features of agents trained before ``safe_share`` existed: they read the first 14
+#: (:class:`tibin.policy.model.ActorCritic`'s ``num_features``)
+LEGACY_NUM_FEATURES = 14
 
 
 def action_features(engine, idx: torch.Tensor | None = None) -> torch.Tensor:
@@ -76,6 +81,7 @@ def _candidate_features(eng, rows, feas, pos, ori, cand, rank, num_feasible) -> 
     (``kernels.CAND_*``), ``rank`` ``(n, A)``, ``num_feasible`` ``(n,)``."""
     spec = eng.spec
     L, W, H = spec.container_dims
+    pos_cells = pos.to(torch.int32)
     pos = pos.to(torch.float32)
     items = eng.items[rows].to(torch.float32)
     l, w, h = items[:, 0:1], items[:, 1:2], items[:, 2:3]
@@ -104,7 +110,9 @@ def _candidate_features(eng, rows, feas, pos, ori, cand, rank, num_feasible) -> 
     )
     gap, bump = eng.surface_change(pos[..., 0], pos[..., 1], a, b, cand[..., kernels.CAND_Z] + c, rows)
     gap, bump = gap.to(torch.float32), bump.to(torch.float32)
-    f = torch.cat([f, (gap / vol)[..., None], (bump / ((a + b) * H))[..., None]], dim=-1)
+    area = eng.safe_area(pos_cells[..., 0], pos_cells[..., 1], a, b, cand[..., kernels.CAND_Z], feas, rows)
+    safe = area.to(torch.float32) / (a * b * TICKS_PER_CELL**2).clamp(min=1.0)
+    f = torch.cat([f, (gap / vol)[..., None], (bump / ((a + b) * H))[..., None], safe[..., None]], dim=-1)
     mask = feas[..., None]
     f = torch.where(mask, f, 0.0)
     r = FEATURE_NAMES.index("rank")
@@ -150,3 +158,12 @@ def linear_score(features: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
     for i in range(features.shape[-1]):
         score = score + weights[i] * features[..., i]
     return score
+
+
+#: ``grid-safe``'s weights: :data:`FLAT_WEIGHTS` and a preference for placements whose top can
+#: carry loads under the ``stable`` rule (``safe_share``, weighed 100 per whole footprint). The
+#: one weight was chosen by a line search on ``paper-m1`` under ``stable`` (60 episodes of item
+#: seed 1, not the held-out seed 10000; 128 ``bottom-left`` candidates): 0 / 50 / 75 / 100 /
+#: 125 / 150 / 200 / 400 packed 86.2 / 86.9 / 87.2 / 87.4 / 86.9 / 86.2 / 86.1 / 84.6 %
+#: (docs/experiments.md, "grid-safe").
+SAFE_WEIGHTS = {**FLAT_WEIGHTS, "safe_share": -100.0}

@@ -27,6 +27,9 @@ The trained PPO agent implements the same interface.
 ``grid-flat``      the grid candidate (bottom-left footprints) with the lowest weighted sum of
                    its action features (:data:`FLAT_WEIGHTS`: flat surface, little waste,
                    low), a tuned linear rule. Not in the paper.
+``grid-safe``      ``grid-flat`` that also prefers placements whose top can carry loads under
+                   the ``stable`` rule (:data:`SAFE_WEIGHTS`: ``safe_share``); for robots,
+                   which plan with ``stable``. Not in the paper.
 ``random``         uniform among the feasible EP candidates (seeded; unlike the others its
                    choices depend on the number of bins, which share one generator).
 =================  ==========================================================================
@@ -38,7 +41,7 @@ import torch
 
 from . import kernels
 from .decision import Decision, Policy
-from .features import FLAT_WEIGHTS, grid_action_features, linear_score, weight_vector
+from .features import FLAT_WEIGHTS, SAFE_WEIGHTS, grid_action_features, linear_score, weight_vector
 from .setting import DEFAULT_GRID_ACTIONS
 
 _INF = torch.iinfo(torch.int64).max
@@ -176,8 +179,25 @@ class GridFlat(GridScore):
         super().__init__(FLAT_WEIGHTS, grid_actions, grid_selection)
 
 
+class GridSafe(GridScore):
+    name = "grid-safe"
+
+    def __init__(self, grid_actions: int = DEFAULT_GRID_ACTIONS, grid_selection: str = "bottom-left"):
+        super().__init__(SAFE_WEIGHTS, grid_actions, grid_selection)
+
+
 HEURISTICS = {
     p.name: p
-    for p in (EPPriority, DBLF, FirstFit, HeightmapMin, DBLGrid, GridPriority, GridFlat, RandomPolicy)
+    for p in (
+        EPPriority,
+        DBLF,
+        FirstFit,
+        HeightmapMin,
+        DBLGrid,
+        GridPriority,
+        GridFlat,
+        GridSafe,
+        RandomPolicy,
+    )
 }
 """Name -> policy class of every heuristic baseline."""

@@ -14,7 +14,7 @@ One concept per module:
   the Vulkan read marks (``_keep``);
 - :mod:`.state`: ``reset_bins``, ``see_items``;
 - :mod:`.support`: the support rules of a footprint, the safe load rectangle of the ``stable``
-  rule;
+  rule, ``safe_area`` (that rectangle's area for candidate placements);
 - :mod:`.candidates`: ``evaluate_candidates`` (the extreme points' candidates), ``select_actions``;
 - :mod:`.placement`: ``place_items`` (HHPPO actions), ``resolve_actions`` (where they would go),
   ``place_at`` (target positions);
@@ -28,6 +28,7 @@ from .layout import *  # noqa: F403  (the public constants)
 from .layout import __all__ as _layout_all
 from .placement import place_at, place_items, resolve_actions
 from .state import reset_bins, see_items
+from .support import safe_area
 from .surface import surface_change
 
 __all__ = [
@@ -42,5 +43,6 @@ __all__ = [
     "best_grid_positions",
     "footprint_heights",
     "surface_change",
+    "safe_area",
     "grid_candidates",
 ]

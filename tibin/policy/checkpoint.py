@@ -25,6 +25,7 @@ from pathlib import Path
 import torch
 
 from .._io import atomic_write, load_weights_only
+from ..features import LEGACY_NUM_FEATURES, NUM_FEATURES
 from ..types import (
     GRID_SELECTIONS,
     MAX_STABLE_MARGIN_TICKS,
@@ -153,6 +154,12 @@ def _check_schema(data: dict, where: str) -> None:
     )
     _require(_is_int(a.get("patch", 0)), where, "args 'patch' must be an integer >= 0")
     _require(
+        _is_int(a.get("num_features"), LEGACY_NUM_FEATURES) and a["num_features"] <= NUM_FEATURES,
+        where,
+        f"args 'num_features' must be an integer in {LEGACY_NUM_FEATURES}..{NUM_FEATURES} "
+        "(a checkpoint from a newer tibin?)",
+    )
+    _require(
         all(isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in model.items()),
         where,
         "'model' must map names to tensors",
@@ -197,9 +204,12 @@ LEGACY_ARG_VALUES = {"action_mode": {"hhppo": "ep"}, "reward": {"hhppo": "paper"
 
 
 def _migrate_args(data: dict) -> None:
-    """Rename the old values of :data:`LEGACY_ARG_VALUES` in ``data["args"]`` (in place)."""
+    """Rename the old values of :data:`LEGACY_ARG_VALUES` in ``data["args"]`` (in place), and
+    give a checkpoint from before ``num_features`` existed the features it was trained on
+    (:data:`~tibin.features.LEGACY_NUM_FEATURES`)."""
     args = data.get("args")
     if isinstance(args, dict):
+        args.setdefault("num_features", LEGACY_NUM_FEATURES)
         for key, renamed in LEGACY_ARG_VALUES.items():
             if isinstance(args.get(key), str) and args[key] in renamed:
                 args[key] = renamed[args[key]]
@@ -253,6 +263,7 @@ def build_model(args: dict, container_dims) -> ActorCritic:
         slot_embedding=not grid,
         prior_rule=args.get("prior_rule", "priority"),
         patch=args.get("patch", 0),
+        num_features=args.get("num_features", LEGACY_NUM_FEATURES),
     )
 
 
@@ -273,7 +284,16 @@ def resolve_checkpoint(name: str) -> Path:
 
 # ----------------------------------------------------------------------------- resume, init-from
 #: training arguments that fix the model's shape and what its inputs mean (``--init-from``)
-MODEL_SHAPE_ARGS = ("action_mode", "grid_actions", "hidden", "channels", "encoder", "prior_rule", "patch")
+MODEL_SHAPE_ARGS = (
+    "action_mode",
+    "grid_actions",
+    "hidden",
+    "channels",
+    "encoder",
+    "prior_rule",
+    "patch",
+    "num_features",
+)
 
 #: what a resumable checkpoint (latest.pt) holds besides the agent
 TRAINING_STATE = ("optimizer", "normalizer", "env", "next_done", "update", "global_step", "torch_rng")
@@ -315,9 +335,10 @@ def init_model_from(model: ActorCritic, name: str, spec, run_args: dict, default
     defaults, for keys an older checkpoint lacks). The checkpoint must be for ``spec``'s
     container and rotation, under any support rule (fine-tuning may move an agent to another
     rule), with the same :data:`MODEL_SHAPE_ARGS`, except that a checkpoint without ``patch``
-    may start a run with it (the new layer starts at zero) and one with a smaller ``hidden`` a
-    wider run (:func:`~tibin.policy.model.widen_state`): either way the first policy is the
-    checkpoint's. :class:`CheckpointError` (one line) otherwise."""
+    may start a run with it (the new layer starts at zero), one with fewer ``num_features`` a
+    run that reads more (the new features' weights start at zero) and one with a smaller
+    ``hidden`` a wider run (:func:`~tibin.policy.model.widen_state`): either way the first
+    policy is the checkpoint's. :class:`CheckpointError` (one line) otherwise."""
     from torch import nn
 
     from .model import widen_state
@@ -330,7 +351,8 @@ def init_model_from(model: ActorCritic, name: str, spec, run_args: dict, default
     saved = {**{k: defaults[k] for k in keys}, **data["args"]}
     add_patch = saved["patch"] == 0 and mine["patch"] > 0
     widen = saved["hidden"] < mine["hidden"]  # a narrower model can start a wider one
-    may_differ = {"patch": add_patch, "hidden": widen}
+    add_features = saved["num_features"] < mine["num_features"]
+    may_differ = {"patch": add_patch, "hidden": widen, "num_features": add_features}
     for key in keys:
         if saved[key] != mine[key] and not may_differ.get(key, False):
             flag = "--" + key.replace("_", "-")
@@ -347,6 +369,17 @@ def init_model_from(model: ActorCritic, name: str, spec, run_args: dict, default
         nn.init.zeros_(model.patch_in.weight)
         # the new layer at this run's width (zero), which widen_state keeps as it is
         state = {**state, **{f"patch_in.{k}": v for k, v in model.patch_in.state_dict().items()}}
+    if add_features:  # the new features' input weights start at zero
+        w = state["action_in.weight"]
+        state = {
+            **state,
+            "action_in.weight": torch.cat([w, w.new_zeros(w.shape[0], mine["num_features"] - w.shape[1])], 1),
+        }
+        if "prior_weights" in state:
+            pw = model.prior_weights
+            state["prior_weights"] = torch.cat(
+                [state["prior_weights"], pw.new_zeros(len(pw) - len(state["prior_weights"]))]
+            )
     if widen:
         state = widen_state(state, model)
     load_model_state(model, state, str(path))

@@ -4,7 +4,8 @@ Inputs (batched, ``B`` bins):
     heights          ``(B, L, W)``: the height map (divided by ``H`` inside)
     item             ``(B, 3)``: the current item (divided by the container sides inside)
     action_features  ``(B, A, F)``: :data:`tibin.features.FEATURE_NAMES` of each action (``A = 6``
-                     heuristic candidates, or ``A`` grid candidates in grid mode)
+                     heuristic candidates, or ``A`` grid candidates in grid mode); the model
+                     reads the first ``num_features`` of them
     action_mask      ``(B, A)``: 1 where feasible (used only when ``masked`` is true)
 
 Architecture (sized for 2 CPU cores): an encoder of the height map (the 3-state grid collapses
@@ -18,9 +19,9 @@ Heuristic prior (``prior > 0``, not in the paper): each logit is lowered by a le
 (initialised to ``prior``) times :func:`heuristic_order`, the number of feasible actions that
 the rule ranks better. With ``prior_rule="priority"`` the rule is the priority sorting: rank 0
 is ep-priority's choice (``grid-priority``'s with grid actions); with ``prior_rule="flat"`` it
-is ``grid-flat``'s linear score. The MLP's logits start near 0 (gain 0.01), so the untrained
-greedy agent packs exactly like that heuristic and PPO learns corrections to it instead of
-starting from a random policy.
+is ``grid-flat``'s linear score, with ``"safe"`` ``grid-safe``'s. The MLP's logits start near 0
+(gain 0.01), so the untrained greedy agent packs exactly like that heuristic and PPO learns
+corrections to it instead of starting from a random policy.
 
 Local view (``patch > 0``, not in the paper): each action also sees a small window of the height
 map at its footprint (:func:`local_patches`): which neighbours it touches, the gaps it leaves.
@@ -31,7 +32,15 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from ..features import FEATURE_NAMES, FLAT_WEIGHTS, NUM_FEATURES, linear_score, weight_vector
+from ..features import (
+    FEATURE_NAMES,
+    FLAT_WEIGHTS,
+    LEGACY_NUM_FEATURES,
+    NUM_FEATURES,
+    SAFE_WEIGHTS,
+    linear_score,
+    weight_vector,
+)
 from ..types import NUM_ACTIONS
 
 
@@ -48,8 +57,9 @@ _RANK = FEATURE_NAMES.index("rank")
 _FEASIBLE = FEATURE_NAMES.index("feasible")
 
 
-#: rules the prior can follow: the priority sorting's ``rank`` feature, or ``grid-flat``'s score
-PRIOR_RULES = ("priority", "flat")
+#: rules the prior can follow: the priority sorting's ``rank`` feature, ``grid-flat``'s score or
+#: ``grid-safe``'s
+PRIOR_RULES = ("priority", "flat", "safe")
 
 
 def heuristic_order(action_features: torch.Tensor, weights: torch.Tensor | None = None) -> torch.Tensor:
@@ -119,6 +129,7 @@ class ActorCritic(nn.Module):
         slot_embedding: bool = True,
         prior_rule: str = "priority",
         patch: int = 0,
+        num_features: int = NUM_FEATURES,
     ):
         super().__init__()
         if encoder not in ENCODERS:
@@ -151,7 +162,14 @@ class ActorCritic(nn.Module):
         # the critic pools the action embeddings over the feasible actions when the slots are
         # list positions (grid actions), over all 6 otherwise
         self.pool_feasible = not slot_embedding
-        self.action_in = _init(nn.Linear(NUM_FEATURES, hidden))
+        # the model reads the first ``num_features`` action features (agents trained before
+        # ``safe_share`` existed read LEGACY_NUM_FEATURES)
+        if not LEGACY_NUM_FEATURES <= int(num_features) <= NUM_FEATURES:
+            raise ValueError(
+                f"num_features must be in {LEGACY_NUM_FEATURES}..{NUM_FEATURES}, got {num_features}"
+            )
+        self.num_features = int(num_features)
+        self.action_in = _init(nn.Linear(self.num_features, hidden))
         # the local view (``patch > 0``): a patch x patch window of the height map at each
         # action's footprint, 3 channels (see :func:`local_patches`), into the same first layer
         self.patch = int(patch)
@@ -166,8 +184,11 @@ class ActorCritic(nn.Module):
         self.use_prior = prior != 0.0
         self.prior_scale = nn.Parameter(torch.tensor(float(prior)), requires_grad=self.use_prior)
         self.prior_rule = prior_rule
-        if prior_rule == "flat":  # a buffer, so the checkpoint keeps the weights it was trained with
-            self.register_buffer("prior_weights", weight_vector(FLAT_WEIGHTS))
+        if prior_rule == "safe" and self.num_features <= FEATURE_NAMES.index("safe_share"):
+            raise ValueError("prior_rule 'safe' weighs safe_share: it needs num_features >= 15")
+        if prior_rule != "priority":  # a buffer, so the checkpoint keeps the weights it was trained with
+            weights = FLAT_WEIGHTS if prior_rule == "flat" else SAFE_WEIGHTS
+            self.register_buffer("prior_weights", weight_vector(weights)[: self.num_features])
         else:
             self.prior_weights = None
         self.critic = nn.Sequential(
@@ -176,6 +197,7 @@ class ActorCritic(nn.Module):
 
     def forward(self, heights, item, action_features, action_mask=None, masked: bool = False):
         """``(logits (B, A), value (B,))``."""
+        action_features = action_features[..., : self.num_features]
         L, W, H = self.container_dims
         h = heights.to(torch.float32).unsqueeze(1) / H
         scale = torch.tensor([L, W, H], dtype=torch.float32, device=h.device)
