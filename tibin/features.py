@@ -2,11 +2,11 @@
 
 One ``(B, A, NUM_FEATURES)`` float32 tensor per step, for the 6 HHPPO actions
 (:func:`action_features`) or the ``K`` grid actions (:func:`grid_action_features`), from the
-engine's candidate records and the surface kernel. The env's observation, the heuristics that
-score candidates (``grid-flat``), the agent's model and prior, and the robot all use these, so
-they all see the same numbers. :func:`linear_score` is the weighted sum the ``grid-flat``
-and ``grid-safe`` heuristics and the agent's prior take; :data:`FLAT_WEIGHTS` are ``grid-flat``'s
-tuned weights, :data:`SAFE_WEIGHTS` ``grid-safe``'s.
+engine's candidate records, the surface kernel and the ``stable`` rule's safe-area kernel. The
+env's observation, the heuristics that score candidates (``grid-flat``, ``grid-safe``), the
+agent's model and prior, and the robot all use these, so they all see the same numbers.
+:func:`linear_score` is the weighted sum those heuristics and the agent's prior take;
+:data:`FLAT_WEIGHTS` are ``grid-flat``'s tuned weights, :data:`SAFE_WEIGHTS` ``grid-safe``'s.
 """
 
 from __future__ import annotations
