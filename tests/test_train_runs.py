@@ -18,6 +18,7 @@ from _train_script import tiny_args, train_mod
 
 from tibin.engine import TAICHI_ARCHS
 from tibin.env import ACTION_MODES, INVALID_ACTION_MODES
+from tibin.features import NUM_FEATURES
 from tibin.policy.checkpoint import load_checkpoint, save_checkpoint
 from tibin.policy.model import ENCODERS, PRIOR_RULES
 from tibin.reward import REWARDS
@@ -385,7 +386,7 @@ def test_rollout_buffers_that_do_not_fit_are_refused(tmp_path, capsys, monkeypat
     assert not list(tmp_path.iterdir())
     # the estimate: the buffers of the loop (4096 x 64 steps of pct's 10 x 10 heights, 6 actions)
     args = tiny_args(tmp_path, num_bins=4096, num_steps=64)
-    per_step = 100 + 3 * 4 + 6 * 14 * 4 + 6 + 8 + 4 * 4 + 2 * 4
+    per_step = 100 + 3 * 4 + 6 * NUM_FEATURES * 4 + 6 + 8 + 4 * 4 + 2 * 4
     assert train_mod.rollout_bytes(args, (10, 10, 10)) == 4096 * 64 * per_step
 
 
