@@ -353,6 +353,34 @@ def test_unreachable_motion_is_an_error_not_a_hang(env):
     env.reset(seed=0)
 
 
+def test_a_pose_one_ik_jump_misses_is_reached_along_the_line(env, monkeypatch):
+    """Where one IK jump from the arm's configuration finds no solution (Pinocchio's solver is
+    local), ``check_reachable`` follows the straight line in short steps, as the move does; a
+    pose out of reach is still refused."""
+    u = env.unwrapped
+    env.reset(seed=0)
+    real_ik, misses = u.motion.ik, []
+    last = [u.motion.tcp_p()]
+
+    def short_jumps_only(p, yaw, q0):  # a solver that fails on any jump longer than 10 cm
+        p = np.asarray(p, dtype=np.float64)
+        if np.linalg.norm(p - last[0]) > 0.1:
+            misses.append(p)
+            return None
+        sol = real_ik(p, yaw, q0)
+        if sol is not None:
+            last[0] = p
+        return sol
+
+    monkeypatch.setattr(u.motion, "ik", short_jumps_only)
+    target = np.asarray(u._pad_center, dtype=np.float64) + (0.0, 0.0, 0.12)
+    assert np.linalg.norm(target - last[0]) > 0.2
+    u.motion.check_reachable([("above the pad", tuple(target), 0.3)])
+    assert misses and np.allclose(last[0], target)
+    with pytest.raises(UnreachableError, match="far away"):
+        u.motion.check_reachable([("far away", (1.5, 0.0, 0.3), 0.0)])
+
+
 def test_bad_settings_give_clear_errors():
     with pytest.raises(ItemError, match="larger than the container"):
         gym.make("BinPackSuction-v1", items=[[50, 10, 10]], **KW)  # larger than the 40 x 30 x 20 bin

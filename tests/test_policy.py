@@ -442,6 +442,7 @@ def test_space_reward_is_volume_minus_waste():
 # it had none); the margin these episodes must show, well under the README's 100-episode gains)
 SHIPPED = {
     "paper-m1": ("paper-m1", None, 8, "ep-priority", 0.04),
+    "paper-m1-stable": ("paper-m1", "stable", 8, "grid-safe", 0.005),
     "paper-m2": ("paper-m2", None, 30, "ep-priority", 0.08),
     "zhao2021": ("zhao2021", None, 400, "ep-priority", 0.05),
     "zhao2021-cut1": ("zhao2021-cut1", None, 200, "ep-priority", 0.1),

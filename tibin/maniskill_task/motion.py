@@ -13,7 +13,8 @@ orientation (the TCP frame's ``x`` axis at yaw 0 is world ``x``).
     no solution for an unreachable pose and the controller then *holds position silently*: every
     control step here checks for that and raises :class:`UnreachableError` instead.
     :meth:`CartesianMotion.check_reachable` chains the IK through a list of waypoints (each
-    solution seeds the next, as the motion would) before any motion starts.
+    solution seeds the next, as the motion would; along the line where one jump misses) before
+    any motion starts.
 
 :class:`Suction`
     ``attach(box)`` succeeds only when the TCP (the cup's face) is within ``attach_tol_m``
@@ -49,6 +50,11 @@ __all__ = [
 
 #: a named TCP waypoint: (label, (x, y, z) metres, yaw radians)
 Waypoint = tuple[str, tuple[float, float, float], float]
+
+#: the steps along a straight line in which :meth:`CartesianMotion.check_reachable` follows a
+#: move whose one IK jump missed (m, rad)
+REACH_STEP_M = 0.04
+REACH_STEP_RAD = 0.2
 
 
 class UnreachableError(ValueError):
@@ -185,20 +191,41 @@ class CartesianMotion:
         )
         return self.kinematics.compute_ik(pose, q0)
 
-    def check_reachable(self, waypoints: Sequence[tuple[str, Sequence[float], float]]) -> None:
-        """Chain the IK through ``(label, p, yaw)`` waypoints; UnreachableError at the first miss."""
-        robot = self.env.agent.robot
-        q = robot.get_qpos().clone()
+    def _arm_qpos(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The robot's joint positions ``(1, n)`` now and the indices of the arm's joints."""
         self.kinematics  # noqa: B018  (sets _arm_idx)
-        idx = self._arm_idx
+        return self.env.agent.robot.get_qpos().clone(), self._arm_idx
+
+    def check_reachable(self, waypoints: Sequence[tuple[str, Sequence[float], float]]) -> None:
+        """Chain the IK through ``(label, p, yaw)`` waypoints from the TCP's pose now (each
+        solution seeds the next); UnreachableError at the first miss. Where one IK jump to a
+        waypoint finds no solution, the straight line to it is followed in steps of at most
+        :data:`REACH_STEP_M` and :data:`REACH_STEP_RAD`, as the move itself goes (one IK per
+        control step): a single jump from a distant configuration can miss a pose the arm
+        reaches along the line (``paper-m1`` seed 1, box 364, under ``pretrained:paper-m1-stable``)."""
+        q, idx = self._arm_qpos()
+        prev_p, prev_yaw = self.tcp_p(), self.tcp_yaw()
         for label, p, yaw in waypoints:
+            p = np.asarray(p, dtype=np.float64)
             sol = self.ik(p, yaw, q)
+            if sol is None:
+                dist = float(np.linalg.norm(p - prev_p))
+                n = max(2, math.ceil(dist / REACH_STEP_M), math.ceil(abs(yaw - prev_yaw) / REACH_STEP_RAD))
+                step_q = q
+                for i in range(1, n + 1):
+                    t = i / n
+                    sol = self.ik(prev_p + (p - prev_p) * t, prev_yaw + (yaw - prev_yaw) * t, step_q)
+                    if sol is None:
+                        break
+                    step_q = step_q.clone()
+                    step_q[:, idx] = sol.to(step_q.dtype)
             if sol is None:
                 raise UnreachableError(
                     f"{label}: {_pose_text(p, yaw)} is out of the arm's reach (no IK solution)"
                 )
             q = q.clone()
             q[:, idx] = sol.to(q.dtype)
+            prev_p, prev_yaw = p, float(yaw)
 
     # ------------------------------------------------------------------ moves
     def _control_step(self, p, yaw, label: str) -> None:
