@@ -727,16 +727,23 @@ class PackingEngine:
         self._k.best_grid_positions(m, self._footprint_heights(m), target)
         return target
 
+    def _footprint_rows(self, bins, *per_candidate) -> tuple[torch.Tensor, list[torch.Tensor]]:
+        """The int32 bin index of each row (``bins``, or every bin in order) and the int32
+        contiguous ``(n, K)`` per-candidate arrays of a footprint kernel (ValueError on a shape
+        that does not match the rows)."""
+        args = [t.to(device=self.device, dtype=torch.int32).contiguous() for t in per_candidate]
+        rows = self._arange if bins is None else torch.as_tensor(bins, device=self.device)
+        rows = rows.to(torch.int32).contiguous()
+        if args[0].ndim != 2 or args[0].shape[0] != rows.shape[0]:
+            raise ValueError(f"footprints must have shape ({rows.shape[0]}, K), got {tuple(args[0].shape)}")
+        return rows, args
+
     def surface_change(self, x, y, a, b, top, bins=None) -> tuple[torch.Tensor, torch.Tensor]:
         """``(gap, bump)``, int32 ``(n, K)``: how setting each footprint ``x, y, a, b`` (int
         ``(n, K)``) to height ``top`` would change the gap volume and the bumpiness of the
         height map (:func:`tibin.reference.surface_change`) of bin ``bins[r]`` for row ``r``
         (``bins``: ``(n,)`` indices; all bins in order when ``None``)."""
-        args = [t.to(device=self.device, dtype=torch.int32).contiguous() for t in (x, y, a, b, top)]
-        rows = self._arange if bins is None else torch.as_tensor(bins, device=self.device)
-        rows = rows.to(torch.int32).contiguous()
-        if args[0].ndim != 2 or args[0].shape[0] != rows.shape[0]:
-            raise ValueError(f"footprints must have shape ({rows.shape[0]}, K), got {tuple(args[0].shape)}")
+        rows, args = self._footprint_rows(bins, x, y, a, b, top)
         gap = torch.zeros(args[0].shape, dtype=torch.int32, device=self.device)
         bump = torch.zeros_like(gap)
         self._k.surface_change(rows, self.state.heights, *args, self.spec.z_len, gap, bump)
@@ -749,11 +756,7 @@ class PackingEngine:
         ``bins[r]`` for row ``r`` (:meth:`tibin.reference.ReferenceBin.safe_rect`), whatever
         the engine's rule; 0 where that rectangle is empty and where ``valid`` (bool ``(n, K)``)
         is false (``bins``: ``(n,)`` indices; all bins in order when ``None``)."""
-        args = [t.to(device=self.device, dtype=torch.int32).contiguous() for t in (x, y, a, b, z, valid)]
-        rows = self._arange if bins is None else torch.as_tensor(bins, device=self.device)
-        rows = rows.to(torch.int32).contiguous()
-        if args[0].ndim != 2 or args[0].shape[0] != rows.shape[0]:
-            raise ValueError(f"footprints must have shape ({rows.shape[0]}, K), got {tuple(args[0].shape)}")
+        rows, args = self._footprint_rows(bins, x, y, a, b, z, valid)
         area = torch.zeros(args[0].shape, dtype=torch.int32, device=self.device)
         s = self.state
         self._k.safe_area(rows, s.heights, s.top_id, s.top_safe, *args, self.spec.stable_margin_ticks, area)

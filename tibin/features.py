@@ -108,9 +108,10 @@ def _candidate_features(eng, rows, feas, pos, ori, cand, rank, num_feasible) -> 
         ],
         dim=-1,
     )
-    gap, bump = eng.surface_change(pos[..., 0], pos[..., 1], a, b, cand[..., kernels.CAND_Z] + c, rows)
+    x, y = pos_cells[..., 0], pos_cells[..., 1]
+    gap, bump = eng.surface_change(x, y, a, b, cand[..., kernels.CAND_Z] + c, rows)
     gap, bump = gap.to(torch.float32), bump.to(torch.float32)
-    area = eng.safe_area(pos_cells[..., 0], pos_cells[..., 1], a, b, cand[..., kernels.CAND_Z], feas, rows)
+    area = eng.safe_area(x, y, a, b, cand[..., kernels.CAND_Z], feas, rows)
     safe = area.to(torch.float32) / (a * b * TICKS_PER_CELL**2).clamp(min=1.0)
     f = torch.cat([f, (gap / vol)[..., None], (bump / ((a + b) * H))[..., None], safe[..., None]], dim=-1)
     mask = feas[..., None]
