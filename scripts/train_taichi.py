@@ -167,6 +167,10 @@ class Args:
     patch: int = 0
     """local view: each action also sees a patch x patch window of the height map at its footprint
     (0 = off; the largest item side + 2 covers every footprint and its neighbours)"""
+    attention: int = 0
+    """residual self-attention blocks over the candidates' embeddings (each candidate's score
+    may then depend on the others; 0 = off). ``--init-from`` a checkpoint without them starts
+    them as the identity"""
     num_features: int = NUM_FEATURES
     """action features the model reads: the first N of ``tibin.features.FEATURE_NAMES``
     (15 with ``safe_share``, the stable rule's safe load share of the placed item's top; 14
@@ -200,8 +204,8 @@ class Args:
     """fine-tune: start the model's weights from this checkpoint (``checkpoint:PATH`` or
     ``pretrained:NAME``), trained for the same container, rotation and model shape (action mode,
     grid actions, widths, encoder, prior on/off; a checkpoint without ``--patch``, with fewer
-    ``--num-features`` or a smaller ``--hidden`` may start a run with them), under any support
-    rule; the optimizer, the reward normaliser and the step count start afresh"""
+    ``--num-features``, a smaller ``--hidden`` or fewer ``--attention`` blocks may start a run with
+    them), under any support rule; the optimizer, the reward normaliser and the step count start afresh"""
     stop_after_updates: int | None = None
     """stop after this many updates of this process, without saving (as if killed; for tests)"""
     quiet: bool = False
@@ -272,7 +276,7 @@ def check_args(args: Args) -> None:
         *(("num_bins", 1), ("num_steps", 1), ("num_minibatches", 1), ("update_epochs", 1)),
         *(("total_timesteps", 1), ("save_interval", 1), ("grid_actions", 1), ("hidden", 1)),
         *(("channels", 1), ("patch", 0), ("torch_threads", 0), ("eval_interval", 0)),
-        *(("eval_episodes", 0), ("final_eval_episodes", 0)),
+        *(("eval_episodes", 0), ("final_eval_episodes", 0), ("attention", 0)),
     ):
         v = getattr(args, name)
         need(isinstance(v, int) and not isinstance(v, bool) and v >= low, name, f"an integer >= {low}")

@@ -359,6 +359,83 @@ def test_init_from_a_model_that_reads_fewer_features(tmp_path, capsys):
     assert "--num-features must be an integer in 14..15" in capsys.readouterr().err
 
 
+def test_candidate_attention_reads_only_the_feasible_candidates():
+    """With ``attention``, a candidate's logit depends on the other feasible candidates (and
+    on nothing of the infeasible ones); without it, only on its own features and the bin."""
+    torch.manual_seed(0)
+    B, A = 4, 8
+    feasible_col = FEATURE_NAMES.index("feasible")
+    f = torch.rand(B, A, NUM_FEATURES)
+    f[..., feasible_col] = torch.tensor([1, 1, 0, 1, 0, 1, 1, 0], dtype=torch.float32)
+    f[3, :, feasible_col] = 0  # a bin where nothing fits
+    heights, item = torch.randint(0, 10, (B, 10, 10)), torch.randint(1, 6, (B, 3))
+    feasible = f[..., feasible_col] > 0
+    moved = f.clone()  # the infeasible candidates' features changed
+    moved[~feasible] = torch.rand(int((~feasible).sum()), NUM_FEATURES)
+    moved[..., feasible_col] = f[..., feasible_col]
+    nudged = f.clone()  # one feasible candidate's features changed
+    nudged[:, 0, feasible_col + 1 :] += 0.5
+    for attention in (0, 1):
+        m = ActorCritic((10, 10, 10), hidden=32, num_actions=A, slot_embedding=False, attention=attention)
+        if attention:  # its output layer starts at zero: give it weights, as training would
+            torch.nn.init.normal_(m.attention[0].out.weight, std=0.5)
+        with torch.no_grad():
+            logits, value = m(heights, item, f)
+            logits_moved, value_moved = m(heights, item, moved)
+            logits_nudged, _ = m(heights, item, nudged)
+        assert torch.isfinite(logits).all() and torch.isfinite(value).all()
+        assert torch.allclose(logits[feasible], logits_moved[feasible], atol=1e-6)
+        assert torch.allclose(value, value_moved, atol=1e-6)
+        others = feasible.clone()
+        others[:, 0] = False
+        assert torch.allclose(logits[others], logits_nudged[others], atol=1e-6) == (attention == 0)
+
+
+def test_init_from_adds_candidate_attention(tmp_path, capsys):
+    """``--attention`` may start from a checkpoint with fewer blocks: the new blocks start as the
+    identity, so the first policy places every box where the old one does. Fewer blocks, or
+    blocks and a wider model at once, are refused in one line."""
+    kw = dict(
+        support="stable", action_mode="grid", grid_actions=16, grid_selection="corners", invalid_action="mask"
+    )
+    old = tmp_path / "a" / "ppo-1" / "final.pt"
+    train_mod.train(tiny_args(tmp_path / "a", total_timesteps=16 * 8 * 2, **kw))
+    paths = [old]
+    for blocks in (1, 2):
+        train_mod.train(
+            tiny_args(
+                tmp_path / f"b{blocks}",
+                total_timesteps=16 * 8,
+                learning_rate=0.0,
+                init_from=f"checkpoint:{paths[-1]}",
+                attention=blocks,
+                **kw,
+            )
+        )
+        paths.append(tmp_path / f"b{blocks}" / "ppo-1" / "final.pt")
+    a, b = load_checkpoint(old)["model"], load_checkpoint(paths[-1])
+    assert b["args"]["attention"] == 2 and all(torch.equal(a[k], b["model"][k]) for k in a)
+    assert not b["model"]["attention.1.out.weight"].any()
+    spec = dataclasses.replace(get_preset("pct").spec(), support_rule="stable")
+    held_out = get_preset("pct").make_source(0).reseeded(654)
+    runs = [
+        evaluate(spec, held_out, make_policy(f"checkpoint:{p}", spec), range(8), num_bins=8) for p in paths
+    ]
+    assert all([e.placements for e in r.episodes] == [e.placements for e in runs[0].episodes] for r in runs)
+    argv = ["--preset", "pct", "--support", "stable", "--out-dir", str(tmp_path / "c"), "--quiet"]
+    argv += ["--action-mode", "grid", "--grid-actions", "16", "--grid-selection", "corners"]
+    argv += ["--invalid-action", "mask", "--channels", "4", "--total-timesteps", "64"]
+    assert train_mod.main([*argv, "--hidden", "32", "--init-from", f"checkpoint:{paths[1]}"]) == 2
+    err = capsys.readouterr().err
+    assert "--attention 1, this run 0" in err and "Traceback" not in err
+    assert (
+        train_mod.main([*argv, "--hidden", "48", "--attention", "1", "--init-from", f"checkpoint:{old}"]) == 2
+    )
+    assert "add attention blocks in two runs" in capsys.readouterr().err
+    assert train_mod.main([*argv, "--hidden", "32", "--attention", "-1"]) == 2
+    assert "--attention must be an integer >= 0" in capsys.readouterr().err
+
+
 def test_training_script_bad_input_is_one_line(tmp_path, capsys):
     assert train_mod.main(["--resume", str(tmp_path / "nope.pt"), "--out-dir", str(tmp_path)]) == 2
     assert "does not exist" in capsys.readouterr().err

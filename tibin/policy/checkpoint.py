@@ -153,6 +153,7 @@ def _check_schema(data: dict, where: str) -> None:
         "args 'prior' must be a finite number",
     )
     _require(_is_int(a.get("patch", 0)), where, "args 'patch' must be an integer >= 0")
+    _require(_is_int(a.get("attention", 0)), where, "args 'attention' must be an integer >= 0")
     _require(
         _is_int(a.get("num_features"), LEGACY_NUM_FEATURES) and a["num_features"] <= NUM_FEATURES,
         where,
@@ -264,6 +265,7 @@ def build_model(args: dict, container_dims) -> ActorCritic:
         prior_rule=args.get("prior_rule", "priority"),
         patch=args.get("patch", 0),
         num_features=args.get("num_features", LEGACY_NUM_FEATURES),
+        attention=args.get("attention", 0),
     )
 
 
@@ -293,6 +295,7 @@ MODEL_SHAPE_ARGS = (
     "prior_rule",
     "patch",
     "num_features",
+    "attention",
 )
 
 #: what a resumable checkpoint (latest.pt) holds besides the agent
@@ -337,8 +340,10 @@ def init_model_from(model: ActorCritic, name: str, spec, run_args: dict, default
     rule), with the same :data:`MODEL_SHAPE_ARGS`, except that a checkpoint without ``patch``
     may start a run with it (the new layer starts at zero), one with fewer ``num_features`` a
     run that reads more (the new features' weights start at zero) and one with a smaller
-    ``hidden`` a wider run (:func:`~tibin.policy.model.widen_state`): either way the first
-    policy is the checkpoint's. :class:`CheckpointError` (one line) otherwise."""
+    ``hidden`` a wider run (:func:`~tibin.policy.model.widen_state`), and one with fewer
+    ``attention`` blocks a run with more (the new blocks start as the identity; not together
+    with widening): either way the first policy is the checkpoint's. :class:`CheckpointError`
+    (one line) otherwise."""
     from torch import nn
 
     from .model import widen_state
@@ -352,7 +357,8 @@ def init_model_from(model: ActorCritic, name: str, spec, run_args: dict, default
     add_patch = saved["patch"] == 0 and mine["patch"] > 0
     widen = saved["hidden"] < mine["hidden"]  # a narrower model can start a wider one
     add_features = saved["num_features"] < mine["num_features"]
-    may_differ = {"patch": add_patch, "hidden": widen, "num_features": add_features}
+    add_blocks = saved["attention"] < mine["attention"]
+    may_differ = {"patch": add_patch, "hidden": widen, "num_features": add_features, "attention": add_blocks}
     for key in keys:
         if saved[key] != mine[key] and not may_differ.get(key, False):
             flag = "--" + key.replace("_", "-")
@@ -364,7 +370,22 @@ def init_model_from(model: ActorCritic, name: str, spec, run_args: dict, default
             f"{path} has --prior {saved.get('prior', 0.0)}, this run {mine['prior']}: "
             "--init-from needs the prior on in both or off in both"
         )
+    if add_blocks and widen:
+        raise CheckpointError(
+            f"{path} has --hidden {saved['hidden']} and --attention {saved['attention']}: widen it "
+            "and add attention blocks in two runs"
+        )
     state = data["model"]
+    if add_blocks:  # the new blocks as this model built them: output layers at zero, the identity
+        fresh = model.state_dict()
+        state = {
+            **state,
+            **{
+                k: v
+                for k, v in fresh.items()
+                if k.startswith("attention.") and int(k.split(".")[1]) >= saved["attention"]
+            },
+        }
     if add_patch:
         nn.init.zeros_(model.patch_in.weight)
         # the new layer at this run's width (zero), which widen_state keeps as it is

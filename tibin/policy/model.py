@@ -25,6 +25,11 @@ corrections to it instead of starting from a random policy.
 
 Local view (``patch > 0``, not in the paper): each action also sees a small window of the height
 map at its footprint (:func:`local_patches`): which neighbours it touches, the gaps it leaves.
+
+Candidate attention (``attention > 0``, not in the paper): residual self-attention blocks over
+the feasible actions' embeddings (:class:`CandidateAttention`), so an action's score can depend
+on the other candidates, not only on the bin. Their output layers start at zero, so a model
+given attention by ``--init-from`` first acts exactly as the checkpoint did.
 """
 
 from __future__ import annotations
@@ -111,6 +116,34 @@ def local_patches(heights, action_features, container_dims, size: int) -> torch.
     return torch.stack([rel, rel_top, foot], dim=2)
 
 
+class CandidateAttention(nn.Module):
+    """A light residual self-attention block over the action embeddings ``e (B, A, hidden)``:
+    one head whose queries and keys are ``key_dim``-wide projections of the normalised
+    embeddings, whose values are the normalised embeddings themselves, attending only to the
+    feasible actions (``feasible (B, A)`` bool; a bin with none attends over all, its logits are
+    masked anyway); the mix goes through an output layer that starts at zero (so the block
+    starts as the identity) and is added to ``e``. Light because it runs on CPU inside every PPO
+    minibatch: a standard block (4 heads, feed-forward) made training 2.6x slower on ``pct``."""
+
+    def __init__(self, hidden: int, key_dim: int = 16):
+        super().__init__()
+        self.key_dim = int(key_dim)
+        self.norm = nn.LayerNorm(hidden)
+        self.query_key = _init(nn.Linear(hidden, 2 * self.key_dim), gain=1.0)
+        self.out = nn.Linear(hidden, hidden)
+        nn.init.zeros_(self.out.weight)
+        nn.init.zeros_(self.out.bias)
+
+    def forward(self, e: torch.Tensor, feasible: torch.Tensor) -> torch.Tensor:
+        ignore = ~feasible
+        ignore = ignore & ~ignore.all(dim=1, keepdim=True)  # no feasible action: attend over all
+        n = self.norm(e)
+        q, k = self.query_key(n).split(self.key_dim, dim=-1)
+        scores = q @ k.transpose(1, 2) / self.key_dim**0.5  # (B, A, A): query, key
+        scores = scores.masked_fill(ignore[:, None, :], torch.finfo(scores.dtype).min / 2)
+        return e + self.out(torch.softmax(scores, dim=-1) @ n)
+
+
 class ActorCritic(nn.Module):
     """``encoder="pool"`` (default): the height map average-pooled to at most 16 x 16 and a linear
     layer; ``"conv"``: two strided convolutions. Measured on 2 CPU cores (paper-m1, 256 bins x 64
@@ -130,6 +163,7 @@ class ActorCritic(nn.Module):
         prior_rule: str = "priority",
         patch: int = 0,
         num_features: int = NUM_FEATURES,
+        attention: int = 0,
     ):
         super().__init__()
         if encoder not in ENCODERS:
@@ -179,6 +213,10 @@ class ActorCritic(nn.Module):
             self.patch_in = _init(nn.Linear(PATCH_CHANNELS * self.patch**2, hidden))
         self.context_in = _init(nn.Linear(hidden, hidden))
         self.action_mlp = nn.Sequential(nn.ReLU(), _init(nn.Linear(hidden, hidden)), nn.ReLU())
+        # candidate attention (``attention > 0``): blocks over the feasible actions' embeddings
+        if int(attention) < 0:
+            raise ValueError(f"attention must be >= 0, got {attention}")
+        self.attention = nn.ModuleList(CandidateAttention(hidden) for _ in range(int(attention)))
         self.logit = _init(nn.Linear(hidden, 1), gain=0.01)
         # the heuristic prior: logit -= prior_scale * (how many feasible actions rank better)
         self.use_prior = prior != 0.0
@@ -207,6 +245,10 @@ class ActorCritic(nn.Module):
             p = local_patches(heights, action_features, self.container_dims, self.patch)
             x = x + self.patch_in(p.flatten(2))
         e = self.action_mlp(x + self.context_in(ctx)[:, None, :])  # (B, A, hidden)
+        if len(self.attention):
+            feasible = action_features[..., _FEASIBLE] > 0
+            for block in self.attention:
+                e = block(e, feasible)
         logits = self.logit(e).squeeze(-1)
         if self.use_prior:
             logits = logits - self.prior_scale * heuristic_order(action_features, self.prior_weights)
