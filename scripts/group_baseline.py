@@ -1,0 +1,285 @@
+"""Fine-tune a grid-action agent with a group baseline instead of a critic (an experiment).
+
+    python scripts/group_baseline.py --init-from pretrained:pct-stable --preset pct --support stable
+
+Each iteration packs ``--groups`` item sequences, each in ``--group-size`` bins at once (the
+same items in the same order; the agent samples its placements, so the bins differ). An
+episode's advantage is its utilization minus the mean of its group's (POMO-style: Kwon et al.,
+NeurIPS 2020), given to each of its steps, normalised over the batch; then PPO's clipped
+policy loss and an entropy bonus, ``--update-epochs`` passes. There is no critic: the spread
+between sequences (lucky or unlucky items) cancels within a group, which the critic, seeing
+only the current item, cannot predict. The gradient stays unbiased: the baseline of a bin
+comes from other bins' samples of the same sequence. The agent still sees only the current
+item when it decides.
+
+Every ``--eval-interval`` iterations the greedy agent packs ``--eval-episodes`` held-out
+episodes (``--eval-seed``), and the best so far is written to ``best.pt``; ``final.pt`` at the
+end; both are written atomically and load like ``scripts/train_taichi.py``'s. One row per
+iteration goes to ``progress.csv``. No shipped agent comes from this script; what it gave:
+docs/experiments.md (`pct-stable` lineage).
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+import tyro  # noqa: E402
+
+from tibin import kernels  # noqa: E402
+from tibin._io import print_error  # noqa: E402
+from tibin.evaluate import evaluate  # noqa: E402
+from tibin.features import grid_action_features  # noqa: E402
+from tibin.items import ItemError  # noqa: E402
+from tibin.policy.agent import PPOPolicy  # noqa: E402
+from tibin.policy.checkpoint import (  # noqa: E402
+    CheckpointError,
+    build_model,
+    init_model_from,
+    load_checkpoint,
+    resolve_checkpoint,
+    save_checkpoint,
+    setting_of,
+)
+from tibin.setting import resolve_setting  # noqa: E402
+from tibin.types import SpecError  # noqa: E402
+
+
+@dataclass
+class Args:
+    init_from: str
+    """the agent to start from: ``checkpoint:PATH`` or ``pretrained:NAME`` of a grid-action agent"""
+    out_dir: str = "runs/group-baseline"
+    """folder of progress.csv, best.pt and final.pt (must not hold a previous run)"""
+    preset: str = "pct"
+    """item preset (its container must be the agent's)"""
+    support: Literal["partial", "stable", "full", "drl2021", "none"] | None = None
+    """support rule (default: the preset's)"""
+    groups: int = 128
+    """item sequences per iteration"""
+    group_size: int = 8
+    """bins that pack each sequence (>= 2: the baseline is the others' mean)"""
+    iterations: int = 400
+    """iterations (each packs groups x group_size episodes, then updates)"""
+    learning_rate: float = 2e-4
+    """Adam learning rate (constant)"""
+    update_epochs: int = 2
+    """passes over each iteration's steps"""
+    minibatch_size: int = 4096
+    """steps per minibatch"""
+    clip_coef: float = 0.2
+    """PPO clip"""
+    ent_coef: float = 0.003
+    """entropy bonus"""
+    max_grad_norm: float = 0.5
+    """gradient clipping"""
+    attention: int | None = None
+    """candidate attention blocks (default: the checkpoint's; more may be added, as --init-from)"""
+    eval_interval: int = 10
+    """evaluate the greedy agent every N iterations (0: never)"""
+    eval_episodes: int = 100
+    """held-out episodes of each evaluation"""
+    eval_seed: int = 30_000
+    """item seed of the held-out episodes (not the training stream's)"""
+    seed: int = 7
+    """seed of torch and the training item stream"""
+    torch_threads: int = 1
+    """torch intra-op threads"""
+
+
+def group_advantages(utilization: np.ndarray, group_size: int) -> np.ndarray:
+    """``(B,)`` each bin's utilization minus its group's mean (bins ``g * K .. g * K + K - 1``
+    pack sequence ``g``)."""
+    groups = np.asarray(utilization, dtype=np.float64).reshape(-1, group_size)
+    return (groups - groups.mean(axis=1, keepdims=True)).reshape(-1)
+
+
+@torch.no_grad()
+def collect(engine, model, sequences, group_size: int, grid_options, spec) -> tuple[dict, np.ndarray]:
+    """Pack ``sequences[b // group_size]`` in bin ``b`` until its item fits nowhere, sampling
+    the agent's placements. Returns the steps (``heights (N, L, W)``, ``item (N, 3)``,
+    ``features (N, A, F)``, ``feasible (N, A)``, ``action (N,)``, ``logprob (N,)``, ``bin (N,)``)
+    and each bin's utilization ``(B,)``."""
+    B = engine.num_bins
+    engine.reset(torch.ones(B, dtype=torch.bool))
+    seqs = [sequences[b // group_size] for b in range(B)]
+    ptr = np.zeros(B, dtype=np.int64)
+    volume = np.zeros(B)
+    live = np.ones(B, dtype=bool)
+    keys = ("heights", "item", "features", "feasible", "action", "logprob", "bin")
+    steps: dict[str, list] = {k: [] for k in keys}
+    while True:
+        live &= ptr < np.array([len(s) for s in seqs])
+        if not live.any():
+            break
+        items = np.zeros((B, 3), dtype=np.int32)
+        for b in np.flatnonzero(live):
+            items[b] = seqs[b][ptr[b]]
+        mask = torch.as_tensor(live)
+        engine.show(torch.as_tensor(items), mask)
+        engine.enable_grid(*grid_options)
+        live &= (engine.show_grid(mask) > 0).cpu().numpy()  # no candidate: the episode ends
+        if not live.any():
+            break
+        go = torch.as_tensor(live)
+        features = grid_action_features(engine)
+        feasible = engine.grid_cand[..., kernels.CAND_FEASIBLE]
+        logits, _ = model(engine.state.heights, engine.items, features, feasible, masked=True)
+        dist = torch.distributions.Categorical(logits=logits)
+        action = dist.sample()
+        rows = torch.nonzero(go).squeeze(1)
+        for key, value in (
+            ("heights", engine.state.heights),
+            ("item", engine.items),
+            ("features", features),
+            ("feasible", feasible),
+            ("action", action),
+            ("logprob", dist.log_prob(action)),
+        ):
+            steps[key].append(value[rows].clone())
+        steps["bin"].append(rows)
+        targets, _ = engine.grid_targets(action)
+        engine.place_at(targets, go)
+        volume[live] += np.prod(items[live], axis=1)
+        ptr[live] += 1
+    return {k: torch.cat(v) for k, v in steps.items()}, volume / spec.volume
+
+
+def check_args(args: Args) -> None:
+    """ValueError (one line naming the option) for a value this script cannot use."""
+    for name, low in (
+        ("groups", 1),
+        ("group_size", 2),
+        ("iterations", 1),
+        ("update_epochs", 1),
+        ("minibatch_size", 1),
+        ("eval_interval", 0),
+        ("eval_episodes", 1),
+        ("torch_threads", 1),
+    ):
+        if getattr(args, name) < low:
+            raise ValueError(f"--{name.replace('_', '-')} must be >= {low}, got {getattr(args, name)}")
+    for name in ("learning_rate", "clip_coef", "ent_coef", "max_grad_norm"):
+        if not np.isfinite(getattr(args, name)) or getattr(args, name) < 0:
+            raise ValueError(f"--{name.replace('_', '-')} must be finite and >= 0")
+    if args.attention is not None and args.attention < 0:
+        raise ValueError(f"--attention must be >= 0, got {args.attention}")
+
+
+def train(args: Args) -> dict:
+    check_args(args)
+    out = Path(args.out_dir)
+    if (out / "progress.csv").exists():
+        raise ValueError(f"{out} holds a previous run (progress.csv): give another --out-dir")
+    torch.manual_seed(args.seed)
+    torch.set_num_threads(args.torch_threads)
+    setting = resolve_setting(preset=args.preset, support_rule=args.support, seed=args.seed)
+    spec = setting.spec
+    data = load_checkpoint(resolve_checkpoint(args.init_from))
+    saved = {"attention": 0, **data["args"]}
+    if saved.get("action_mode") != "grid" or saved.get("invalid_action") != "mask":
+        raise ValueError(
+            f"{args.init_from} is not a grid-action agent with masked actions "
+            "(--action-mode grid --invalid-action mask)"
+        )
+    run_args = {**saved, "support": spec.support_rule, "preset": args.preset, "init_from": args.init_from}
+    if args.attention is not None:
+        run_args["attention"] = args.attention
+    model = build_model(run_args, spec.container_dims)
+    init_model_from(model, args.init_from, spec, run_args, saved)
+    grid_options = (int(run_args["grid_actions"]), run_args["grid_selection"])
+    params = [p for p in model.parameters() if p.requires_grad]
+    optimizer = torch.optim.Adam(params, lr=args.learning_rate, eps=1e-5)
+    from tibin.engine import PackingEngine
+
+    engine = PackingEngine(spec, args.groups * args.group_size)
+    held_out = resolve_setting(preset=args.preset, support_rule=args.support, seed=args.eval_seed).source
+    out.mkdir(parents=True, exist_ok=True)
+
+    def agent(extra=None) -> dict:
+        return {
+            "args": run_args,
+            "setting": setting_of(spec, setting.name),
+            "model": model.state_dict(),
+            "update": 0,
+            "global_step": 0,
+            **(extra or {}),
+        }
+
+    def greedy_eval() -> float:
+        model.eval()
+        res = evaluate(spec, held_out, PPOPolicy.for_args(model, run_args), range(args.eval_episodes))
+        return float(100 * np.mean([e.utilization for e in res.episodes]))
+
+    fields = ["iteration", "steps", "steps_per_s", "utilization", "group_spread", "entropy", "clip_fraction"]
+    fields.append("eval_utilization")
+    with open(out / "progress.csv", "w", newline="") as f:
+        csv.writer(f).writerow(fields)
+    best = None
+    for it in range(args.iterations):
+        t0 = time.perf_counter()
+        first = it * args.groups
+        sequences = [np.asarray(setting.source.sequence(first + g)) for g in range(args.groups)]
+        model.eval()
+        steps, util = collect(engine, model, sequences, args.group_size, grid_options, spec)
+        adv = torch.as_tensor(group_advantages(util, args.group_size), dtype=torch.float32)[steps["bin"]]
+        adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+        model.train()
+        n = len(adv)
+        clipped, entropy = [], []
+        for _epoch in range(args.update_epochs):
+            order = torch.randperm(n)
+            for start in range(0, n, args.minibatch_size):
+                mb = order[start : start + args.minibatch_size]
+                obs = [steps[k][mb] for k in ("heights", "item", "features", "feasible")]
+                logits, _ = model(*obs, masked=True)
+                dist = torch.distributions.Categorical(logits=logits)
+                ratio = (dist.log_prob(steps["action"][mb]) - steps["logprob"][mb]).exp()
+                low, high = 1 - args.clip_coef, 1 + args.clip_coef
+                policy_loss = -torch.min(ratio * adv[mb], ratio.clamp(low, high) * adv[mb]).mean()
+                ent = dist.entropy().mean()
+                optimizer.zero_grad()
+                (policy_loss - args.ent_coef * ent).backward()
+                torch.nn.utils.clip_grad_norm_(params, args.max_grad_norm)
+                optimizer.step()
+                clipped.append(float(((ratio - 1).abs() > args.clip_coef).float().mean()))
+                entropy.append(float(ent.detach()))
+        ev = None
+        if args.eval_interval and (it + 1) % args.eval_interval == 0:
+            ev = greedy_eval()
+            if best is None or ev > best:
+                best = ev
+                save_checkpoint(out / "best.pt", agent({"eval_utilization": ev}))
+        row = [it + 1, n, n / (time.perf_counter() - t0), 100 * float(util.mean())]
+        row += [100 * float(util.reshape(-1, args.group_size).std(axis=1).mean()), np.mean(entropy)]
+        row += [np.mean(clipped), ev]
+        with open(out / "progress.csv", "a", newline="") as f:
+            csv.writer(f).writerow(row)
+    save_checkpoint(out / "final.pt", agent())
+    return {"best_eval_utilization": best, "out_dir": str(out)}
+
+
+def main(argv=None) -> int:
+    try:
+        args = tyro.cli(Args, args=argv)
+    except SystemExit as exc:  # tyro has printed its usage error (status 2) or --help (0)
+        return exc.code if isinstance(exc.code, int) else int(exc.code is not None)
+    try:
+        train(args)
+    except (CheckpointError, ItemError, SpecError, ValueError, OSError) as exc:
+        print_error("group_baseline", str(exc))
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

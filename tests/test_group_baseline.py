@@ -1,0 +1,77 @@
+"""``scripts/group_baseline.py``: the group advantages, a tiny run whose checkpoints load like
+``train_taichi.py``'s, and its bad input (one line, exit code 2)."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import importlib.util
+import sys
+
+import numpy as np
+import pytest
+from _train_script import ROOT, tiny_args, train_mod
+
+from tibin.items import get_preset
+from tibin.policies import make_policy
+from tibin.policy.checkpoint import CheckpointError, load_checkpoint
+
+
+def _load():
+    spec = importlib.util.spec_from_file_location("group_baseline", ROOT / "scripts" / "group_baseline.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["group_baseline"] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+gb = _load()
+
+
+def test_group_advantages_are_each_bins_utilization_minus_its_groups_mean():
+    util = np.array([0.5, 0.7, 0.6, 0.6, 0.9, 0.3])
+    np.testing.assert_allclose(gb.group_advantages(util, 2), [-0.1, 0.1, 0.0, 0.0, 0.3, -0.3])
+    np.testing.assert_allclose(gb.group_advantages(util, 3), [-0.1, 0.1, 0.0, 0.0, 0.3, -0.3])
+
+
+def test_a_tiny_run_writes_checkpoints_that_load_and_refuse_another_rule(tmp_path, capsys):
+    kw = dict(support="stable", action_mode="grid", grid_actions=16, grid_selection="corners")
+    train_mod.train(tiny_args(tmp_path / "a", invalid_action="mask", **kw))
+    start = f"checkpoint:{tmp_path / 'a' / 'ppo-1' / 'final.pt'}"
+    out = tmp_path / "g"
+    argv = ["--init-from", start, "--support", "stable", "--groups", "2", "--group-size", "3"]
+    argv += ["--iterations", "2", "--eval-interval", "1", "--eval-episodes", "2", "--out-dir", str(out)]
+    assert gb.main(argv) == 0
+    rows = list(csv.DictReader(open(out / "progress.csv")))
+    assert [r["iteration"] for r in rows] == ["1", "2"] and all(r["eval_utilization"] for r in rows)
+    assert all(0 <= float(r["utilization"]) <= 100 for r in rows)
+    spec = dataclasses.replace(get_preset("pct").spec(), support_rule="stable")
+    for name in ("best.pt", "final.pt"):
+        assert load_checkpoint(out / name)["setting"]["support_rule"] == "stable"
+        make_policy(f"checkpoint:{out / name}", spec)
+    with pytest.raises(CheckpointError, match="trained for support_rule stable, not partial"):
+        make_policy(f"checkpoint:{out / 'final.pt'}", get_preset("pct").spec())
+    # collect: bin b packs sequence b // group_size, in order, while its items fit
+    from tibin.engine import PackingEngine
+
+    policy = make_policy(start, spec)
+    source = get_preset("pct").make_source(0).reseeded(5)
+    seqs = [np.asarray(source.sequence(k)) for k in range(2)]
+    steps, util = gb.collect(PackingEngine(spec, 6), policy.model, seqs, 3, (16, "corners"), spec)
+    for b in range(6):
+        items = steps["item"][steps["bin"] == b].numpy()
+        assert len(items) >= 1 and (items == seqs[b // 3][: len(items)]).all()
+        assert util[b] == pytest.approx(np.prod(items, axis=1).sum() / spec.volume)
+    capsys.readouterr()
+    # bad input: one line each, exit code 2, and the run's files untouched
+    before = (out / "final.pt").read_bytes()
+    assert gb.main(argv) == 2
+    assert "holds a previous run" in capsys.readouterr().err
+    assert gb.main([*argv[:-1], str(tmp_path / "h"), "--group-size", "1"]) == 2
+    assert "--group-size must be >= 2" in capsys.readouterr().err
+    train_mod.train(tiny_args(tmp_path / "e", support="stable"))  # the paper's 6 actions
+    ep_argv = ["--init-from", f"checkpoint:{tmp_path / 'e' / 'ppo-1' / 'final.pt'}", "--support", "stable"]
+    assert gb.main([*ep_argv, "--out-dir", str(tmp_path / "i")]) == 2
+    err = capsys.readouterr().err
+    assert "is not a grid-action agent" in err and "Traceback" not in err
+    assert (out / "final.pt").read_bytes() == before
