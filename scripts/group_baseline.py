@@ -131,7 +131,7 @@ def collect(engine, model, sequences, group_size: int, grid_options, spec) -> tu
         if not live.any():
             break
         go = torch.as_tensor(live)
-        features = grid_action_features(engine)
+        features = grid_action_features(engine, num_features=model.num_features)
         feasible = engine.grid_cand[..., kernels.CAND_FEASIBLE]
         logits, _ = model(engine.state.heights, engine.items, features, feasible, masked=True)
         dist = torch.distributions.Categorical(logits=logits)

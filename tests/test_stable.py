@@ -562,7 +562,12 @@ def test_the_safe_share_feature_matches_the_reference(rule: str):
         m = torch.as_tensor(live)
         eng.show(torch.as_tensor(items), m, candidates=False)
         count = eng.show_grid(m).numpy()
-        share = grid_action_features(eng)[..., col]
+        full = grid_action_features(eng)
+        share = full[..., col]
+        # a model that reads the first 14 features gets those, without the safe_area kernel
+        kernel, eng.safe_area = eng.safe_area, None
+        assert torch.equal(grid_action_features(eng, num_features=col), full[..., :col])
+        eng.safe_area = kernel
         target = torch.zeros((B, 3), dtype=torch.int32)
         for b in np.flatnonzero(live):
             kept, _ = refs[b].grid_candidates(items[b], K, "all")

@@ -37,12 +37,16 @@ NUM_FEATURES = len(FEATURE_NAMES)
 #: the features of agents trained before ``safe_share`` existed: they read the first 14
 #: (:class:`tibin.policy.model.ActorCritic`'s ``num_features``)
 LEGACY_NUM_FEATURES = 14
+_SAFE = FEATURE_NAMES.index("safe_share")  # the last feature, computed only when asked for
 
 
-def action_features(engine, idx: torch.Tensor | None = None) -> torch.Tensor:
-    """``(B, 6, NUM_FEATURES)`` float32 features of the 6 HHPPO actions after ``engine.show``
-    (see :data:`FEATURE_NAMES`), for the bins ``idx`` only when given. The env's observation
-    and the trained policy (:mod:`tibin.policy`) both use it."""
+def action_features(
+    engine, idx: torch.Tensor | None = None, num_features: int = NUM_FEATURES
+) -> torch.Tensor:
+    """``(B, 6, num_features)`` float32 features of the 6 HHPPO actions after ``engine.show``
+    (the first ``num_features`` of :data:`FEATURE_NAMES`: a model that reads fewer does not pay
+    for the rest), for the bins ``idx`` only when given. The env's observation and the trained
+    policy (:mod:`tibin.policy`) both use it."""
     eng = engine
     rows = torch.arange(engine.num_bins, device=engine.device) if idx is None else idx
     slot = eng.action_slot[rows].long().clamp(min=0)  # (n, 6)
@@ -50,13 +54,17 @@ def action_features(engine, idx: torch.Tensor | None = None) -> torch.Tensor:
     cand = eng.cand[rows[:, None], slot, ori]  # (n, 6, 5)
     feas = eng.action_feasible[rows].bool()
     pos = eng.state.ep_pos[rows[:, None], slot][..., :2]  # (n, 6, 2)
-    return _candidate_features(eng, rows, feas, pos, ori, cand, eng.action_rank[rows], eng.num_feasible[rows])
+    rank, count = eng.action_rank[rows], eng.num_feasible[rows]
+    return _candidate_features(eng, rows, feas, pos, ori, cand, rank, count, num_features)
 
 
-def grid_action_features(engine, idx: torch.Tensor | None = None) -> torch.Tensor:
-    """``(B, K, NUM_FEATURES)`` float32 features of the ``K`` grid actions after
-    ``engine.show`` and ``engine.show_grid`` (the same :data:`FEATURE_NAMES`; ``rank`` is the
-    priority sorting over the grid candidates), for the bins ``idx`` only when given."""
+def grid_action_features(
+    engine, idx: torch.Tensor | None = None, num_features: int = NUM_FEATURES
+) -> torch.Tensor:
+    """``(B, K, num_features)`` float32 features of the ``K`` grid actions after
+    ``engine.show`` and ``engine.show_grid`` (the first ``num_features`` of the same
+    :data:`FEATURE_NAMES`; ``rank`` is the priority sorting over the grid candidates), for the
+    bins ``idx`` only when given."""
     eng = engine
     rows = torch.arange(engine.num_bins, device=engine.device) if idx is None else idx
     pos = eng.grid_pos[rows]
@@ -72,13 +80,18 @@ def grid_action_features(engine, idx: torch.Tensor | None = None) -> torch.Tenso
         cand,
         eng.grid_rank[rows],
         eng.grid_count[rows],
+        num_features,
     )
 
 
-def _candidate_features(eng, rows, feas, pos, ori, cand, rank, num_feasible) -> torch.Tensor:
-    """:data:`FEATURE_NAMES` of ``A`` candidates per bin of ``rows``: ``feas`` ``(n, A)``,
-    ``pos`` ``(n, A, 2)`` footprint corners, ``ori`` ``(n, A)``, ``cand`` ``(n, A, 5)`` records
-    (``kernels.CAND_*``), ``rank`` ``(n, A)``, ``num_feasible`` ``(n,)``."""
+def _candidate_features(eng, rows, feas, pos, ori, cand, rank, num_feasible, num_features) -> torch.Tensor:
+    """The first ``num_features`` :data:`FEATURE_NAMES` of ``A`` candidates per bin of ``rows``:
+    ``feas`` ``(n, A)``, ``pos`` ``(n, A, 2)`` footprint corners, ``ori`` ``(n, A)``, ``cand``
+    ``(n, A, 5)`` records (``kernels.CAND_*``), ``rank`` ``(n, A)``, ``num_feasible`` ``(n,)``.
+    ``safe_share`` (the last) is computed only when asked for: its kernel is a fifth of a
+    decision's time at one bin."""
+    if not 1 <= num_features <= NUM_FEATURES:
+        raise ValueError(f"num_features must be in 1..{NUM_FEATURES}, got {num_features}")
     spec = eng.spec
     L, W, H = spec.container_dims
     pos_cells = pos.to(torch.int32)
@@ -111,13 +124,17 @@ def _candidate_features(eng, rows, feas, pos, ori, cand, rank, num_feasible) -> 
     x, y = pos_cells[..., 0], pos_cells[..., 1]
     gap, bump = eng.surface_change(x, y, a, b, cand[..., kernels.CAND_Z] + c, rows)
     gap, bump = gap.to(torch.float32), bump.to(torch.float32)
-    area = eng.safe_area(x, y, a, b, cand[..., kernels.CAND_Z], feas, rows)
-    safe = area.to(torch.float32) / (a * b * TICKS_PER_CELL**2).clamp(min=1.0)
-    f = torch.cat([f, (gap / vol)[..., None], (bump / ((a + b) * H))[..., None], safe[..., None]], dim=-1)
+    f = torch.cat([f, (gap / vol)[..., None], (bump / ((a + b) * H))[..., None]], dim=-1)
+    if num_features > _SAFE:
+        area = eng.safe_area(x, y, a, b, cand[..., kernels.CAND_Z], feas, rows)
+        safe = area.to(torch.float32) / (a * b * TICKS_PER_CELL**2).clamp(min=1.0)
+        f = torch.cat([f, safe[..., None]], dim=-1)
+    f = f[..., :num_features]
     mask = feas[..., None]
     f = torch.where(mask, f, 0.0)
     r = FEATURE_NAMES.index("rank")
-    f[..., r] = torch.where(feas, f[..., r], 1.0)
+    if num_features > r:
+        f[..., r] = torch.where(feas, f[..., r], 1.0)
     return f
 
 

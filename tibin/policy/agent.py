@@ -59,10 +59,10 @@ class PPOPolicy(Policy):
         if self.grid_options is not None:
             engine.enable_grid(*self.grid_options)
             count = engine.show_grid(mask)
-            features = grid_action_features(engine)
+            features = grid_action_features(engine, num_features=self.model.num_features)
             feasible = engine.grid_cand[..., kernels.CAND_FEASIBLE]
         else:
-            features = action_features(engine)
+            features = action_features(engine, num_features=self.model.num_features)
             feasible = engine.action_feasible
         model_device = next(self.model.parameters()).device
         logits, _ = self.model(
