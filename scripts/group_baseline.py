@@ -8,15 +8,16 @@ episode's advantage is its utilization minus the mean of its group's (POMO-style
 NeurIPS 2020), given to each of its steps, normalised over the batch; then PPO's clipped
 policy loss and an entropy bonus, ``--update-epochs`` passes. There is no critic: the spread
 between sequences (lucky or unlucky items) cancels within a group, which the critic, seeing
-only the current item, cannot predict. The gradient stays unbiased: the baseline of a bin
-comes from other bins' samples of the same sequence. The agent still sees only the current
-item when it decides.
+only the current item, cannot predict. The baseline comes from the same sequence's samples; as the
+mean includes the bin itself, the gradient is the unbiased one scaled by (K - 1) / K for
+``K = --group-size`` (POMO's choice too). The agent still sees only the current item when it
+decides.
 
 Every ``--eval-interval`` iterations the greedy agent packs ``--eval-episodes`` held-out
 episodes (``--eval-seed``), and the best so far is written to ``best.pt``; ``final.pt`` at the
 end; both are written atomically and load like ``scripts/train_taichi.py``'s. One row per
-iteration goes to ``progress.csv``. No shipped agent comes from this script; what it gave:
-docs/experiments.md (`pct-stable` lineage).
+iteration goes to ``progress.csv``. ``pretrained:pct-stable``'s last stage was trained with
+this script's prototype (the same algorithm and settings): docs/experiments.md, its lineage.
 """
 
 from __future__ import annotations
