@@ -37,22 +37,19 @@ import torch  # noqa: E402
 import tyro  # noqa: E402
 
 from tibin import kernels  # noqa: E402
-from tibin._io import print_error  # noqa: E402
+from tibin._io import run_cli  # noqa: E402
 from tibin.evaluate import evaluate  # noqa: E402
 from tibin.features import grid_action_features  # noqa: E402
-from tibin.items import ItemError  # noqa: E402
 from tibin.policy.agent import PPOPolicy  # noqa: E402
 from tibin.policy.checkpoint import (  # noqa: E402
-    CheckpointError,
+    agent_checkpoint,
     build_model,
     init_model_from,
     load_checkpoint,
     resolve_checkpoint,
     save_checkpoint,
-    setting_of,
 )
 from tibin.setting import resolve_setting  # noqa: E402
-from tibin.types import SpecError  # noqa: E402
 
 
 @dataclass
@@ -112,22 +109,25 @@ def collect(engine, model, sequences, group_size: int, grid_options, spec) -> tu
     and each bin's utilization ``(B,)``."""
     B = engine.num_bins
     engine.reset(torch.ones(B, dtype=torch.bool))
-    seqs = [sequences[b // group_size] for b in range(B)]
+    engine.enable_grid(*grid_options)
+    lengths = np.array([len(s) for s in sequences]).repeat(group_size)  # (B,)
+    # each sequence's items, padded past its end (never read there)
+    padded = np.ones((len(sequences), max(lengths.max(), 1), 3), dtype=np.int32)
+    for g, s in enumerate(sequences):
+        padded[g, : len(s)] = s
+    group = np.arange(B) // group_size
     ptr = np.zeros(B, dtype=np.int64)
     volume = np.zeros(B)
     live = np.ones(B, dtype=bool)
     keys = ("heights", "item", "features", "feasible", "action", "logprob", "bin")
     steps: dict[str, list] = {k: [] for k in keys}
     while True:
-        live &= ptr < np.array([len(s) for s in seqs])
+        live &= ptr < lengths
         if not live.any():
             break
-        items = np.zeros((B, 3), dtype=np.int32)
-        for b in np.flatnonzero(live):
-            items[b] = seqs[b][ptr[b]]
+        items = np.where(live[:, None], padded[group, np.minimum(ptr, lengths - 1)], 0).astype(np.int32)
         mask = torch.as_tensor(live)
         engine.show(torch.as_tensor(items), mask)
-        engine.enable_grid(*grid_options)
         live &= (engine.show_grid(mask) > 0).cpu().numpy()  # no candidate: the episode ends
         if not live.any():
             break
@@ -207,14 +207,7 @@ def train(args: Args) -> dict:
     out.mkdir(parents=True, exist_ok=True)
 
     def agent(extra=None) -> dict:
-        return {
-            "args": run_args,
-            "setting": setting_of(spec, setting.name),
-            "model": model.state_dict(),
-            "update": 0,
-            "global_step": 0,
-            **(extra or {}),
-        }
+        return {**agent_checkpoint(run_args, spec, setting.name, model), **(extra or {})}
 
     def greedy_eval() -> float:
         model.eval()
@@ -270,16 +263,10 @@ def train(args: Args) -> dict:
 
 
 def main(argv=None) -> int:
-    try:
-        args = tyro.cli(Args, args=argv)
-    except SystemExit as exc:  # tyro has printed its usage error (status 2) or --help (0)
-        return exc.code if isinstance(exc.code, int) else int(exc.code is not None)
-    try:
-        train(args)
-    except (CheckpointError, ItemError, SpecError, ValueError, OSError) as exc:
-        print_error("group_baseline", str(exc))
-        return 2
-    return 0
+    def body() -> None:
+        train(tyro.cli(Args, args=argv))  # tyro exits with 2 (its usage line printed) on bad flags
+
+    return run_cli("group_baseline", body)
 
 
 if __name__ == "__main__":

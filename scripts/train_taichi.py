@@ -61,6 +61,7 @@ from tibin.policies import POLICY_HELP, is_policy_name, make_policy  # noqa: E40
 from tibin.policy.agent import PPOPolicy  # noqa: E402
 from tibin.policy.checkpoint import (  # noqa: E402
     CheckpointError,
+    agent_checkpoint,
     build_model,
     check_resumable,
     check_setting,
@@ -68,7 +69,6 @@ from tibin.policy.checkpoint import (  # noqa: E402
     load_checkpoint,
     load_model_state,
     save_checkpoint,
-    setting_of,
 )
 from tibin.policy.model import heuristic_order  # noqa: E402
 from tibin.policy.ppo import RewardNormalizer, compute_gae, ppo_loss, rng_state, set_rng_state  # noqa: E402
@@ -490,13 +490,7 @@ def train_loop(args: Args, resume: dict | None, run_dir: Path, world: distribute
 
     def agent(update: int) -> dict:
         """The slim checkpoint (final.pt, best.pt; latest.pt adds the training state)."""
-        return {
-            "args": asdict(args),
-            "setting": setting_of(spec, source_name),
-            "model": model.state_dict(),
-            "update": update,
-            "global_step": global_step,
-        }
+        return agent_checkpoint(asdict(args), spec, source_name, model, update, global_step)
 
     eval_source = held_out_source(envs, args.eval_seed)
     first_eval = None

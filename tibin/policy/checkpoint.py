@@ -57,6 +57,21 @@ def setting_of(spec, source_name: str) -> dict:
     }
 
 
+def agent_checkpoint(
+    args: dict, spec, source_name: str, model, update: int = 0, global_step: int = 0
+) -> dict:
+    """The slim checkpoint of a trained agent (``final.pt``, ``best.pt``; a resumable
+    ``latest.pt`` adds the training state): its training ``args``, the setting it was trained
+    for, the model's weights and how far training got."""
+    return {
+        "args": args,
+        "setting": setting_of(spec, source_name),
+        "model": model.state_dict(),
+        "update": update,
+        "global_step": global_step,
+    }
+
+
 def _feed(h, obj) -> None:
     """Update the hash ``h`` with ``obj``'s type, structure and values (a canonical encoding:
     dict keys in sorted order, tensors by dtype, shape and bytes)."""
