@@ -39,7 +39,7 @@ import tyro  # noqa: E402
 from tibin import kernels  # noqa: E402
 from tibin._io import run_cli  # noqa: E402
 from tibin.evaluate import evaluate  # noqa: E402
-from tibin.features import grid_action_features  # noqa: E402
+from tibin.features import LEGACY_NUM_FEATURES, NUM_FEATURES, grid_action_features  # noqa: E402
 from tibin.policy.agent import PPOPolicy  # noqa: E402
 from tibin.policy.checkpoint import (  # noqa: E402
     agent_checkpoint,
@@ -82,6 +82,9 @@ class Args:
     """gradient clipping"""
     attention: int | None = None
     """candidate attention blocks (default: the checkpoint's; more may be added, as --init-from)"""
+    num_features: int | None = None
+    """action features the model reads (default: the checkpoint's; more may be added, their
+    weights starting at zero, as --init-from: 16 adds ``room_share``)"""
     eval_interval: int = 10
     """evaluate the greedy agent every N iterations (0: never)"""
     eval_episodes: int = 100
@@ -174,6 +177,10 @@ def check_args(args: Args) -> None:
             raise ValueError(f"--{name.replace('_', '-')} must be finite and >= 0")
     if args.attention is not None and args.attention < 0:
         raise ValueError(f"--attention must be >= 0, got {args.attention}")
+    if args.num_features is not None and not LEGACY_NUM_FEATURES <= args.num_features <= NUM_FEATURES:
+        raise ValueError(
+            f"--num-features must be in {LEGACY_NUM_FEATURES}..{NUM_FEATURES}, got {args.num_features}"
+        )
 
 
 def train(args: Args) -> dict:
@@ -195,6 +202,8 @@ def train(args: Args) -> dict:
     run_args = {**saved, "support": spec.support_rule, "preset": args.preset, "init_from": args.init_from}
     if args.attention is not None:
         run_args["attention"] = args.attention
+    if args.num_features is not None:
+        run_args["num_features"] = args.num_features
     model = build_model(run_args, spec.container_dims)
     init_model_from(model, args.init_from, spec, run_args, saved)
     grid_options = (int(run_args["grid_actions"]), run_args["grid_selection"])

@@ -54,7 +54,7 @@ from tibin import distributed  # noqa: E402
 from tibin._io import write_json_atomic  # noqa: E402
 from tibin.env import BinPackVectorEnv  # noqa: E402
 from tibin.evaluate import evaluate, format_table, summary  # noqa: E402
-from tibin.features import LEGACY_NUM_FEATURES, NUM_FEATURES  # noqa: E402
+from tibin.features import DEFAULT_NUM_FEATURES, FEATURE_NAMES, LEGACY_NUM_FEATURES, NUM_FEATURES  # noqa: E402
 from tibin.items import ItemError, SeededGenerator, get_preset  # noqa: E402
 from tibin.memory import require_memory  # noqa: E402
 from tibin.policies import POLICY_HELP, is_policy_name, make_policy  # noqa: E402
@@ -171,10 +171,11 @@ class Args:
     """residual self-attention blocks over the candidates' embeddings (each candidate's score
     may then depend on the others; 0 = off). ``--init-from`` a checkpoint without them starts
     them as the identity"""
-    num_features: int = NUM_FEATURES
+    num_features: int = DEFAULT_NUM_FEATURES
     """action features the model reads: the first N of ``tibin.features.FEATURE_NAMES``
     (15 with ``safe_share``, the stable rule's safe load share of the placed item's top; 14
-    without it, as the agents trained before it)"""
+    without it, as the agents trained before it; 16 with ``room_share``, the room for large
+    boxes left, whose kernel is costly on large bins)"""
     device: str = "cpu"
     """torch device of the model, the buffers and the env state (cpu, cuda or cuda:N)"""
     taichi_arch: Literal["cpu", "cuda", "vulkan"] = "cpu"
@@ -232,6 +233,7 @@ def make_env(args: Args, seed: int, num_bins: int) -> BinPackVectorEnv:
         action_mode=args.action_mode,
         grid_actions=args.grid_actions,
         grid_selection=args.grid_selection,
+        num_features=args.num_features,
     )
 
 
@@ -306,9 +308,9 @@ def check_args(args: Args) -> None:
         f"an integer in {LEGACY_NUM_FEATURES}..{NUM_FEATURES}",
     )
     need(
-        args.prior_rule != "safe" or args.num_features == NUM_FEATURES,
+        args.prior_rule != "safe" or args.num_features > FEATURE_NAMES.index("safe_share"),
         "num_features",
-        f"{NUM_FEATURES} with --prior-rule safe (its rule weighs safe_share)",
+        f"at least {FEATURE_NAMES.index('safe_share') + 1} with --prior-rule safe (it weighs safe_share)",
     )
     if args.target_kl is not None:
         need(isinstance(args.target_kl, (int, float)) and args.target_kl > 0, "target_kl", "> 0")

@@ -11,7 +11,7 @@ from gymnasium.utils.env_checker import check_env
 import tibin.env  # noqa: F401  (registers tibin/BinPack-v0)
 from tibin import kernels as K
 from tibin.env import BinPackEnv, BinPackVectorEnv
-from tibin.features import FEATURE_NAMES
+from tibin.features import DEFAULT_NUM_FEATURES, FEATURE_NAMES
 from tibin.items import ItemError
 from tibin.reference import ReferenceBin
 from tibin.reward import RewardFn
@@ -28,12 +28,32 @@ def test_make_vec_builds_the_native_vector_env():
     assert isinstance(envs.unwrapped, BinPackVectorEnv)
     obs, info = envs.reset(seed=0)
     assert obs["grid"].shape == (3, 10, 10, 10)
-    assert obs["action_features"].shape == (3, 6, len(FEATURE_NAMES))
+    assert obs["action_features"].shape == (3, 6, DEFAULT_NUM_FEATURES)
     assert envs.observation_space.contains(obs)
     obs, reward, terminated, truncated, info = envs.step(np.zeros(3, dtype=np.int64))
     assert reward.shape == (3,) and reward.dtype == np.float64
     assert envs.observation_space.contains(obs)
     envs.close()
+
+
+def test_the_env_observes_room_share_when_asked():
+    """``num_features=16`` adds ``room_share`` (the same numbers as the 15-feature observation
+    before it); more than there are, or none, is refused in one line."""
+    kw = dict(num_envs=3, preset="pct", action_mode="grid", grid_actions=16, include_grid=False, seed=1)
+    small, big = BinPackVectorEnv(**kw), BinPackVectorEnv(**kw, num_features=len(FEATURE_NAMES))
+    o1, _ = small.reset(seed=1)
+    o2, _ = big.reset(seed=1)
+    for _ in range(5):
+        assert o2["action_features"].shape == (3, 16, len(FEATURE_NAMES))
+        assert np.array_equal(o2["action_features"][..., :DEFAULT_NUM_FEATURES], o1["action_features"])
+        room = o2["action_features"][..., FEATURE_NAMES.index("room_share")]
+        assert ((room > 0) == (o2["action_mask"] > 0)).all() and (room <= 1).all()
+        assert big.observation_space.contains(o2)
+        o1, *_ = small.step(np.zeros(3, dtype=np.int64))
+        o2, *_ = big.step(np.zeros(3, dtype=np.int64))
+    for bad in (0, len(FEATURE_NAMES) + 1):
+        with pytest.raises(ValueError, match="num_features must be"):
+            BinPackVectorEnv(**kw, num_features=bad)
 
 
 def _greedy_episode(env, seed):

@@ -10,7 +10,7 @@ from tibin import kernels as K
 from tibin.engine import PackingEngine
 from tibin.env import BinPackVectorEnv
 from tibin.evaluate import evaluate, summary
-from tibin.features import NUM_FEATURES, grid_action_features
+from tibin.features import DEFAULT_NUM_FEATURES, grid_action_features
 from tibin.items import UniformItemGenerator, get_preset
 from tibin.policies import make_policy
 from tibin.policy.agent import PPOPolicy
@@ -144,7 +144,10 @@ def test_grid_env_observation_action_and_fallback():
     obs, info0 = env.reset(seed=2)
     eng = env.engine
     assert env.single_action_space.n == 32 and env.num_actions == 32
-    assert obs["action_features"].shape == (4, 32, NUM_FEATURES) and obs["action_mask"].shape == (4, 32)
+    assert obs["action_features"].shape == (4, 32, DEFAULT_NUM_FEATURES) and obs["action_mask"].shape == (
+        4,
+        32,
+    )
     assert torch.equal(obs["action_mask"], eng.grid_cand[..., K.CAND_FEASIBLE].to(torch.int8))
     assert env.observation_space.contains({k: v.numpy() for k, v in obs.items()})
     assert torch.equal(info0["grid_candidates"], eng.grid_total) and (eng.grid_count <= 32).all()

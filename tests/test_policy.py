@@ -317,9 +317,9 @@ def test_init_from_starts_from_the_checkpoints_weights(tmp_path, capsys):
 
 
 def test_init_from_a_model_that_reads_fewer_features(tmp_path, capsys):
-    """A run that reads ``safe_share`` may start from a model trained without it (the agents
-    shipped before it): the new input weights start at zero, so the first policy places every
-    box where the old one does; the other way round is refused in one line."""
+    """A run that reads ``safe_share`` and ``room_share`` may start from a model trained without
+    them (the agents shipped before them): the new input weights start at zero, so the first
+    policy places every box where the old one does; the other way round is refused in one line."""
     old = tmp_path / "a" / "ppo-1" / "final.pt"
     kw = dict(
         support="stable", action_mode="grid", grid_actions=16, grid_selection="corners", invalid_action="mask"
@@ -330,7 +330,12 @@ def test_init_from_a_model_that_reads_fewer_features(tmp_path, capsys):
     assert load_checkpoint(old)["model"]["action_in.weight"].shape[1] == LEGACY_NUM_FEATURES
     train_mod.train(
         tiny_args(
-            tmp_path / "b", total_timesteps=16 * 8, learning_rate=0.0, init_from=f"checkpoint:{old}", **kw
+            tmp_path / "b",
+            total_timesteps=16 * 8,
+            learning_rate=0.0,
+            init_from=f"checkpoint:{old}",
+            num_features=NUM_FEATURES,  # safe_share and room_share
+            **kw,
         )
     )
     new = tmp_path / "b" / "ppo-1" / "final.pt"
@@ -356,7 +361,7 @@ def test_init_from_a_model_that_reads_fewer_features(tmp_path, capsys):
     err = capsys.readouterr().err
     assert f"--num-features {NUM_FEATURES}, this run {LEGACY_NUM_FEATURES}" in err and "Traceback" not in err
     assert train_mod.main([*argv[:-2], "--num-features", "99"]) == 2
-    assert "--num-features must be an integer in 14..15" in capsys.readouterr().err
+    assert f"--num-features must be an integer in 14..{NUM_FEATURES}" in capsys.readouterr().err
 
 
 def test_candidate_attention_reads_only_the_feasible_candidates():

@@ -762,6 +762,25 @@ class PackingEngine:
         self._k.safe_area(rows, s.heights, s.top_id, s.top_safe, *args, self.spec.stable_margin_ticks, area)
         return area
 
+    def room_share(self, x, y, a, b, top, valid, bins=None) -> torch.Tensor:
+        """float32 ``(n, K)``: the room for large boxes (:func:`tibin.reference.room_share`) that
+        bin ``bins[r]``'s height map would leave for row ``r`` once each footprint ``x, y, a, b``
+        (int ``(n, K)``) is at ``top``; 0 where ``valid`` (bool ``(n, K)``) is false (``bins``:
+        ``(n,)`` indices; all bins in order when ``None``). ``grid-room``'s measure."""
+        from .reference import room_sides
+
+        rows, args = self._footprint_rows(bins, x, y, a, b, top, valid)
+        sa, sb, sc = room_sides(self.spec.container_dims)
+        turn = self.spec.allow_rotation
+        table = (max(sa, sb),) * 2 if turn else (sa, sb)  # the footprints, turned ones too
+        n, K = args[0].shape
+        best = torch.empty((n, K, *table), dtype=torch.int32, device=self.device)
+        share = torch.zeros((n, K), dtype=torch.float32, device=self.device)
+        self._k.room_share(
+            rows, self.state.heights, *args, self.spec.z_len, sa, sb, sc, int(turn), best, share
+        )
+        return share
+
     # ------------------------------------------------------------------ summaries
     @property
     def num_items(self) -> torch.Tensor:

@@ -28,7 +28,7 @@ from gymnasium.vector.utils import batch_space
 
 from . import kernels
 from .engine import PackingEngine, describe_sizes, index_tensor, int_arg
-from .features import FEATURE_NAMES, NUM_FEATURES, action_features, grid_action_features
+from .features import DEFAULT_NUM_FEATURES, FEATURE_NAMES, NUM_FEATURES, action_features, grid_action_features
 from .items import ItemSource, SeededGenerator
 from .memory import require_memory
 from .reward import RewardFn
@@ -53,7 +53,8 @@ class BinPackVectorEnv(VectorEnv):
         ``heights``         ``(B, L, W)`` int32: height map.
         ``item``            ``(B, 3)`` int32: the current item ``(l, w, h)`` (0s when a file
                             sequence has ended).
-        ``action_features`` ``(B, A, 15)`` float32: per action, :data:`FEATURE_NAMES`.
+        ``action_features`` ``(B, A, F)`` float32: per action, the first ``F = num_features``
+                            of :data:`FEATURE_NAMES` (default 15: all but ``room_share``).
         ``action_mask``     ``(B, A)`` int8: 1 where the action is feasible.
 
     Action (``A`` = :attr:`num_actions` per bin): ``MultiDiscrete([A] * B)``. ``step`` takes a
@@ -117,6 +118,7 @@ class BinPackVectorEnv(VectorEnv):
         grid_selection: str = "bottom-left",
         final_obs: bool = True,
         stable_margin_ticks: int | None = None,
+        num_features: int = DEFAULT_NUM_FEATURES,
     ):
         if invalid_action not in INVALID_ACTION_MODES:
             raise ValueError(f"invalid_action must be one of {INVALID_ACTION_MODES}, got {invalid_action!r}")
@@ -126,6 +128,9 @@ class BinPackVectorEnv(VectorEnv):
             raise ValueError(f"grid_selection must be one of {GRID_SELECTIONS}, got {grid_selection!r}")
         # integers are integers: int(True) == 1 and int(2.7) == 2 would pass silently
         B = int_arg(num_envs, "num_envs", 1)
+        self.num_features = int_arg(num_features, "num_features", 1)
+        if self.num_features > NUM_FEATURES:
+            raise ValueError(f"num_features must be in 1..{NUM_FEATURES}, got {num_features}")
         grid_actions = int_arg(grid_actions, "grid_actions", 1 if action_mode == "grid" else 0)
         max_eps = int_arg(max_eps, "max_eps", 4)
         seed = None if seed is None else int_arg(seed, "seed")
@@ -174,7 +179,9 @@ class BinPackVectorEnv(VectorEnv):
         )
         self.device = self.engine.device
         L, W, H = self.container.container_dims
-        self.single_observation_space = _observation_space(self.container, include_grid, self.num_actions)
+        self.single_observation_space = _observation_space(
+            self.container, include_grid, self.num_actions, self.num_features
+        )
         self.observation_space = batch_space(self.single_observation_space, B)
         self.single_action_space = spaces.Discrete(self.num_actions)
         self.action_space = spaces.MultiDiscrete(np.full(B, self.num_actions))
@@ -488,11 +495,11 @@ class BinPackVectorEnv(VectorEnv):
         return t.detach().cpu().numpy().copy()
 
     def action_features(self, idx: torch.Tensor | None = None) -> torch.Tensor:
-        """``(B, A, NUM_FEATURES)`` float32 features of the actions (see :data:`FEATURE_NAMES`),
-        for the bins ``idx`` only when given."""
+        """``(B, A, num_features)`` float32 features of the actions (the first ``num_features``
+        of :data:`FEATURE_NAMES`), for the bins ``idx`` only when given."""
         if self.grid_mode:
-            return grid_action_features(self.engine, idx)
-        return action_features(self.engine, idx)
+            return grid_action_features(self.engine, idx, self.num_features)
+        return action_features(self.engine, idx, self.num_features)
 
     def action_mask(self) -> torch.Tensor:
         """``(B, A)`` int8: 1 where the action is feasible."""
@@ -607,7 +614,7 @@ def _unbatch(tree):
 
 
 def _observation_space(
-    spec: ContainerSpec, include_grid: bool, num_actions: int = NUM_ACTIONS
+    spec: ContainerSpec, include_grid: bool, num_actions: int = NUM_ACTIONS, num_features: int = NUM_FEATURES
 ) -> spaces.Dict:
     L, W, H = spec.container_dims
     big = max(L, W, H)
@@ -620,6 +627,7 @@ def _observation_space(
     for name, bound in (("gap_change", 9.0 * H), ("bump_change", 2.0 * (max(L, W) + 4))):
         feat_low[:, FEATURE_NAMES.index(name)] = -bound
         feat_high[:, FEATURE_NAMES.index(name)] = bound
+    feat_low, feat_high = feat_low[:, :num_features], feat_high[:, :num_features]
     d = {
         "heights": spaces.Box(0, H, (L, W), np.int32),
         "item": spaces.Box(0, big, (3,), np.int32),

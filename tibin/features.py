@@ -1,8 +1,10 @@
 """Action features: what every candidate placement looks like to a policy.
 
-One ``(B, A, NUM_FEATURES)`` float32 tensor per step, for the 6 HHPPO actions
+One ``(B, A, num_features)`` float32 tensor per step (the first ``num_features`` of
+:data:`FEATURE_NAMES`, :data:`DEFAULT_NUM_FEATURES` unless asked), for the 6 HHPPO actions
 (:func:`action_features`) or the ``K`` grid actions (:func:`grid_action_features`), from the
-engine's candidate records, the surface kernel and the ``stable`` rule's safe-area kernel. The
+engine's candidate records, the surface kernel, the ``stable`` rule's safe-area kernel and the
+room kernel. The
 env's observation, the heuristics that score candidates (``grid-flat``, ``grid-safe``), the
 agent's model and prior, and the robot all use these, so they all see the same numbers.
 :func:`linear_score` is the weighted sum those heuristics and the agent's prior take;
@@ -32,16 +34,23 @@ FEATURE_NAMES = (
     "gap_change",  # change of the 1-cell-wide gap volume next to the item / item volume
     "bump_change",  # change of the height map's bumpiness around the item / (side sum * H)
     "safe_share",  # the stable rule's safe load rectangle of the placed item / its footprint
+    "room_share",  # room for large boxes left by the placement (tibin.reference.room_share)
 )
 NUM_FEATURES = len(FEATURE_NAMES)
+#: the features the env observes, new agents read and the heuristics compute unless more are
+#: asked for: all but ``room_share``, whose kernel visits every cell of the bin for every box
+#: size up to half the bin (on ``pct`` it doubles a heuristic's decision, on ``paper-m1``'s
+#: 40 x 30 bin it takes 16 times ``grid-flat``'s)
+DEFAULT_NUM_FEATURES = NUM_FEATURES - 1
 #: the features of agents trained before ``safe_share`` existed: they read the first 14
 #: (:class:`tibin.policy.model.ActorCritic`'s ``num_features``)
 LEGACY_NUM_FEATURES = 14
-_SAFE = FEATURE_NAMES.index("safe_share")  # the last feature, computed only when asked for
+_SAFE = FEATURE_NAMES.index("safe_share")  # the last two features, computed only when asked for
+_ROOM = FEATURE_NAMES.index("room_share")
 
 
 def action_features(
-    engine, idx: torch.Tensor | None = None, num_features: int = NUM_FEATURES
+    engine, idx: torch.Tensor | None = None, num_features: int = DEFAULT_NUM_FEATURES
 ) -> torch.Tensor:
     """``(B, 6, num_features)`` float32 features of the 6 HHPPO actions after ``engine.show``
     (the first ``num_features`` of :data:`FEATURE_NAMES`: a model that reads fewer does not pay
@@ -59,7 +68,7 @@ def action_features(
 
 
 def grid_action_features(
-    engine, idx: torch.Tensor | None = None, num_features: int = NUM_FEATURES
+    engine, idx: torch.Tensor | None = None, num_features: int = DEFAULT_NUM_FEATURES
 ) -> torch.Tensor:
     """``(B, K, num_features)`` float32 features of the ``K`` grid actions after
     ``engine.show`` and ``engine.show_grid`` (the first ``num_features`` of the same
@@ -88,8 +97,8 @@ def _candidate_features(eng, rows, feas, pos, ori, cand, rank, num_feasible, num
     """The first ``num_features`` :data:`FEATURE_NAMES` of ``A`` candidates per bin of ``rows``:
     ``feas`` ``(n, A)``, ``pos`` ``(n, A, 2)`` footprint corners, ``ori`` ``(n, A)``, ``cand``
     ``(n, A, 5)`` records (``kernels.CAND_*``), ``rank`` ``(n, A)``, ``num_feasible`` ``(n,)``.
-    ``safe_share`` (the last) is computed only when asked for: its kernel is a fifth of a
-    decision's time at one bin."""
+    ``safe_share`` and ``room_share`` (the last two) are computed only when asked for: the
+    first kernel is a fifth of a decision's time at one bin, the second more."""
     if not 1 <= num_features <= NUM_FEATURES:
         raise ValueError(f"num_features must be in 1..{NUM_FEATURES}, got {num_features}")
     spec = eng.spec
@@ -129,6 +138,9 @@ def _candidate_features(eng, rows, feas, pos, ori, cand, rank, num_feasible, num
         area = eng.safe_area(x, y, a, b, cand[..., kernels.CAND_Z], feas, rows)
         safe = area.to(torch.float32) / (a * b * TICKS_PER_CELL**2).clamp(min=1.0)
         f = torch.cat([f, safe[..., None]], dim=-1)
+    if num_features > _ROOM:
+        room = eng.room_share(x, y, a, b, cand[..., kernels.CAND_Z] + c, feas, rows)
+        f = torch.cat([f, room[..., None]], dim=-1)
     f = f[..., :num_features]
     mask = feas[..., None]
     f = torch.where(mask, f, 0.0)

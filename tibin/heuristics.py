@@ -30,6 +30,12 @@ The trained PPO agent implements the same interface.
 ``grid-safe``      ``grid-flat`` that also prefers placements whose top can carry loads under
                    the ``stable`` rule (:data:`SAFE_WEIGHTS`: ``safe_share``); for robots,
                    which plan with ``stable``. Not in the paper.
+``grid-room``      ``grid-flat`` that first keeps room for large boxes: the candidate that
+                   leaves the largest :func:`~tibin.reference.room_share` (the
+                   volume-weighted share of boxes up to half the container that still fit
+                   on a flat spot), ties by ``grid-flat``'s score. For settings whose items
+                   reach half the bin (``pct``), where the episode ends at the first large
+                   item that fits nowhere. Not in the paper.
 ``random``         uniform among the feasible EP candidates (seeded; unlike the others its
                    choices depend on the number of bins, which share one generator).
 =================  ==========================================================================
@@ -41,10 +47,19 @@ import torch
 
 from . import kernels
 from .decision import Decision, Policy
-from .features import FLAT_WEIGHTS, SAFE_WEIGHTS, grid_action_features, linear_score, weight_vector
+from .features import (
+    FEATURE_NAMES,
+    FLAT_WEIGHTS,
+    NUM_FEATURES,
+    SAFE_WEIGHTS,
+    grid_action_features,
+    linear_score,
+    weight_vector,
+)
 from .setting import DEFAULT_GRID_ACTIONS
 
 _INF = torch.iinfo(torch.int64).max
+_ROOM = FEATURE_NAMES.index("room_share")
 
 
 class CandidatePolicy(Policy):
@@ -145,7 +160,9 @@ class GridPriority(Policy):
 
 class GridScore(Policy):
     """The feasible grid candidate with the lowest :func:`linear_score` of its features (ties:
-    the first in the candidates' x, y, orientation order)."""
+    the first in the candidates' x, y, orientation order); with ``room_first``, among those that
+    leave the most room for large boxes only (the ``room_share`` feature). It computes the
+    features up to the last it weighs (``room_share`` too with ``room_first``)."""
 
     name = "grid-score"
 
@@ -154,19 +171,27 @@ class GridScore(Policy):
         weights: dict[str, float],
         grid_actions: int = DEFAULT_GRID_ACTIONS,
         grid_selection: str = "bottom-left",
+        room_first: bool = False,
     ):
         self.weights = weight_vector(weights)
         self.grid_actions = grid_actions
         self.grid_selection = grid_selection
+        self.room_first = bool(room_first)
+        weighed = torch.nonzero(self.weights).flatten()
+        self.num_features = NUM_FEATURES if room_first else int(weighed.max()) + 1 if len(weighed) else 1
 
     def act(self, engine, mask):
         engine.enable_grid(self.grid_actions, self.grid_selection)
         count = engine.show_grid(mask)
-        features = grid_action_features(engine)
+        features = grid_action_features(engine, num_features=self.num_features)
         if self.weights.device != features.device:  # moved once, not every step
             self.weights = self.weights.to(features.device)
-        score = linear_score(features, self.weights)
+        score = linear_score(features, self.weights[: self.num_features])
         feasible = engine.grid_cand[..., kernels.CAND_FEASIBLE] > 0
+        if self.room_first:
+            room = features[..., _ROOM]
+            most = torch.where(feasible, room, -1.0).amax(dim=1, keepdim=True)
+            feasible = feasible & (room == most)  # one kernel computes each share: equal counts, equal floats
         best = torch.where(feasible, score, torch.inf).argmin(dim=1)
         targets = engine.grid_pos[torch.arange(engine.num_bins, device=engine.device), best]
         return Decision(closed=count == 0, targets=targets.contiguous())
@@ -186,6 +211,13 @@ class GridSafe(GridScore):
         super().__init__(SAFE_WEIGHTS, grid_actions, grid_selection)
 
 
+class GridRoom(GridScore):
+    name = "grid-room"
+
+    def __init__(self, grid_actions: int = DEFAULT_GRID_ACTIONS, grid_selection: str = "bottom-left"):
+        super().__init__(FLAT_WEIGHTS, grid_actions, grid_selection, room_first=True)
+
+
 HEURISTICS = {
     p.name: p
     for p in (
@@ -197,6 +229,7 @@ HEURISTICS = {
         GridPriority,
         GridFlat,
         GridSafe,
+        GridRoom,
         RandomPolicy,
     )
 }

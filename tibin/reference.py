@@ -888,3 +888,52 @@ def surface_change(heights: np.ndarray, x: int, y: int, a: int, b: int, top: int
     g0, b0 = surface_measures(heights, H)
     g1, b1 = surface_measures(after, H)
     return g1 - g0, b1 - b0
+
+
+def room_sides(container_dims) -> tuple[int, int, int]:
+    """The largest sides of :func:`room_share`'s boxes: half the container per axis (at least 1).
+    On ``pct`` (10 x 10 x 10) these are PCT's 125 box types, sides 1..5."""
+    return tuple(max(1, int(d) // 2) for d in container_dims)
+
+
+def room_share(heights: np.ndarray, H: int, allow_rotation: bool) -> float:
+    """The room a height map ``(L, W)`` leaves for large boxes: over the boxes ``(a, b, c)`` with
+    sides ``1..room_sides`` per axis, weighted by their volume, the share that fit on a flat
+    spot, some ``a x b`` window of equal heights ``z`` with ``z + c <= H`` (or ``b x a`` when
+    ``allow_rotation``). A flat spot carries a box under every support rule whatever the
+    footprint's centre; the share is the chance that the next item fits there when the items
+    are drawn uniformly from those boxes, weighted to the large ones that end episodes."""
+    h = np.asarray(heights, dtype=np.int64)
+    L, W = h.shape
+    sa, sb, sc = room_sides((L, W, H))
+    ta, tb = (max(sa, sb),) * 2 if allow_rotation else (sa, sb)  # footprints, turned ones too
+    big = np.iinfo(np.int64).max // 2
+    best = np.full((ta + 1, tb + 1), big, dtype=np.int64)  # best[a, b]: lowest flat a x b spot
+    for a in range(1, min(ta, L) + 1):
+        for b in range(1, min(tb, W) + 1):
+            win = np.lib.stride_tricks.sliding_window_view(h, (a, b))
+            top, low = win.max(axis=(2, 3)), win.min(axis=(2, 3))
+            flat = top[top == low]
+            if flat.size:
+                best[a, b] = flat.min()
+    fit = total = 0
+    for a in range(1, sa + 1):
+        for b in range(1, sb + 1):
+            z = best[a, b]
+            if allow_rotation:
+                z = min(z, best[b, a])
+            for c in range(1, sc + 1):
+                v = a * b * c
+                total += v
+                fit += v if z + c <= H else 0
+    return fit / total
+
+
+def room_share_after(
+    heights: np.ndarray, x: int, y: int, a: int, b: int, top: int, H: int, allow_rotation: bool
+):
+    """:func:`room_share` of the height map once the footprint ``[x, x+a) x [y, y+b)`` is at
+    ``top`` (what an item placed there would leave): ``grid-room``'s measure of a candidate."""
+    after = np.array(heights, dtype=np.int64)
+    after[x : x + a, y : y + b] = top
+    return room_share(after, H, allow_rotation)

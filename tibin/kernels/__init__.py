@@ -19,7 +19,8 @@ One concept per module:
 - :mod:`.placement`: ``place_items`` (HHPPO actions), ``resolve_actions`` (where they would go),
   ``place_at`` (target positions);
 - :mod:`.grid`: ``footprint_heights``, ``best_grid_positions``, ``grid_candidates``;
-- :mod:`.surface`: ``surface_change``.
+- :mod:`.surface`: ``surface_change``;
+- :mod:`.room`: ``room_share`` (room for large boxes, ``grid-room``'s measure).
 """
 
 from .candidates import evaluate_candidates, select_actions
@@ -27,6 +28,7 @@ from .grid import best_grid_positions, footprint_heights, grid_candidates
 from .layout import *  # noqa: F403  (the public constants)
 from .layout import __all__ as _layout_all
 from .placement import place_at, place_items, resolve_actions
+from .room import room_share
 from .state import reset_bins, see_items
 from .support import safe_area
 from .surface import surface_change
@@ -44,5 +46,6 @@ __all__ = [
     "footprint_heights",
     "surface_change",
     "safe_area",
+    "room_share",
     "grid_candidates",
 ]

@@ -70,6 +70,7 @@ I32_1 = ti.types.ndarray(dtype=ti.i32, ndim=1)
 I32_2 = ti.types.ndarray(dtype=ti.i32, ndim=2)
 I32_3 = ti.types.ndarray(dtype=ti.i32, ndim=3)
 I32_4 = ti.types.ndarray(dtype=ti.i32, ndim=4)
+F32_2 = ti.types.ndarray(dtype=ti.f32, ndim=2)
 
 
 def _copies_in_read_arrays_only() -> bool:

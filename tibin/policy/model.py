@@ -38,6 +38,7 @@ import torch
 from torch import nn
 
 from ..features import (
+    DEFAULT_NUM_FEATURES,
     FEATURE_NAMES,
     FLAT_WEIGHTS,
     LEGACY_NUM_FEATURES,
@@ -162,7 +163,7 @@ class ActorCritic(nn.Module):
         slot_embedding: bool = True,
         prior_rule: str = "priority",
         patch: int = 0,
-        num_features: int = NUM_FEATURES,
+        num_features: int = DEFAULT_NUM_FEATURES,
         attention: int = 0,
     ):
         super().__init__()
