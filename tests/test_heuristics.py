@@ -79,8 +79,11 @@ def _expected(name: str, ref: ReferenceBin, item):
 
 
 # grid-flat and grid-safe (weighted sums of the env's features) are checked below: as dbl-grid
-# with lexicographic weights, and as the argmin of their scores recomputed in float64
-@pytest.mark.parametrize("name", [n for n in HEURISTICS if n not in ("random", "grid-flat", "grid-safe")])
+# with lexicographic weights, and as the argmin of their scores recomputed in float64;
+# grid-room in tests/test_room.py
+@pytest.mark.parametrize(
+    "name", [n for n in HEURISTICS if n not in ("random", "grid-flat", "grid-safe", "grid-room")]
+)
 def test_heuristic_choices_match_brute_force(name):
     result = evaluate(SPEC, SOURCE, make_policy(name), [0, 1, 2], num_bins=2)
     for ep in result.episodes:
