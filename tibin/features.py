@@ -4,8 +4,7 @@ One ``(B, A, num_features)`` float32 tensor per step (the first ``num_features``
 :data:`FEATURE_NAMES`, :data:`DEFAULT_NUM_FEATURES` unless asked), for the 6 HHPPO actions
 (:func:`action_features`) or the ``K`` grid actions (:func:`grid_action_features`), from the
 engine's candidate records, the surface kernel, the ``stable`` rule's safe-area kernel and the
-room kernel. The
-env's observation, the heuristics that score candidates (``grid-flat``, ``grid-safe``), the
+room kernel. The env's observation, the heuristics that score candidates (``grid-flat``, ``grid-safe``), the
 agent's model and prior, and the robot all use these, so they all see the same numbers.
 :func:`linear_score` is the weighted sum those heuristics and the agent's prior take;
 :data:`FLAT_WEIGHTS` are ``grid-flat``'s tuned weights, :data:`SAFE_WEIGHTS` ``grid-safe``'s.
@@ -39,8 +38,8 @@ FEATURE_NAMES = (
 NUM_FEATURES = len(FEATURE_NAMES)
 #: the features the env observes, new agents read and the heuristics compute unless more are
 #: asked for: all but ``room_share``, whose kernel visits every cell of the bin for every box
-#: size up to half the bin (on ``pct`` it doubles a heuristic's decision, on ``paper-m1``'s
-#: 40 x 30 bin it takes 16 times ``grid-flat``'s)
+#: size up to half the bin (measured in session 18: ``grid-room`` decides in 1.2-2 times
+#: ``grid-flat``'s time on ``pct``, 10-16 times on ``paper-m1``'s 40 x 30 bin)
 DEFAULT_NUM_FEATURES = NUM_FEATURES - 1
 #: the features of agents trained before ``safe_share`` existed: they read the first 14
 #: (:class:`tibin.policy.model.ActorCritic`'s ``num_features``)

@@ -177,8 +177,11 @@ class GridScore(Policy):
         self.grid_actions = grid_actions
         self.grid_selection = grid_selection
         self.room_first = bool(room_first)
+        # the features it reads: up to the last weighed one, all with room_first (the last)
         weighed = torch.nonzero(self.weights).flatten()
-        self.num_features = NUM_FEATURES if room_first else int(weighed.max()) + 1 if len(weighed) else 1
+        self.num_features = int(weighed.max()) + 1 if len(weighed) else 1
+        if self.room_first:
+            self.num_features = NUM_FEATURES
 
     def act(self, engine, mask):
         engine.enable_grid(self.grid_actions, self.grid_selection)

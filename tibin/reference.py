@@ -900,9 +900,10 @@ def room_share(heights: np.ndarray, H: int, allow_rotation: bool) -> float:
     """The room a height map ``(L, W)`` leaves for large boxes: over the boxes ``(a, b, c)`` with
     sides ``1..room_sides`` per axis, weighted by their volume, the share that fit on a flat
     spot, some ``a x b`` window of equal heights ``z`` with ``z + c <= H`` (or ``b x a`` when
-    ``allow_rotation``). A flat spot carries a box under every support rule whatever the
-    footprint's centre; the share is the chance that the next item fits there when the items
-    are drawn uniformly from those boxes, weighted to the large ones that end episodes."""
+    ``allow_rotation``). A flat spot supports the whole footprint (``stable`` may still refuse
+    it for the loads the box would put on the boxes below), so the share approximates the
+    chance that the next item fits when the items are drawn uniformly from those boxes,
+    weighted to the large ones that end episodes."""
     h = np.asarray(heights, dtype=np.int64)
     L, W = h.shape
     sa, sb, sc = room_sides((L, W, H))
