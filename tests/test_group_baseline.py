@@ -74,4 +74,31 @@ def test_a_tiny_run_writes_checkpoints_that_load_and_refuse_another_rule(tmp_pat
     assert gb.main([*ep_argv, "--out-dir", str(tmp_path / "i")]) == 2
     err = capsys.readouterr().err
     assert "is not a grid-action agent" in err and "Traceback" not in err
+    assert gb.main([*argv[:-1], str(tmp_path / "j"), "--num-features", "17"]) == 2
+    assert "--num-features must be in 14..16" in capsys.readouterr().err
     assert (out / "final.pt").read_bytes() == before
+
+
+def test_num_features_adds_room_share_and_the_first_policy_is_the_checkpoints(tmp_path):
+    """``--num-features 16`` from a 15-feature agent: the checkpoint reads 16 features, the new
+    input weights start at zero, so at learning rate 0 it places every box as its start."""
+    kw = dict(support="stable", action_mode="grid", grid_actions=16, grid_selection="corners")
+    train_mod.train(tiny_args(tmp_path / "a", invalid_action="mask", **kw))
+    start = tmp_path / "a" / "ppo-1" / "final.pt"
+    out = tmp_path / "g"
+    argv = ["--init-from", f"checkpoint:{start}", "--support", "stable", "--groups", "2", "--group-size", "2"]
+    argv += ["--iterations", "1", "--eval-interval", "0", "--learning-rate", "0", "--out-dir", str(out)]
+    assert gb.main([*argv, "--num-features", "16"]) == 0
+    new = load_checkpoint(out / "final.pt")
+    assert new["args"]["num_features"] == 16 and load_checkpoint(start)["args"]["num_features"] == 15
+    w = new["model"]["action_in.weight"]
+    assert w.shape[1] == 16 and not w[:, 15].any()
+    spec = dataclasses.replace(get_preset("pct").spec(), support_rule="stable")
+    from tibin.evaluate import evaluate
+
+    held_out = get_preset("pct").make_source(0).reseeded(77)
+    runs = [
+        evaluate(spec, held_out, make_policy(f"checkpoint:{p}", spec), range(6), num_bins=6)
+        for p in (start, out / "final.pt")
+    ]
+    assert [e.placements for e in runs[0].episodes] == [e.placements for e in runs[1].episodes]
