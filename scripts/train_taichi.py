@@ -51,11 +51,12 @@ import tyro  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 from tibin import distributed  # noqa: E402
-from tibin._io import write_json_atomic  # noqa: E402
+from tibin._io import print_error as _print_error  # noqa: E402
+from tibin._io import run_cli, write_json_atomic  # noqa: E402
 from tibin.env import BinPackVectorEnv  # noqa: E402
 from tibin.evaluate import evaluate, format_table, summary  # noqa: E402
 from tibin.features import DEFAULT_NUM_FEATURES, FEATURE_NAMES, LEGACY_NUM_FEATURES, NUM_FEATURES  # noqa: E402
-from tibin.items import ItemError, SeededGenerator, get_preset  # noqa: E402
+from tibin.items import SeededGenerator, get_preset  # noqa: E402
 from tibin.memory import require_memory  # noqa: E402
 from tibin.policies import POLICY_HELP, is_policy_name, make_policy  # noqa: E402
 from tibin.policy.agent import PPOPolicy  # noqa: E402
@@ -75,7 +76,7 @@ from tibin.policy.ppo import RewardNormalizer, compute_gae, ppo_loss, rng_state,
 from tibin.reward import REWARDS  # noqa: E402
 from tibin.run_dir import run_directory, start_logs  # noqa: E402
 from tibin.setting import DEFAULT_GRID_ACTIONS  # noqa: E402
-from tibin.types import NUM_ACTIONS, SpecError  # noqa: E402
+from tibin.types import NUM_ACTIONS  # noqa: E402
 
 
 @dataclass
@@ -717,22 +718,20 @@ def train_loop(args: Args, resume: dict | None, run_dir: Path, world: distribute
 
 
 def print_error(message: str) -> None:
-    print(f"train_taichi: error: {' '.join(message.split())}", file=sys.stderr)
+    """``train_taichi: error: MESSAGE`` (one line) on stderr."""
+    _print_error("train_taichi", message)
 
 
 def main(argv=None) -> int:
-    try:
-        args = tyro.cli(Args, args=argv)
-    except SystemExit as exc:  # tyro has printed its usage error (status 2) or --help (0)
-        return exc.code if isinstance(exc.code, int) else int(exc.code is not None)
-    try:
-        train(args)
-    except distributed.Aborted:  # a process failed a check that all agreed on: rank 0 said why
-        return 2
-    except (CheckpointError, ItemError, SpecError, ValueError, OSError) as exc:
-        print_error(str(exc))
-        return 2
-    return 0
+    def body() -> int:
+        args = tyro.cli(Args, args=argv)  # a usage error exits 2 (tyro printed it), --help 0
+        try:
+            train(args)
+        except distributed.Aborted:  # a process failed a check that all agreed on: rank 0 said why
+            return 2
+        return 0
+
+    return run_cli("train_taichi", body)
 
 
 if __name__ == "__main__":
