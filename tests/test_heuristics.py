@@ -127,7 +127,7 @@ def test_grid_score_heuristics_pick_the_lowest_weighted_feature_sum(name, weight
         items = torch.tensor(np.stack([SOURCE.sequence(i)[t] for i in range(4)]), dtype=torch.int32)
         engine.show(items, mask, candidates=False)
         decision = policy.act(engine, mask)
-        f = grid_action_features(engine).numpy().astype(np.float64)
+        f = grid_action_features(engine, num_features=len(FEATURE_NAMES)).numpy().astype(np.float64)
         score = np.where(f[..., 0] > 0, f @ w, np.inf)
         open_ = ~decision.closed.numpy()
         for b in np.flatnonzero(open_):
