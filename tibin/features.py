@@ -92,6 +92,27 @@ def grid_action_features(
     )
 
 
+def grid_room_share(engine) -> torch.Tensor:
+    """``(B, K)`` float32: the ``room_share`` feature of the grid actions alone (0 where
+    infeasible), without the other features (``grid-room`` weighs no ``safe_share``)."""
+    pos, cand = engine.grid_pos, engine.grid_cand
+    feas = cand[..., kernels.CAND_FEASIBLE].bool()
+    rows = torch.arange(engine.num_bins, device=engine.device)
+    x, y, a, b, c = _footprints(engine, rows, pos[..., :2].clamp(min=0), pos[..., 2].long().clamp(min=0))
+    return engine.room_share(x, y, a, b, cand[..., kernels.CAND_Z] + c, feas, rows)
+
+
+def _footprints(eng, rows, pos, ori):
+    """``(x, y, a, b, c)`` of candidates at ``pos`` ``(n, A, 2)`` in orientation ``ori``
+    ``(n, A)`` for the items of bins ``rows``: int32 corners, float32 oriented sides."""
+    pos_cells = pos.to(torch.int32)
+    items = eng.items[rows].to(torch.float32)
+    l, w, h = items[:, 0:1], items[:, 1:2], items[:, 2:3]
+    a = torch.where(ori == 0, l, w)
+    b = torch.where(ori == 0, w, l)
+    return pos_cells[..., 0], pos_cells[..., 1], a, b, h.expand_as(a)
+
+
 def _candidate_features(eng, rows, feas, pos, ori, cand, rank, num_feasible, num_features) -> torch.Tensor:
     """The first ``num_features`` :data:`FEATURE_NAMES` of ``A`` candidates per bin of ``rows``:
     ``feas`` ``(n, A)``, ``pos`` ``(n, A, 2)`` footprint corners, ``ori`` ``(n, A)``, ``cand``
@@ -102,13 +123,8 @@ def _candidate_features(eng, rows, feas, pos, ori, cand, rank, num_feasible, num
         raise ValueError(f"num_features must be in 1..{NUM_FEATURES}, got {num_features}")
     spec = eng.spec
     L, W, H = spec.container_dims
-    pos_cells = pos.to(torch.int32)
+    x, y, a, b, c = _footprints(eng, rows, pos, ori)
     pos = pos.to(torch.float32)
-    items = eng.items[rows].to(torch.float32)
-    l, w, h = items[:, 0:1], items[:, 1:2], items[:, 2:3]
-    a = torch.where(ori == 0, l, w)
-    b = torch.where(ori == 0, w, l)
-    c = h.expand_as(a)
     vol = (a * b * c).clamp(min=1.0)
     key = cand[..., kernels.CAND_KEY].to(torch.float32)
     num_feasible = num_feasible.clamp(min=1).to(torch.float32)
@@ -129,7 +145,6 @@ def _candidate_features(eng, rows, feas, pos, ori, cand, rank, num_feasible, num
         ],
         dim=-1,
     )
-    x, y = pos_cells[..., 0], pos_cells[..., 1]
     gap, bump = eng.surface_change(x, y, a, b, cand[..., kernels.CAND_Z] + c, rows)
     gap, bump = gap.to(torch.float32), bump.to(torch.float32)
     f = torch.cat([f, (gap / vol)[..., None], (bump / ((a + b) * H))[..., None]], dim=-1)

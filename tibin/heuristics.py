@@ -48,18 +48,16 @@ import torch
 from . import kernels
 from .decision import Decision, Policy
 from .features import (
-    FEATURE_NAMES,
     FLAT_WEIGHTS,
-    NUM_FEATURES,
     SAFE_WEIGHTS,
     grid_action_features,
+    grid_room_share,
     linear_score,
     weight_vector,
 )
 from .setting import DEFAULT_GRID_ACTIONS
 
 _INF = torch.iinfo(torch.int64).max
-_ROOM = FEATURE_NAMES.index("room_share")
 
 
 class CandidatePolicy(Policy):
@@ -162,7 +160,7 @@ class GridScore(Policy):
     """The feasible grid candidate with the lowest :func:`linear_score` of its features (ties:
     the first in the candidates' x, y, orientation order); with ``room_first``, among those that
     leave the most room for large boxes only (the ``room_share`` feature). It computes the
-    features up to the last it weighs (``room_share`` too with ``room_first``)."""
+    features up to the last it weighs, and ``room_share`` alone with ``room_first``."""
 
     name = "grid-score"
 
@@ -177,11 +175,8 @@ class GridScore(Policy):
         self.grid_actions = grid_actions
         self.grid_selection = grid_selection
         self.room_first = bool(room_first)
-        # the features it reads: up to the last weighed one, all with room_first (the last)
-        weighed = torch.nonzero(self.weights).flatten()
+        weighed = torch.nonzero(self.weights).flatten()  # the features it reads: to the last weighed
         self.num_features = int(weighed.max()) + 1 if len(weighed) else 1
-        if self.room_first:
-            self.num_features = NUM_FEATURES
 
     def act(self, engine, mask):
         engine.enable_grid(self.grid_actions, self.grid_selection)
@@ -192,7 +187,7 @@ class GridScore(Policy):
         score = linear_score(features, self.weights[: self.num_features])
         feasible = engine.grid_cand[..., kernels.CAND_FEASIBLE] > 0
         if self.room_first:
-            room = features[..., _ROOM]
+            room = grid_room_share(engine)
             most = torch.where(feasible, room, -1.0).amax(dim=1, keepdim=True)
             feasible = feasible & (room == most)  # one kernel computes each share: equal counts, equal floats
         best = torch.where(feasible, score, torch.inf).argmin(dim=1)
