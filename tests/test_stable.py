@@ -564,10 +564,17 @@ def test_the_safe_share_feature_matches_the_reference(rule: str):
         count = eng.show_grid(m).numpy()
         full = grid_action_features(eng)
         share = full[..., col]
-        # a model that reads the first 14 features gets those, without the safe_area kernel
-        kernel, eng.safe_area = eng.safe_area, None
+        # a model that reads the first 14 features gets those, without the safe area measured
+        asked, measure = [], eng.footprint_measures
+
+        def recorded(foot, which, bins=None, asked=asked, measure=measure):
+            asked.append(which)
+            return measure(foot, which, bins)
+
+        eng.footprint_measures = recorded
         assert torch.equal(grid_action_features(eng, num_features=col), full[..., :col])
-        eng.safe_area = kernel
+        assert asked == [kernels.MEASURE_SURFACE]
+        del eng.footprint_measures
         target = torch.zeros((B, 3), dtype=torch.int32)
         for b in np.flatnonzero(live):
             kept, _ = refs[b].grid_candidates(items[b], K, "all")

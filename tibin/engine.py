@@ -293,6 +293,7 @@ class PackingEngine:
         self._arange = torch.arange(B, dtype=torch.int32, device=self.device)
         self._num_bad = torch.zeros((1,), **i32)
         self._zmap = None  # (B, 2, L, W) footprint heights, made by the first grid query
+        self._room_best = None  # footprint_measures' scratch for the room, kept between calls
         self.grid_actions = 0
         self.grid_selection = grid_selection
         if grid_actions:
@@ -727,27 +728,72 @@ class PackingEngine:
         self._k.best_grid_positions(m, self._footprint_heights(m), target)
         return target
 
-    def _footprint_rows(self, bins, *per_candidate) -> tuple[torch.Tensor, list[torch.Tensor]]:
-        """The int32 bin index of each row (``bins``, or every bin in order) and the int32
-        contiguous ``(n, K)`` per-candidate arrays of a footprint kernel (ValueError on a shape
-        that does not match the rows)."""
-        args = [t.to(device=self.device, dtype=torch.int32).contiguous() for t in per_candidate]
+    def footprint_measures(self, foot, which: int, bins=None) -> torch.Tensor:
+        """float32 ``(n, K, kernels.NUM_MS_FIELDS)`` (fields ``kernels.MS_*``): the measures
+        ``which`` (a sum of ``kernels.MEASURE_*`` bits) of the candidate placements ``foot``
+        (int ``(n, K, kernels.NUM_FP_FIELDS)`` footprint records, fields ``kernels.FP_*``) in bin
+        ``bins[r]`` for row ``r`` (``bins``: ``(n,)`` indices; all bins in order when ``None``),
+        in one kernel launch (``kernels.footprint_measures``); 0 where ``FP_VALID`` is 0 and for
+        the measures not asked for. :meth:`surface_change`, :meth:`safe_area` and
+        :meth:`room_share` give one measure each."""
+        from .reference import room_sides
+
+        k = self._k
+        if not 1 <= which <= k.MEASURE_SURFACE | k.MEASURE_SAFE | k.MEASURE_ROOM:
+            raise ValueError(f"which must be a sum of kernels.MEASURE_* bits, got {which}")
+        foot = torch.as_tensor(foot, device=self.device).to(torch.int32).contiguous()
         rows = self._arange if bins is None else torch.as_tensor(bins, device=self.device)
         rows = rows.to(torch.int32).contiguous()
-        if args[0].ndim != 2 or args[0].shape[0] != rows.shape[0]:
-            raise ValueError(f"footprints must have shape ({rows.shape[0]}, K), got {tuple(args[0].shape)}")
-        return rows, args
+        if foot.ndim != 3 or foot.shape[0] != rows.shape[0] or foot.shape[2] != k.NUM_FP_FIELDS:
+            raise ValueError(
+                f"foot must have shape ({rows.shape[0]}, K, {k.NUM_FP_FIELDS}), got {tuple(foot.shape)}"
+            )
+        n, K = foot.shape[:2]
+        sa, sb, sc = room_sides(self.spec.container_dims)
+        turn = self.spec.allow_rotation
+        shape = (1, 1, 1, 1)  # the room's scratch (n, K, TA, TB), kept between calls
+        if which & k.MEASURE_ROOM:
+            shape = (n, K, *((max(sa, sb),) * 2 if turn else (sa, sb)))  # turned footprints too
+        if self._room_best is None or self._room_best.shape != shape:
+            self._room_best = torch.empty(shape, dtype=torch.int32, device=self.device)
+        out = torch.empty((n, K, k.NUM_MS_FIELDS), dtype=torch.float32, device=self.device)
+        s, spec = self.state, self.spec
+        k.footprint_measures(
+            rows,
+            s.heights,
+            s.top_id,
+            s.top_safe,
+            foot,
+            self._room_best,
+            spec.z_len,
+            spec.stable_margin_ticks,
+            sa,
+            sb,
+            sc,
+            int(turn),
+            int(which),
+            out,
+        )
+        return out
+
+    def _footprints(self, x, y, a, b, z, top, valid) -> torch.Tensor:
+        """The footprint records ``(n, K, kernels.NUM_FP_FIELDS)`` of the int ``(n, K)`` arrays
+        (ValueError on shapes that differ or are not 2-D)."""
+        cols = [torch.as_tensor(t, device=self.device) for t in (x, y, a, b, z, top, valid)]
+        if cols[0].ndim != 2 or any(t.shape != cols[0].shape for t in cols):
+            shapes = [tuple(t.shape) for t in cols]
+            raise ValueError(f"footprints must be (n, K) arrays of one shape, got {shapes}")
+        return torch.stack([t.to(torch.int32) for t in cols], dim=-1)
 
     def surface_change(self, x, y, a, b, top, bins=None) -> tuple[torch.Tensor, torch.Tensor]:
         """``(gap, bump)``, int32 ``(n, K)``: how setting each footprint ``x, y, a, b`` (int
         ``(n, K)``) to height ``top`` would change the gap volume and the bumpiness of the
         height map (:func:`tibin.reference.surface_change`) of bin ``bins[r]`` for row ``r``
         (``bins``: ``(n,)`` indices; all bins in order when ``None``)."""
-        rows, args = self._footprint_rows(bins, x, y, a, b, top)
-        gap = torch.zeros(args[0].shape, dtype=torch.int32, device=self.device)
-        bump = torch.zeros_like(gap)
-        self._k.surface_change(rows, self.state.heights, *args, self.spec.z_len, gap, bump)
-        return gap, bump
+        top = torch.as_tensor(top, device=self.device)
+        foot = self._footprints(x, y, a, b, top, top, torch.ones_like(top))
+        out = self.footprint_measures(foot, self._k.MEASURE_SURFACE, bins)
+        return out[..., self._k.MS_GAP].to(torch.int32), out[..., self._k.MS_BUMP].to(torch.int32)
 
     def safe_area(self, x, y, a, b, z, valid, bins=None) -> torch.Tensor:
         """int32 ``(n, K)``: the area in ticks^2 (``tibin.types.TICKS_PER_CELL`` per cell side)
@@ -756,30 +802,17 @@ class PackingEngine:
         ``bins[r]`` for row ``r`` (:meth:`tibin.reference.ReferenceBin.safe_rect`), whatever
         the engine's rule; 0 where that rectangle is empty and where ``valid`` (bool ``(n, K)``)
         is false (``bins``: ``(n,)`` indices; all bins in order when ``None``)."""
-        rows, args = self._footprint_rows(bins, x, y, a, b, z, valid)
-        area = torch.zeros(args[0].shape, dtype=torch.int32, device=self.device)
-        s = self.state
-        self._k.safe_area(rows, s.heights, s.top_id, s.top_safe, *args, self.spec.stable_margin_ticks, area)
-        return area
+        foot = self._footprints(x, y, a, b, z, z, valid)
+        out = self.footprint_measures(foot, self._k.MEASURE_SAFE, bins)
+        return out[..., self._k.MS_SAFE_AREA].to(torch.int32)
 
     def room_share(self, x, y, a, b, top, valid, bins=None) -> torch.Tensor:
         """float32 ``(n, K)``: the room for large boxes (:func:`tibin.reference.room_share`) that
         bin ``bins[r]``'s height map would leave for row ``r`` once each footprint ``x, y, a, b``
         (int ``(n, K)``) is at ``top``; 0 where ``valid`` (bool ``(n, K)``) is false (``bins``:
         ``(n,)`` indices; all bins in order when ``None``). ``grid-room``'s measure."""
-        from .reference import room_sides
-
-        rows, args = self._footprint_rows(bins, x, y, a, b, top, valid)
-        sa, sb, sc = room_sides(self.spec.container_dims)
-        turn = self.spec.allow_rotation
-        table = (max(sa, sb),) * 2 if turn else (sa, sb)  # the footprints, turned ones too
-        n, K = args[0].shape
-        best = torch.empty((n, K, *table), dtype=torch.int32, device=self.device)
-        share = torch.zeros((n, K), dtype=torch.float32, device=self.device)
-        self._k.room_share(
-            rows, self.state.heights, *args, self.spec.z_len, sa, sb, sc, int(turn), best, share
-        )
-        return share
+        foot = self._footprints(x, y, a, b, top, top, valid)
+        return self.footprint_measures(foot, self._k.MEASURE_ROOM, bins)[..., self._k.MS_ROOM].contiguous()
 
     # ------------------------------------------------------------------ summaries
     @property

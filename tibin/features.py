@@ -3,8 +3,8 @@
 One ``(B, A, num_features)`` float32 tensor per step (the first ``num_features`` of
 :data:`FEATURE_NAMES`, :data:`DEFAULT_NUM_FEATURES` unless asked), for the 6 HHPPO actions
 (:func:`action_features`) or the ``K`` grid actions (:func:`grid_action_features`), from the
-engine's candidate records, the surface kernel, the ``stable`` rule's safe-area kernel and the
-room kernel. The env's observation, the heuristics that score candidates (``grid-flat``, ``grid-safe``), the
+engine's candidate records and one launch of ``kernels.footprint_measures`` (the surface change,
+the ``stable`` rule's safe area and the room for large boxes). The env's observation, the heuristics that score candidates (``grid-flat``, ``grid-safe``), the
 agent's model and prior, and the robot all use these, so they all see the same numbers.
 :func:`linear_score` is the weighted sum those heuristics and the agent's prior take;
 :data:`FLAT_WEIGHTS` are ``grid-flat``'s tuned weights, :data:`SAFE_WEIGHTS` ``grid-safe``'s.
@@ -37,7 +37,7 @@ FEATURE_NAMES = (
 )
 NUM_FEATURES = len(FEATURE_NAMES)
 #: the features the env observes, new agents read and the heuristics compute unless more are
-#: asked for: all but ``room_share``, whose kernel visits every cell of the bin for every box
+#: asked for: all but ``room_share``, whose measure visits every cell of the bin for every box
 #: size up to half the bin (measured in session 18: ``grid-room`` decides in 1.2-2 times
 #: ``grid-flat``'s time on ``pct``, 10-16 times on ``paper-m1``'s 40 x 30 bin)
 DEFAULT_NUM_FEATURES = NUM_FEATURES - 1
@@ -99,7 +99,8 @@ def grid_room_share(engine) -> torch.Tensor:
     feas = cand[..., kernels.CAND_FEASIBLE].bool()
     rows = torch.arange(engine.num_bins, device=engine.device)
     x, y, a, b, c = _footprints(engine, rows, pos[..., :2].clamp(min=0), pos[..., 2].long().clamp(min=0))
-    return engine.room_share(x, y, a, b, cand[..., kernels.CAND_Z] + c, feas, rows)
+    m = engine.footprint_measures(_records(x, y, a, b, c, cand, feas), kernels.MEASURE_ROOM, rows)
+    return m[..., kernels.MS_ROOM].contiguous()
 
 
 def _footprints(eng, rows, pos, ori):
@@ -113,12 +114,20 @@ def _footprints(eng, rows, pos, ori):
     return pos_cells[..., 0], pos_cells[..., 1], a, b, h.expand_as(a)
 
 
+def _records(x, y, a, b, c, cand, feas) -> torch.Tensor:
+    """The footprint records (``kernels.FP_*``) of :func:`_footprints`' candidates resting at
+    ``cand[..., CAND_Z]``, valid where ``feas``."""
+    z = cand[..., kernels.CAND_Z]
+    c = c.to(torch.int32)
+    return torch.stack([x, y, a.to(torch.int32), b.to(torch.int32), z, z + c, feas.to(torch.int32)], dim=-1)
+
+
 def _candidate_features(eng, rows, feas, pos, ori, cand, rank, num_feasible, num_features) -> torch.Tensor:
     """The first ``num_features`` :data:`FEATURE_NAMES` of ``A`` candidates per bin of ``rows``:
     ``feas`` ``(n, A)``, ``pos`` ``(n, A, 2)`` footprint corners, ``ori`` ``(n, A)``, ``cand``
     ``(n, A, 5)`` records (``kernels.CAND_*``), ``rank`` ``(n, A)``, ``num_feasible`` ``(n,)``.
-    ``safe_share`` and ``room_share`` (the last two) are computed only when asked for: the
-    first kernel is a fifth of a decision's time at one bin, the second more."""
+    ``safe_share`` and ``room_share`` (the last two) are measured only when asked for (the
+    room visits the whole bin for each candidate); all the measures come from one launch."""
     if not 1 <= num_features <= NUM_FEATURES:
         raise ValueError(f"num_features must be in 1..{NUM_FEATURES}, got {num_features}")
     spec = eng.spec
@@ -145,17 +154,16 @@ def _candidate_features(eng, rows, feas, pos, ori, cand, rank, num_feasible, num
         ],
         dim=-1,
     )
-    gap, bump = eng.surface_change(x, y, a, b, cand[..., kernels.CAND_Z] + c, rows)
-    gap, bump = gap.to(torch.float32), bump.to(torch.float32)
-    f = torch.cat([f, (gap / vol)[..., None], (bump / ((a + b) * H))[..., None]], dim=-1)
+    which = kernels.MEASURE_SURFACE
+    which |= kernels.MEASURE_SAFE if num_features > _SAFE else 0
+    which |= kernels.MEASURE_ROOM if num_features > _ROOM else 0
+    m = eng.footprint_measures(_records(x, y, a, b, c, cand, feas), which, rows)  # one launch
+    parts = [f, m[..., kernels.MS_GAP] / vol, m[..., kernels.MS_BUMP] / ((a + b) * H)]
     if num_features > _SAFE:
-        area = eng.safe_area(x, y, a, b, cand[..., kernels.CAND_Z], feas, rows)
-        safe = area.to(torch.float32) / (a * b * TICKS_PER_CELL**2).clamp(min=1.0)
-        f = torch.cat([f, safe[..., None]], dim=-1)
+        parts.append(m[..., kernels.MS_SAFE_AREA] / (a * b * TICKS_PER_CELL**2).clamp(min=1.0))
     if num_features > _ROOM:
-        room = eng.room_share(x, y, a, b, cand[..., kernels.CAND_Z] + c, feas, rows)
-        f = torch.cat([f, room[..., None]], dim=-1)
-    f = f[..., :num_features]
+        parts.append(m[..., kernels.MS_ROOM])
+    f = torch.cat([parts[0], torch.stack(parts[1:], dim=-1)], dim=-1)[..., :num_features]
     mask = feas[..., None]
     f = torch.where(mask, f, 0.0)
     r = FEATURE_NAMES.index("rank")

@@ -14,24 +14,24 @@ One concept per module:
   the Vulkan read marks (``_keep``);
 - :mod:`.state`: ``reset_bins``, ``see_items``;
 - :mod:`.support`: the support rules of a footprint, the safe load rectangle of the ``stable``
-  rule, ``safe_area`` (that rectangle's area for candidate placements);
+  rule and its area for candidate placements;
 - :mod:`.candidates`: ``evaluate_candidates`` (the extreme points' candidates), ``select_actions``;
 - :mod:`.placement`: ``place_items`` (HHPPO actions), ``resolve_actions`` (where they would go),
   ``place_at`` (target positions);
 - :mod:`.grid`: ``footprint_heights``, ``best_grid_positions``, ``grid_candidates``;
-- :mod:`.surface`: ``surface_change``;
-- :mod:`.room`: ``room_share`` (room for large boxes, ``grid-room``'s measure).
+- :mod:`.surface`: how a footprint changes the height map around it;
+- :mod:`.room`: the room for large boxes a footprint leaves (``grid-room``'s measure);
+- :mod:`.measures`: ``footprint_measures``: the surface change, the safe load rectangle's area
+  and the room of candidate placements in one launch (the action features).
 """
 
 from .candidates import evaluate_candidates, select_actions
 from .grid import best_grid_positions, footprint_heights, grid_candidates
 from .layout import *  # noqa: F403  (the public constants)
 from .layout import __all__ as _layout_all
+from .measures import footprint_measures
 from .placement import place_at, place_items, resolve_actions
-from .room import room_share
 from .state import reset_bins, see_items
-from .support import safe_area
-from .surface import surface_change
 
 __all__ = [
     *_layout_all,
@@ -44,8 +44,6 @@ __all__ = [
     "place_at",
     "best_grid_positions",
     "footprint_heights",
-    "surface_change",
-    "safe_area",
-    "room_share",
+    "footprint_measures",
     "grid_candidates",
 ]

@@ -50,6 +50,26 @@ PL_PENALTY = 10
 PL_KIND = 11
 NUM_PL_FIELDS = 12
 
+# footprint records of candidate placements: foot[r, k, field] (kernels.footprint_measures)
+FP_X = 0
+FP_Y = 1
+FP_A = 2  # side along x
+FP_B = 3  # side along y
+FP_Z = 4  # resting height (the footprint's maximum)
+FP_TOP = 5  # height of the box's top: FP_Z + its height
+FP_VALID = 6  # 0: not measured (the measures are 0)
+NUM_FP_FIELDS = 7
+
+# footprint measures: out[r, k, field]; the MEASURE_* bits ask for them
+MS_GAP = 0  # change of the gap volume (surface)
+MS_BUMP = 1  # change of the bumpiness (surface)
+MS_SAFE_AREA = 2  # the stable rule's safe load rectangle, ticks^2 (safe)
+MS_ROOM = 3  # room share for large boxes (room)
+NUM_MS_FIELDS = 4
+MEASURE_SURFACE = 1
+MEASURE_SAFE = 2
+MEASURE_ROOM = 4
+
 # grid action selections (tibin.types.GRID_SELECTIONS order)
 GRID_BOTTOM_LEFT = 0
 GRID_CORNERS = 1
@@ -71,6 +91,7 @@ I32_2 = ti.types.ndarray(dtype=ti.i32, ndim=2)
 I32_3 = ti.types.ndarray(dtype=ti.i32, ndim=3)
 I32_4 = ti.types.ndarray(dtype=ti.i32, ndim=4)
 F32_2 = ti.types.ndarray(dtype=ti.f32, ndim=2)
+F32_3 = ti.types.ndarray(dtype=ti.f32, ndim=3)
 
 
 def _copies_in_read_arrays_only() -> bool:

@@ -1,13 +1,14 @@
 """The support rules (paper Eq. 1-3 ``partial``, ``full``, ``drl2021``, ``none``, and ``stable``)
 of a footprint at height ``z``, and the safe load rectangle of a box (the ``stable`` rule's
-``top_safe``; :func:`safe_area`, its area for candidate placements, is an action feature).
+``top_safe``; :func:`_safe_area_at`, its area for candidate placements, is an action feature
+through :func:`tibin.kernels.footprint_measures`).
 
 See :mod:`tibin.kernels` for the conventions (shapes, masks, no ``ti.init``).
 """
 
 import taichi as ti
 
-from .layout import _DRL2021, _EMPTY_SAFE, _FULL, _PARTIAL, _STABLE, _TICKS, I32_1, I32_2, I32_3, I32_4, _keep
+from .layout import _DRL2021, _EMPTY_SAFE, _FULL, _PARTIAL, _STABLE, _TICKS
 
 _HUGE = 1 << 30
 
@@ -275,45 +276,18 @@ def _stable_safe(
     return q0, q1, q2, q3
 
 
-@ti.kernel
-def safe_area(
-    bins: I32_1,
-    heights: I32_3,
-    top_id: I32_3,
-    top_safe: I32_4,
-    pos_x: I32_2,
-    pos_y: I32_2,
-    side_a: I32_2,
-    side_b: I32_2,
-    rest_z: I32_2,
-    valid: I32_2,
-    margin: ti.i32,
-    area: I32_2,
+@ti.func
+def _safe_area_at(
+    heights: ti.template(), top_id: ti.template(), top_safe: ti.template(), b, x, y, a, bb, z, margin
 ):
-    """Per row ``r`` and candidate ``k`` with ``valid[r, k]``: the area in ticks^2 of the safe
-    load rectangle ``Q_n`` (:func:`_stable_safe`) that a box at footprint ``pos_x, pos_y,
-    side_a, side_b`` (``(n, K)``) resting at ``rest_z`` (the footprint's maximum height) would
-    get in bin ``bins[r]``; 0 where ``Q_n`` is empty (``stable`` refuses the placement) and
-    where not ``valid`` (the footprint need not lie in the container there)."""
-    _keep(area)
-    for r, k in ti.ndrange(pos_x.shape[0], pos_x.shape[1]):
-        out = 0
-        if valid[r, k]:
-            q0, q1, q2, q3 = _stable_safe(
-                heights,
-                top_id,
-                top_safe,
-                bins[r],
-                pos_x[r, k],
-                pos_y[r, k],
-                side_a[r, k],
-                side_b[r, k],
-                rest_z[r, k],
-                margin,
-            )
-            if q0 <= q2 and q1 <= q3:
-                out = (q2 - q0) * (q3 - q1)
-        area[r, k] = out
+    """The area in ticks^2 of the safe load rectangle ``Q_n`` (:func:`_stable_safe`) that a box
+    at footprint ``x, y, a, bb`` resting at ``z`` (the footprint's maximum height) would get in
+    bin ``b``; 0 where ``Q_n`` is empty (``stable`` refuses the placement)."""
+    out = 0
+    q0, q1, q2, q3 = _stable_safe(heights, top_id, top_safe, b, x, y, a, bb, z, margin)
+    if q0 <= q2 and q1 <= q3:
+        out = (q2 - q0) * (q3 - q1)
+    return out
 
 
 @ti.func

@@ -1,11 +1,10 @@
-"""Surface features: how a footprint changes the height map around it (height steps and gaps).
+"""Surface measures: how a footprint changes the height map around it (height steps and gaps),
+for :func:`tibin.kernels.footprint_measures`.
 
 See :mod:`tibin.kernels` for the conventions (shapes, masks, no ``ti.init``).
 """
 
 import taichi as ti
-
-from .layout import I32_1, I32_2, I32_3, _keep
 
 
 @ti.func
@@ -37,52 +36,30 @@ def _gap_at(heights: ti.template(), b, i, j, x, y, a, bb, top, new, H):
     return ti.max(0, ti.max(gx, gy) - c)
 
 
-@ti.kernel
-def surface_change(
-    bins: I32_1,
-    heights: I32_3,
-    pos_x: I32_2,
-    pos_y: I32_2,
-    side_a: I32_2,
-    side_b: I32_2,
-    top: I32_2,
-    container_height: ti.i32,
-    gap: I32_2,
-    bump: I32_2,
-):
-    """Per row ``r`` and candidate ``k``: how setting the footprint ``pos_x, pos_y, side_a,
-    side_b`` (``(n, K)``) of bin ``bins[r]`` to height ``top`` changes the gap volume and the
-    bumpiness of that bin's height map (definitions: :func:`tibin.reference.surface_measures`).
-    Only the footprint and a ring of one cell around it can change, so only they are visited."""
-    _keep(gap)
-    _keep(bump)
+@ti.func
+def _surface_change_at(heights: ti.template(), b, x, y, a, bb, t, H):
+    """``(gap, bump)``: how setting the footprint ``x, y, a, bb`` of bin ``b`` to height ``t``
+    changes the gap volume and the bumpiness of its height map (definitions:
+    :func:`tibin.reference.surface_measures`). Only the footprint and a ring of one cell around
+    it can change, so only they are visited."""
     L = heights.shape[1]
     W = heights.shape[2]
-    H = container_height
-    for r, k in ti.ndrange(pos_x.shape[0], pos_x.shape[1]):
-        b = bins[r]
-        x = pos_x[r, k]
-        y = pos_y[r, k]
-        a = side_a[r, k]
-        bb = side_b[r, k]
-        t = top[r, k]
-        dg = 0
-        db = 0
-        for u, v in ti.ndrange(a + 2, bb + 2):
-            i = x - 1 + u
-            j = y - 1 + v
-            if i >= 0 and i < L and j >= 0 and j < W:
-                dg += _gap_at(heights, b, i, j, x, y, a, bb, t, 1, H)
-                dg -= _gap_at(heights, b, i, j, x, y, a, bb, t, 0, H)
-                c1 = _h_at(heights, b, i, j, x, y, a, bb, t, 1, H)
-                c0 = _h_at(heights, b, i, j, x, y, a, bb, t, 0, H)
-                if u + 1 < a + 2 and i + 1 < L:  # the pair (i, j)-(i+1, j), both in the ring
-                    n1 = _h_at(heights, b, i + 1, j, x, y, a, bb, t, 1, H)
-                    n0 = _h_at(heights, b, i + 1, j, x, y, a, bb, t, 0, H)
-                    db += ti.abs(n1 - c1) - ti.abs(n0 - c0)
-                if v + 1 < bb + 2 and j + 1 < W:
-                    n1 = _h_at(heights, b, i, j + 1, x, y, a, bb, t, 1, H)
-                    n0 = _h_at(heights, b, i, j + 1, x, y, a, bb, t, 0, H)
-                    db += ti.abs(n1 - c1) - ti.abs(n0 - c0)
-        gap[r, k] = dg
-        bump[r, k] = db
+    dg = 0
+    db = 0
+    for u, v in ti.ndrange(a + 2, bb + 2):
+        i = x - 1 + u
+        j = y - 1 + v
+        if i >= 0 and i < L and j >= 0 and j < W:
+            dg += _gap_at(heights, b, i, j, x, y, a, bb, t, 1, H)
+            dg -= _gap_at(heights, b, i, j, x, y, a, bb, t, 0, H)
+            c1 = _h_at(heights, b, i, j, x, y, a, bb, t, 1, H)
+            c0 = _h_at(heights, b, i, j, x, y, a, bb, t, 0, H)
+            if u + 1 < a + 2 and i + 1 < L:  # the pair (i, j)-(i+1, j), both in the ring
+                n1 = _h_at(heights, b, i + 1, j, x, y, a, bb, t, 1, H)
+                n0 = _h_at(heights, b, i + 1, j, x, y, a, bb, t, 0, H)
+                db += ti.abs(n1 - c1) - ti.abs(n0 - c0)
+            if v + 1 < bb + 2 and j + 1 < W:
+                n1 = _h_at(heights, b, i, j + 1, x, y, a, bb, t, 1, H)
+                n0 = _h_at(heights, b, i, j + 1, x, y, a, bb, t, 0, H)
+                db += ti.abs(n1 - c1) - ti.abs(n0 - c0)
+    return dg, db
