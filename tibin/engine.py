@@ -776,7 +776,7 @@ class PackingEngine:
         )
         return out
 
-    def _footprints(self, x, y, a, b, z, top, valid) -> torch.Tensor:
+    def _footprint_records(self, x, y, a, b, z, top, valid) -> torch.Tensor:
         """The footprint records ``(n, K, kernels.NUM_FP_FIELDS)`` of the int ``(n, K)`` arrays
         (ValueError on shapes that differ or are not 2-D)."""
         cols = [torch.as_tensor(t, device=self.device) for t in (x, y, a, b, z, top, valid)]
@@ -791,7 +791,7 @@ class PackingEngine:
         height map (:func:`tibin.reference.surface_change`) of bin ``bins[r]`` for row ``r``
         (``bins``: ``(n,)`` indices; all bins in order when ``None``)."""
         top = torch.as_tensor(top, device=self.device)
-        foot = self._footprints(x, y, a, b, top, top, torch.ones_like(top))
+        foot = self._footprint_records(x, y, a, b, top, top, torch.ones_like(top))
         out = self.footprint_measures(foot, self._k.MEASURE_SURFACE, bins)
         return out[..., self._k.MS_GAP].to(torch.int32), out[..., self._k.MS_BUMP].to(torch.int32)
 
@@ -802,7 +802,7 @@ class PackingEngine:
         ``bins[r]`` for row ``r`` (:meth:`tibin.reference.ReferenceBin.safe_rect`), whatever
         the engine's rule; 0 where that rectangle is empty and where ``valid`` (bool ``(n, K)``)
         is false (``bins``: ``(n,)`` indices; all bins in order when ``None``)."""
-        foot = self._footprints(x, y, a, b, z, z, valid)
+        foot = self._footprint_records(x, y, a, b, z, z, valid)
         out = self.footprint_measures(foot, self._k.MEASURE_SAFE, bins)
         return out[..., self._k.MS_SAFE_AREA].to(torch.int32)
 
@@ -811,7 +811,7 @@ class PackingEngine:
         bin ``bins[r]``'s height map would leave for row ``r`` once each footprint ``x, y, a, b``
         (int ``(n, K)``) is at ``top``; 0 where ``valid`` (bool ``(n, K)``) is false (``bins``:
         ``(n,)`` indices; all bins in order when ``None``). ``grid-room``'s measure."""
-        foot = self._footprints(x, y, a, b, top, top, valid)
+        foot = self._footprint_records(x, y, a, b, top, top, valid)
         return self.footprint_measures(foot, self._k.MEASURE_ROOM, bins)[..., self._k.MS_ROOM].contiguous()
 
     # ------------------------------------------------------------------ summaries

@@ -4,8 +4,9 @@ One ``(B, A, num_features)`` float32 tensor per step (the first ``num_features``
 :data:`FEATURE_NAMES`, :data:`DEFAULT_NUM_FEATURES` unless asked), for the 6 HHPPO actions
 (:func:`action_features`) or the ``K`` grid actions (:func:`grid_action_features`), from the
 engine's candidate records and one launch of ``kernels.footprint_measures`` (the surface change,
-the ``stable`` rule's safe area and the room for large boxes). The env's observation, the heuristics that score candidates (``grid-flat``, ``grid-safe``), the
-agent's model and prior, and the robot all use these, so they all see the same numbers.
+the ``stable`` rule's safe area and the room for large boxes). The env's observation, the
+heuristics that score candidates (``grid-flat``, ``grid-safe``, ``grid-room``), the agent's
+model and prior, and the robot all use these, so they all see the same numbers.
 :func:`linear_score` is the weighted sum those heuristics and the agent's prior take;
 :data:`FLAT_WEIGHTS` are ``grid-flat``'s tuned weights, :data:`SAFE_WEIGHTS` ``grid-safe``'s.
 """
