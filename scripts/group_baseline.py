@@ -85,6 +85,10 @@ class Args:
     num_features: int | None = None
     """action features the model reads (default: the checkpoint's; more may be added, their
     weights starting at zero, as --init-from: 16 adds ``room_share``)"""
+    grid_actions: int | None = None
+    """candidates per decision (default: the checkpoint's; a grid agent scores each candidate on
+    its own, so it may be fine-tuned to another count, as --init-from: 64 keeps the ``corners``
+    that 32 cut on ``pct``)"""
     eval_interval: int = 10
     """evaluate the greedy agent every N iterations (0: never)"""
     eval_episodes: int = 100
@@ -177,6 +181,8 @@ def check_args(args: Args) -> None:
             raise ValueError(f"--{name.replace('_', '-')} must be finite and >= 0")
     if args.attention is not None and args.attention < 0:
         raise ValueError(f"--attention must be >= 0, got {args.attention}")
+    if args.grid_actions is not None and args.grid_actions < 1:
+        raise ValueError(f"--grid-actions must be >= 1, got {args.grid_actions}")
     if args.num_features is not None and not LEGACY_NUM_FEATURES <= args.num_features <= NUM_FEATURES:
         raise ValueError(
             f"--num-features must be in {LEGACY_NUM_FEATURES}..{NUM_FEATURES}, got {args.num_features}"
@@ -204,6 +210,8 @@ def train(args: Args) -> dict:
         run_args["attention"] = args.attention
     if args.num_features is not None:
         run_args["num_features"] = args.num_features
+    if args.grid_actions is not None:
+        run_args["grid_actions"] = args.grid_actions
     model = build_model(run_args, spec.container_dims)
     init_model_from(model, args.init_from, spec, run_args, saved)
     grid_options = (int(run_args["grid_actions"]), run_args["grid_selection"])

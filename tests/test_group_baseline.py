@@ -102,3 +102,49 @@ def test_num_features_adds_room_share_and_the_first_policy_is_the_checkpoints(tm
         for p in (start, out / "final.pt")
     ]
     assert [e.placements for e in runs[0].episodes] == [e.placements for e in runs[1].episodes]
+
+
+def test_grid_actions_changes_the_candidate_count_and_the_first_policy_is_the_checkpoints(tmp_path, capsys):
+    """``--grid-actions 24`` from a 16-candidate agent: the same weights, 24 zero slot rows; on
+    16 candidates padded with 8 infeasible ones it scores them as the checkpoint does. A grid
+    checkpoint whose slot embedding is not zero is refused in one line."""
+    import torch
+
+    from tibin.policy.checkpoint import build_model, save_checkpoint
+
+    kw = dict(support="stable", action_mode="grid", grid_actions=16, grid_selection="corners")
+    train_mod.train(tiny_args(tmp_path / "a", invalid_action="mask", **kw))
+    start = tmp_path / "a" / "ppo-1" / "final.pt"
+    argv = ["--init-from", f"checkpoint:{start}", "--support", "stable", "--groups", "2", "--group-size", "2"]
+    argv += ["--iterations", "1", "--eval-interval", "0", "--learning-rate", "0"]
+    assert gb.main([*argv, "--grid-actions", "24", "--out-dir", str(tmp_path / "g")]) == 0
+    old, new = load_checkpoint(start), load_checkpoint(tmp_path / "g" / "final.pt")
+    assert new["args"]["grid_actions"] == 24
+    assert new["model"]["slot_embedding"].shape[0] == 24 and not new["model"]["slot_embedding"].any()
+    assert all(torch.equal(old["model"][k], new["model"][k]) for k in old["model"] if k != "slot_embedding")
+    dims = old["setting"]["container_dims"]
+    models = []
+    for data in (old, new):
+        m = build_model(data["args"], dims)
+        m.load_state_dict(data["model"])
+        models.append(m.eval())
+    gen = torch.Generator().manual_seed(3)
+    heights = torch.randint(0, 6, (4, *dims[:2]), generator=gen).to(torch.int32)
+    items = torch.randint(1, 6, (4, 3), generator=gen).to(torch.int32)
+    feats = torch.rand((4, 16, old["args"]["num_features"]), generator=gen)
+    feats[..., 0] = (torch.rand((4, 16), generator=gen) < 0.7).float()  # feasible
+    feasible = feats[..., 0]
+    padded = torch.cat([feats, torch.zeros((4, 8, feats.shape[-1]))], dim=1)
+    with torch.no_grad():
+        a, _ = models[0](heights, items, feats, feasible, masked=True)
+        b, _ = models[1](heights, items, padded, padded[..., 0], masked=True)
+    live = feasible > 0
+    torch.testing.assert_close(a[live], b[:, :16][live])
+    assert (b[:, 16:] < -1e8).all()
+    old["model"]["slot_embedding"] += 1.0
+    save_checkpoint(tmp_path / "odd.pt", old)
+    odd = ["--init-from", f"checkpoint:{tmp_path / 'odd.pt'}", *argv[2:], "--out-dir", str(tmp_path / "h")]
+    assert gb.main([*odd, "--grid-actions", "24"]) == 2
+    assert "nonzero slot embedding" in capsys.readouterr().err
+    assert gb.main([*argv, "--grid-actions", "0", "--out-dir", str(tmp_path / "i")]) == 2
+    assert "--grid-actions must be >= 1" in capsys.readouterr().err

@@ -357,8 +357,9 @@ def init_model_from(model: ActorCritic, name: str, spec, run_args: dict, default
     run that reads more (the new features' weights start at zero) and one with a smaller
     ``hidden`` a wider run (:func:`~tibin.policy.model.widen_state`), and one with fewer
     ``attention`` blocks a run with more (the new blocks start as the identity; not together
-    with widening): either way the first policy is the checkpoint's. :class:`CheckpointError`
-    (one line) otherwise."""
+    with widening), and a grid agent a run with another ``grid_actions`` (grid candidates are
+    scored one by one, with no slot embedding: it stays zero): either way the first policy is
+    the checkpoint's. :class:`CheckpointError` (one line) otherwise."""
     from torch import nn
 
     from .model import widen_state
@@ -373,7 +374,14 @@ def init_model_from(model: ActorCritic, name: str, spec, run_args: dict, default
     widen = saved["hidden"] < mine["hidden"]  # a narrower model can start a wider one
     add_features = saved["num_features"] < mine["num_features"]
     add_blocks = saved["attention"] < mine["attention"]
-    may_differ = {"patch": add_patch, "hidden": widen, "num_features": add_features, "attention": add_blocks}
+    other_k = mine["action_mode"] == "grid" and saved["grid_actions"] != mine["grid_actions"]
+    may_differ = {
+        "patch": add_patch,
+        "hidden": widen,
+        "num_features": add_features,
+        "attention": add_blocks,
+        "grid_actions": other_k,
+    }
     for key in keys:
         if saved[key] != mine[key] and not may_differ.get(key, False):
             flag = "--" + key.replace("_", "-")
@@ -418,4 +426,8 @@ def init_model_from(model: ActorCritic, name: str, spec, run_args: dict, default
             )
     if widen:
         state = widen_state(state, model)
+    if other_k:  # one zero row per candidate (frozen in grid mode), as many as this run has
+        if state["slot_embedding"].any():
+            raise CheckpointError(f"{path} has a nonzero slot embedding: its grid agent is not one")
+        state = {**state, "slot_embedding": torch.zeros_like(model.slot_embedding)}
     load_model_state(model, state, str(path))
