@@ -95,6 +95,9 @@ def test_the_room_scratch_follows_the_shapes():
         fresh.append(e2.footprint_measures(foot, ALL))
     for foot, want in zip(feet, fresh):
         assert torch.equal(eng.footprint_measures(foot, ALL), want)
+    kept = eng._room_best.data_ptr()  # a call that does not measure the room keeps its scratch
+    eng.footprint_measures(feet[1], kernels.MEASURE_SURFACE | kernels.MEASURE_SAFE)
+    assert eng._room_best.data_ptr() == kept
     one = eng.footprint_measures(feet[0][2:3], kernels.MEASURE_ROOM, torch.tensor([2]))
     assert torch.equal(one, fresh[0][2:3] * torch.tensor([0, 0, 0, 1.0]))
 

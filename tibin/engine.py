@@ -293,7 +293,7 @@ class PackingEngine:
         self._arange = torch.arange(B, dtype=torch.int32, device=self.device)
         self._num_bad = torch.zeros((1,), **i32)
         self._zmap = None  # (B, 2, L, W) footprint heights, made by the first grid query
-        self._room_best = None  # footprint_measures' scratch for the room, kept between calls
+        self._room_best = torch.empty((1, 1, 1, 1), **i32)  # footprint_measures' room scratch, kept
         self.grid_actions = 0
         self.grid_selection = grid_selection
         if grid_actions:
@@ -751,11 +751,10 @@ class PackingEngine:
         n, K = foot.shape[:2]
         sa, sb, sc = room_sides(self.spec.container_dims)
         turn = self.spec.allow_rotation
-        shape = (1, 1, 1, 1)  # the room's scratch (n, K, TA, TB), kept between calls
-        if which & k.MEASURE_ROOM:
-            shape = (n, K, *((max(sa, sb),) * 2 if turn else (sa, sb)))  # turned footprints too
-        if self._room_best is None or self._room_best.shape != shape:
-            self._room_best = torch.empty(shape, dtype=torch.int32, device=self.device)
+        if which & k.MEASURE_ROOM:  # the scratch (n, K, TA, TB), turned footprints too; kept
+            shape = (n, K, *((max(sa, sb),) * 2 if turn else (sa, sb)))
+            if self._room_best.shape != shape:
+                self._room_best = torch.empty(shape, dtype=torch.int32, device=self.device)
         out = torch.empty((n, K, k.NUM_MS_FIELDS), dtype=torch.float32, device=self.device)
         s, spec = self.state, self.spec
         k.footprint_measures(
@@ -776,9 +775,10 @@ class PackingEngine:
         )
         return out
 
-    def _footprint_records(self, x, y, a, b, z, top, valid) -> torch.Tensor:
-        """The footprint records ``(n, K, kernels.NUM_FP_FIELDS)`` of the int ``(n, K)`` arrays
-        (ValueError on shapes that differ or are not 2-D)."""
+    def footprint_records(self, x, y, a, b, z, top, valid) -> torch.Tensor:
+        """int32 ``(n, K, kernels.NUM_FP_FIELDS)``: the footprint records (fields
+        ``kernels.FP_*``) of the ``(n, K)`` arrays (integral values; ``valid`` bool), for
+        :meth:`footprint_measures` (ValueError on shapes that differ or are not 2-D)."""
         cols = [torch.as_tensor(t, device=self.device) for t in (x, y, a, b, z, top, valid)]
         if cols[0].ndim != 2 or any(t.shape != cols[0].shape for t in cols):
             shapes = [tuple(t.shape) for t in cols]
@@ -791,7 +791,7 @@ class PackingEngine:
         height map (:func:`tibin.reference.surface_change`) of bin ``bins[r]`` for row ``r``
         (``bins``: ``(n,)`` indices; all bins in order when ``None``)."""
         top = torch.as_tensor(top, device=self.device)
-        foot = self._footprint_records(x, y, a, b, top, top, torch.ones_like(top))
+        foot = self.footprint_records(x, y, a, b, top, top, torch.ones_like(top))
         out = self.footprint_measures(foot, self._k.MEASURE_SURFACE, bins)
         return out[..., self._k.MS_GAP].to(torch.int32), out[..., self._k.MS_BUMP].to(torch.int32)
 
@@ -802,7 +802,7 @@ class PackingEngine:
         ``bins[r]`` for row ``r`` (:meth:`tibin.reference.ReferenceBin.safe_rect`), whatever
         the engine's rule; 0 where that rectangle is empty and where ``valid`` (bool ``(n, K)``)
         is false (``bins``: ``(n,)`` indices; all bins in order when ``None``)."""
-        foot = self._footprint_records(x, y, a, b, z, z, valid)
+        foot = self.footprint_records(x, y, a, b, z, z, valid)
         out = self.footprint_measures(foot, self._k.MEASURE_SAFE, bins)
         return out[..., self._k.MS_SAFE_AREA].to(torch.int32)
 
@@ -811,7 +811,7 @@ class PackingEngine:
         bin ``bins[r]``'s height map would leave for row ``r`` once each footprint ``x, y, a, b``
         (int ``(n, K)``) is at ``top``; 0 where ``valid`` (bool ``(n, K)``) is false (``bins``:
         ``(n,)`` indices; all bins in order when ``None``). ``grid-room``'s measure."""
-        foot = self._footprint_records(x, y, a, b, top, top, valid)
+        foot = self.footprint_records(x, y, a, b, top, top, valid)
         return self.footprint_measures(foot, self._k.MEASURE_ROOM, bins)[..., self._k.MS_ROOM].contiguous()
 
     # ------------------------------------------------------------------ summaries

@@ -100,7 +100,7 @@ def grid_room_share(engine) -> torch.Tensor:
     feas = cand[..., kernels.CAND_FEASIBLE].bool()
     rows = torch.arange(engine.num_bins, device=engine.device)
     x, y, a, b, c = _footprints(engine, rows, pos[..., :2].clamp(min=0), pos[..., 2].long().clamp(min=0))
-    m = engine.footprint_measures(_records(x, y, a, b, c, cand, feas), kernels.MEASURE_ROOM, rows)
+    m = engine.footprint_measures(_records(engine, x, y, a, b, c, cand, feas), kernels.MEASURE_ROOM, rows)
     return m[..., kernels.MS_ROOM].contiguous()
 
 
@@ -115,12 +115,11 @@ def _footprints(eng, rows, pos, ori):
     return pos_cells[..., 0], pos_cells[..., 1], a, b, h.expand_as(a)
 
 
-def _records(x, y, a, b, c, cand, feas) -> torch.Tensor:
+def _records(eng, x, y, a, b, c, cand, feas) -> torch.Tensor:
     """The footprint records (``kernels.FP_*``) of :func:`_footprints`' candidates resting at
-    ``cand[..., CAND_Z]``, valid where ``feas``."""
+    ``cand[..., CAND_Z]``, valid where ``feas`` (:meth:`~tibin.engine.PackingEngine.footprint_records`)."""
     z = cand[..., kernels.CAND_Z]
-    c = c.to(torch.int32)
-    return torch.stack([x, y, a.to(torch.int32), b.to(torch.int32), z, z + c, feas.to(torch.int32)], dim=-1)
+    return eng.footprint_records(x, y, a, b, z, z + c.to(torch.int32), feas)
 
 
 def _candidate_features(eng, rows, feas, pos, ori, cand, rank, num_feasible, num_features) -> torch.Tensor:
@@ -158,7 +157,7 @@ def _candidate_features(eng, rows, feas, pos, ori, cand, rank, num_feasible, num
     which = kernels.MEASURE_SURFACE
     which |= kernels.MEASURE_SAFE if num_features > _SAFE else 0
     which |= kernels.MEASURE_ROOM if num_features > _ROOM else 0
-    m = eng.footprint_measures(_records(x, y, a, b, c, cand, feas), which, rows)  # one launch
+    m = eng.footprint_measures(_records(eng, x, y, a, b, c, cand, feas), which, rows)  # one launch
     parts = [f, m[..., kernels.MS_GAP] / vol, m[..., kernels.MS_BUMP] / ((a + b) * H)]
     if num_features > _SAFE:
         parts.append(m[..., kernels.MS_SAFE_AREA] / (a * b * TICKS_PER_CELL**2).clamp(min=1.0))
