@@ -42,6 +42,7 @@ from tibin.evaluate import evaluate  # noqa: E402
 from tibin.features import LEGACY_NUM_FEATURES, NUM_FEATURES, grid_action_features  # noqa: E402
 from tibin.policy.agent import PPOPolicy  # noqa: E402
 from tibin.policy.checkpoint import (  # noqa: E402
+    SHAPE_DEFAULTS,
     agent_checkpoint,
     build_model,
     init_model_from,
@@ -82,6 +83,9 @@ class Args:
     """gradient clipping"""
     attention: int | None = None
     """candidate attention blocks (default: the checkpoint's; more may be added, as --init-from)"""
+    afterstate: int | None = None
+    """width of the after-state view (default: the checkpoint's; one may be added to a checkpoint
+    without it, its output starting at zero, as --init-from)"""
     num_features: int | None = None
     """action features the model reads (default: the checkpoint's; more may be added, their
     weights starting at zero, as --init-from: 16 adds ``room_share``)"""
@@ -181,6 +185,8 @@ def check_args(args: Args) -> None:
             raise ValueError(f"--{name.replace('_', '-')} must be finite and >= 0")
     if args.attention is not None and args.attention < 0:
         raise ValueError(f"--attention must be >= 0, got {args.attention}")
+    if args.afterstate is not None and args.afterstate < 0:
+        raise ValueError(f"--afterstate must be >= 0, got {args.afterstate}")
     if args.grid_actions is not None and args.grid_actions < 1:
         raise ValueError(f"--grid-actions must be >= 1, got {args.grid_actions}")
     if args.num_features is not None and not LEGACY_NUM_FEATURES <= args.num_features <= NUM_FEATURES:
@@ -199,7 +205,7 @@ def train(args: Args) -> dict:
     setting = resolve_setting(preset=args.preset, support_rule=args.support, seed=args.seed)
     spec = setting.spec
     data = load_checkpoint(resolve_checkpoint(args.init_from))
-    saved = {"attention": 0, **data["args"]}
+    saved = {**SHAPE_DEFAULTS, **data["args"]}
     if saved.get("action_mode") != "grid" or saved.get("invalid_action") != "mask":
         raise ValueError(
             f"{args.init_from} is not a grid-action agent with masked actions "
@@ -208,6 +214,8 @@ def train(args: Args) -> dict:
     run_args = {**saved, "support": spec.support_rule, "preset": args.preset, "init_from": args.init_from}
     if args.attention is not None:
         run_args["attention"] = args.attention
+    if args.afterstate is not None:
+        run_args["afterstate"] = args.afterstate
     if args.num_features is not None:
         run_args["num_features"] = args.num_features
     if args.grid_actions is not None:

@@ -172,6 +172,9 @@ class Args:
     """residual self-attention blocks over the candidates' embeddings (each candidate's score
     may then depend on the others; 0 = off). ``--init-from`` a checkpoint without them starts
     them as the identity"""
+    afterstate: int = 0
+    """after-state view: each action also sees the whole height map as it would leave it, through
+    an MLP this wide (0 = off). ``--init-from`` a checkpoint without it starts its output at zero"""
     num_features: int = DEFAULT_NUM_FEATURES
     """action features the model reads: the first N of ``tibin.features.FEATURE_NAMES``
     (15 with ``safe_share``, the stable rule's safe load share of the placed item's top; 14
@@ -279,7 +282,7 @@ def check_args(args: Args) -> None:
         *(("num_bins", 1), ("num_steps", 1), ("num_minibatches", 1), ("update_epochs", 1)),
         *(("total_timesteps", 1), ("save_interval", 1), ("grid_actions", 1), ("hidden", 1)),
         *(("channels", 1), ("patch", 0), ("torch_threads", 0), ("eval_interval", 0)),
-        *(("eval_episodes", 0), ("final_eval_episodes", 0), ("attention", 0)),
+        *(("eval_episodes", 0), ("final_eval_episodes", 0), ("attention", 0), ("afterstate", 0)),
     ):
         v = getattr(args, name)
         need(isinstance(v, int) and not isinstance(v, bool) and v >= low, name, f"an integer >= {low}")

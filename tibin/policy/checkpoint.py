@@ -169,6 +169,7 @@ def _check_schema(data: dict, where: str) -> None:
     )
     _require(_is_int(a.get("patch", 0)), where, "args 'patch' must be an integer >= 0")
     _require(_is_int(a.get("attention", 0)), where, "args 'attention' must be an integer >= 0")
+    _require(_is_int(a.get("afterstate", 0)), where, "args 'afterstate' must be an integer >= 0")
     _require(
         _is_int(a.get("num_features"), LEGACY_NUM_FEATURES) and a["num_features"] <= NUM_FEATURES,
         where,
@@ -281,6 +282,7 @@ def build_model(args: dict, container_dims) -> ActorCritic:
         patch=args.get("patch", 0),
         num_features=args.get("num_features", LEGACY_NUM_FEATURES),
         attention=args.get("attention", 0),
+        afterstate=args.get("afterstate", 0),
     )
 
 
@@ -311,7 +313,11 @@ MODEL_SHAPE_ARGS = (
     "patch",
     "num_features",
     "attention",
+    "afterstate",
 )
+
+#: the values of the :data:`MODEL_SHAPE_ARGS` added later, for checkpoints and scripts without them
+SHAPE_DEFAULTS = {"patch": 0, "attention": 0, "afterstate": 0}
 
 #: what a resumable checkpoint (latest.pt) holds besides the agent
 TRAINING_STATE = ("optimizer", "normalizer", "env", "next_done", "update", "global_step", "torch_rng")
@@ -357,7 +363,8 @@ def init_model_from(model: ActorCritic, name: str, spec, run_args: dict, default
     run that reads more (the new features' weights start at zero) and one with a smaller
     ``hidden`` a wider run (:func:`~tibin.policy.model.widen_state`), and one with fewer
     ``attention`` blocks a run with more (the new blocks start as the identity; not together
-    with widening), and a grid agent a run with another ``grid_actions`` (grid candidates are
+    with widening), one without the after-state view (``afterstate``) a run with it (its
+    output layer starts at zero; not together with widening), and a grid agent a run with another ``grid_actions`` (grid candidates are
     scored one by one, with no slot embedding: it stays zero): either way the first policy is
     the checkpoint's. :class:`CheckpointError` (one line) otherwise."""
     from torch import nn
@@ -369,8 +376,10 @@ def init_model_from(model: ActorCritic, name: str, spec, run_args: dict, default
     check_setting(data, spec, str(path), same_rule=False)
     mine = run_args
     keys = [k for k in MODEL_SHAPE_ARGS if k != "grid_actions" or mine["action_mode"] == "grid"]
-    saved = {**{k: defaults[k] for k in keys}, **data["args"]}
+    saved = {**{k: defaults.get(k, SHAPE_DEFAULTS.get(k)) for k in keys}, **data["args"]}
+    mine = {**SHAPE_DEFAULTS, **mine}
     add_patch = saved["patch"] == 0 and mine["patch"] > 0
+    add_after = saved["afterstate"] == 0 and mine["afterstate"] > 0
     widen = saved["hidden"] < mine["hidden"]  # a narrower model can start a wider one
     add_features = saved["num_features"] < mine["num_features"]
     add_blocks = saved["attention"] < mine["attention"]
@@ -381,6 +390,7 @@ def init_model_from(model: ActorCritic, name: str, spec, run_args: dict, default
         "num_features": add_features,
         "attention": add_blocks,
         "grid_actions": other_k,
+        "afterstate": add_after,
     }
     for key in keys:
         if saved[key] != mine[key] and not may_differ.get(key, False):
@@ -413,6 +423,12 @@ def init_model_from(model: ActorCritic, name: str, spec, run_args: dict, default
         nn.init.zeros_(model.patch_in.weight)
         # the new layer at this run's width (zero), which widen_state keeps as it is
         state = {**state, **{f"patch_in.{k}": v for k, v in model.patch_in.state_dict().items()}}
+    if add_after:  # the new view as this model built it: its output layer at zero
+        if widen:
+            raise CheckpointError(
+                f"{path} has --hidden {saved['hidden']}: widen it and add --afterstate in two runs"
+            )
+        state = {**state, **{f"after_in.{k}": v for k, v in model.after_in.state_dict().items()}}
     if add_features:  # the new features' input weights start at zero
         w = state["action_in.weight"]
         state = {

@@ -26,6 +26,11 @@ corrections to it instead of starting from a random policy.
 Local view (``patch > 0``, not in the paper): each action also sees a small window of the height
 map at its footprint (:func:`local_patches`): which neighbours it touches, the gaps it leaves.
 
+After-state view (``afterstate > 0``, not in the paper): each action also sees the whole height
+map as the placement would leave it (:func:`after_states`), through a small MLP of that width
+whose output layer starts at zero (so a model given it by ``--init-from`` first acts as the
+checkpoint did). The bin context sees the map before the placement only.
+
 Candidate attention (``attention > 0``, not in the paper): residual self-attention blocks over
 the feasible actions' embeddings (:class:`CandidateAttention`), so an action's score can depend
 on the other candidates, not only on the bin. Their output layers start at zero, so a model
@@ -117,6 +122,27 @@ def local_patches(heights, action_features, container_dims, size: int) -> torch.
     return torch.stack([rel, rel_top, foot], dim=2)
 
 
+def after_states(heights, action_features, container_dims) -> torch.Tensor:
+    """``(B, A, L * W)`` float32: the height map divided by ``H`` as each action would leave it
+    (its footprint cells at the item's top ``z + c``); an infeasible action (zero features,
+    an empty footprint) leaves the map as it is. Read back from the action features, as
+    :func:`local_patches`."""
+    L, W, H = container_dims
+    f = action_features.to(torch.float32)
+    x = (f[..., _X] * L).round()[..., None]  # (B, A, 1)
+    y = (f[..., _Y] * W).round()[..., None]
+    a = (f[..., _SX] * L).round()[..., None]
+    b = (f[..., _SY] * W).round()[..., None]
+    top = (f[..., _Z] + f[..., _SZ])[..., None, None]  # (B, A, 1, 1), already / H
+    ix = torch.arange(L, device=f.device, dtype=torch.float32)
+    iy = torch.arange(W, device=f.device, dtype=torch.float32)
+    inside_x = (ix >= x) & (ix < x + a)  # (B, A, L)
+    inside_y = (iy >= y) & (iy < y + b)
+    foot = inside_x[..., :, None] & inside_y[..., None, :]  # (B, A, L, W)
+    h = (heights.to(torch.float32) / H)[:, None]  # (B, 1, L, W)
+    return torch.where(foot, top, h).flatten(2)
+
+
 class CandidateAttention(nn.Module):
     """A light residual self-attention block over the action embeddings ``e (B, A, hidden)``:
     one head whose queries and keys are ``key_dim``-wide projections of the normalised
@@ -165,6 +191,7 @@ class ActorCritic(nn.Module):
         patch: int = 0,
         num_features: int = DEFAULT_NUM_FEATURES,
         attention: int = 0,
+        afterstate: int = 0,
     ):
         super().__init__()
         if encoder not in ENCODERS:
@@ -212,6 +239,16 @@ class ActorCritic(nn.Module):
             raise ValueError(f"patch must be >= 0, got {patch}")
         if self.patch:
             self.patch_in = _init(nn.Linear(PATCH_CHANNELS * self.patch**2, hidden))
+        # the after-state view (``afterstate > 0``): each action's resulting height map, through
+        # a ``afterstate``-wide MLP into the same first layer; its output starts at zero
+        self.afterstate = int(afterstate)
+        if self.afterstate < 0:
+            raise ValueError(f"afterstate must be >= 0, got {afterstate}")
+        if self.afterstate:
+            out = nn.Linear(self.afterstate, hidden)
+            nn.init.zeros_(out.weight)
+            nn.init.zeros_(out.bias)
+            self.after_in = nn.Sequential(_init(nn.Linear(L * W, self.afterstate)), nn.ReLU(), out)
         self.context_in = _init(nn.Linear(hidden, hidden))
         self.action_mlp = nn.Sequential(nn.ReLU(), _init(nn.Linear(hidden, hidden)), nn.ReLU())
         # candidate attention (``attention > 0``): blocks over the feasible actions' embeddings
@@ -245,6 +282,8 @@ class ActorCritic(nn.Module):
         if self.patch:
             p = local_patches(heights, action_features, self.container_dims, self.patch)
             x = x + self.patch_in(p.flatten(2))
+        if self.afterstate:
+            x = x + self.after_in(after_states(heights, action_features, self.container_dims))
         e = self.action_mlp(x + self.context_in(ctx)[:, None, :])  # (B, A, hidden)
         if len(self.attention):
             feasible = action_features[..., _FEASIBLE] > 0
