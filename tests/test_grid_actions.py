@@ -15,7 +15,7 @@ from tibin.items import UniformItemGenerator, get_preset
 from tibin.policies import make_policy
 from tibin.policy.agent import PPOPolicy
 from tibin.policy.checkpoint import build_model, load_checkpoint
-from tibin.policy.model import PATCH_CHANNELS, ActorCritic, local_patches
+from tibin.policy.model import PATCH_CHANNELS, ActorCritic, after_states, local_patches
 from tibin.reference import PENALTY_OTHER_POINT, ReferenceBin, surface_change
 from tibin.types import GRID_SELECTIONS, ContainerSpec
 
@@ -306,3 +306,45 @@ def test_local_patches_match_a_plain_loop_and_feed_the_model():
     assert logits.shape == (3, 32) and value.shape == (3,)
     with pytest.raises(ValueError, match="patch"):
         ActorCritic((10, 10, 10), patch=-1)
+
+
+def test_after_states_match_a_plain_loop_and_feed_the_model():
+    """Each grid candidate's after-state, read back from its features, is the height map with
+    the footprint raised to the item's top (a cell-by-cell loop); infeasible slots leave the
+    map as it is. A candidate's view changes when only a far row of the bin changes, which the
+    local view cannot see."""
+    env = _grid_env(num_envs=3, preset="zhao2021")
+    obs, _ = env.reset(seed=5)
+    for t in range(8):
+        obs, *_ = env.step(torch.remainder(torch.full((3,), t), env.engine.grid_count.clamp(min=1)))
+    eng = env.engine
+    got = after_states(eng.state.heights, obs["action_features"], (10, 10, 10)).view(3, 32, 10, 10)
+    for b in range(3):
+        heights = eng.state.heights[b].numpy()
+        item = eng.items[b].tolist()
+        count = int(eng.grid_count[b])
+        for k in range(32):
+            want = heights / 10.0
+            if k < count:
+                x, y, o = eng.grid_pos[b, k].tolist()
+                a, bb = (item[0], item[1]) if o == 0 else (item[1], item[0])
+                z = int(eng.grid_cand[b, k, K.CAND_Z])
+                want = want.copy()
+                want[x : x + a, y : y + bb] = (z + item[2]) / 10.0
+            np.testing.assert_allclose(got[b, k].numpy(), want, atol=1e-6)
+    model = ActorCritic((10, 10, 10), hidden=16, num_actions=32, slot_embedding=False, afterstate=8)
+    assert not model.after_in[2].weight.any()  # starts at zero: the view adds nothing yet
+    torch.nn.init.normal_(model.after_in[2].weight, std=0.5)
+    feats, mask = obs["action_features"], obs["action_mask"]
+    logits, value = model(eng.state.heights, eng.items, feats, mask, True)
+    assert logits.shape == (3, 32) and value.shape == (3,)
+    x0 = int(round(float(feats[0, 0, 1]) * 10))
+    far = 9 if x0 < 5 else 0  # a row of the bin away from candidate 0's footprint
+    changed = eng.state.heights.clone()
+    changed[0, far] = (changed[0, far] + 1).clamp(max=10)
+    with torch.no_grad():  # the view's own share of candidate 0's embedding sees that row
+        view = model.after_in(after_states(eng.state.heights, feats, (10, 10, 10)))
+        view_moved = model.after_in(after_states(changed, feats, (10, 10, 10)))
+    assert not torch.allclose(view[0, 0], view_moved[0, 0])
+    with pytest.raises(ValueError, match="afterstate"):
+        ActorCritic((10, 10, 10), afterstate=-1)

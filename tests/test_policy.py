@@ -441,6 +441,50 @@ def test_init_from_adds_candidate_attention(tmp_path, capsys):
     assert "--attention must be an integer >= 0" in capsys.readouterr().err
 
 
+def test_init_from_adds_the_after_state_view(tmp_path, capsys):
+    """``--afterstate`` may start from a checkpoint without the view: its output layer starts
+    at zero, so the first policy places every box where the old one does, and the checkpoint
+    keeps the view's width. Removing the view, or adding it while widening, is refused in one
+    line."""
+    kw = dict(
+        support="stable", action_mode="grid", grid_actions=16, grid_selection="corners", invalid_action="mask"
+    )
+    old = tmp_path / "a" / "ppo-1" / "final.pt"
+    new = tmp_path / "b" / "ppo-1" / "final.pt"
+    train_mod.train(tiny_args(tmp_path / "a", total_timesteps=16 * 8 * 2, **kw))
+    train_mod.train(
+        tiny_args(
+            tmp_path / "b",
+            total_timesteps=16 * 8,
+            learning_rate=0.0,
+            init_from=f"checkpoint:{old}",
+            afterstate=8,
+            **kw,
+        )
+    )
+    a, b = load_checkpoint(old)["model"], load_checkpoint(new)
+    assert b["args"]["afterstate"] == 8 and all(torch.equal(a[k], b["model"][k]) for k in a)
+    assert not b["model"]["after_in.2.weight"].any() and b["model"]["after_in.0.weight"].any()
+    spec = dataclasses.replace(get_preset("pct").spec(), support_rule="stable")
+    held_out = get_preset("pct").make_source(0).reseeded(655)
+    runs = [
+        evaluate(spec, held_out, make_policy(f"checkpoint:{p}", spec), range(8), num_bins=8)
+        for p in (old, new)
+    ]
+    assert [e.placements for e in runs[0].episodes] == [e.placements for e in runs[1].episodes]
+    argv = ["--preset", "pct", "--support", "stable", "--out-dir", str(tmp_path / "c"), "--quiet"]
+    argv += ["--action-mode", "grid", "--grid-actions", "16", "--grid-selection", "corners"]
+    argv += ["--invalid-action", "mask", "--channels", "4", "--total-timesteps", "64"]
+    assert train_mod.main([*argv, "--hidden", "32", "--init-from", f"checkpoint:{new}"]) == 2
+    err = capsys.readouterr().err
+    assert "--afterstate 8, this run 0" in err and "Traceback" not in err
+    argv_wide = [*argv, "--hidden", "48", "--afterstate", "8", "--init-from", f"checkpoint:{old}"]
+    assert train_mod.main(argv_wide) == 2
+    assert "add --afterstate in two runs" in capsys.readouterr().err
+    assert train_mod.main([*argv, "--hidden", "32", "--afterstate", "-1"]) == 2
+    assert "--afterstate must be an integer >= 0" in capsys.readouterr().err
+
+
 def test_training_script_bad_input_is_one_line(tmp_path, capsys):
     assert train_mod.main(["--resume", str(tmp_path / "nope.pt"), "--out-dir", str(tmp_path)]) == 2
     assert "does not exist" in capsys.readouterr().err
