@@ -366,7 +366,8 @@ def init_model_from(model: ActorCritic, name: str, spec, run_args: dict, default
     with widening), one without the after-state view (``afterstate``) a run with it (its
     output layer starts at zero; not together with widening), and a grid agent a run with
     another ``grid_actions`` (grid candidates are scored one by one, with no slot embedding: it
-    stays zero): either way the first policy is the checkpoint's. :class:`CheckpointError` (one line) otherwise."""
+    stays zero): either way the first policy is the checkpoint's. :class:`CheckpointError` (one
+    line) otherwise."""
     from torch import nn
 
     from .model import widen_state
