@@ -14,8 +14,11 @@
 #   train-b  training throughput at scale: 4096 bins, 2 M steps, no evaluation
 #   dist     torchrun (nccl on the GPU, one process per GPU): a short run stopped after 4 updates,
 #            then dist-resume continues it from latest.pt
+#   group    scripts/group_baseline.py on the GPU from pretrained:pct-stable (pct under stable,
+#            GPU_CHECK_GROUPS groups of 8 bins, default 1024 = 8,192 bins), stopped after 60 s:
+#            its steps/s per iteration, to size a pct-stable training run on a GPU (issue 17)
 #   env-cpu  the same machine's CPU as the baseline of `env` (--taichi-arch cpu --bins 1024)
-# Results go to $OUT (default results/gpu-check), 10 files: steps.txt (the info, then one line per
+# Results go to $OUT (default results/gpu-check), 11 files: steps.txt (the info, then one line per
 # step: rc, seconds), one log per step, env_cuda.json and env_cpu.json.
 #
 # The GPU machine of this workplace has no network and no Taichi, tyro or gymnasium, so their
@@ -24,7 +27,7 @@
 # then run it there with `.whl` carried:   bash benchmarks/gpu_check.sh   (about 8 minutes at most;
 # with the `device` tool: carry [".whl"], timeout_s 540, OUT is set there)
 # A dry run of the same steps on this machine's CPU (slow; a check of the script itself):
-#   PYTHON=.venv/bin/python GPU_CHECK_ARCH=cpu OUT=/tmp/gpu-check GPU_CHECK_TRAIN_STEPS=70000 \
+#   PYTHON=.venv/bin/python GPU_CHECK_ARCH=cpu OUT=/tmp/gpu-check GPU_CHECK_TRAIN_STEPS=70000 GPU_CHECK_GROUPS=8 \
 #       bash benchmarks/gpu_check.sh
 set -uo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
@@ -53,6 +56,7 @@ DEVICE=cpu
 [ "$ARCH" = cuda ] && DEVICE=cuda
 BUDGET_S=${GPU_CHECK_BUDGET_S:-420}
 TRAIN_B_STEPS=${GPU_CHECK_TRAIN_STEPS:-2000000}
+NUM_GROUPS=${GPU_CHECK_GROUPS:-1024}  # (bash reserves GROUPS)
 OUT=${OUT:-results/gpu-check}
 PY=${PYTHON:-python3}
 mkdir -p "$OUT"
@@ -118,6 +122,9 @@ dist=(-m torch.distributed.run --standalone --nproc_per_node "$ngpu" scripts/tra
     --total-timesteps 200000 --eval-interval 0 --final-eval-episodes 0 --save-interval 2)
 step dist 90 "$PY" "${dist[@]}" --stop-after-updates 4
 step dist-resume 90 "$PY" "${dist[@]}" --resume "$runs/gpu-dist-1/latest.pt"
+step group 120 "$PY" scripts/group_baseline.py --init-from pretrained:pct-stable --support stable \
+    --groups "$NUM_GROUPS" --group-size 8 --iterations 50 --eval-interval 0 --time-limit-s 60 \
+    --device "$DEVICE" --taichi-arch "$ARCH" --out-dir "$runs/group"
 if [ "$ARCH" != cpu ]; then
     step env-cpu 100 "$PY" benchmarks/env_throughput.py --taichi-arch cpu --bins 1024 --presets paper-m1 \
         --reference-seconds 1 --out "$OUT/env_cpu.json"
@@ -130,4 +137,8 @@ for run in gpu-a gpu-b gpu-dist; do
             | tee -a "$OUT/steps.txt"
     fi
 done
+if [ -f "$runs/group/progress.csv" ]; then  # iteration, steps, steps_per_s, utilization, ...
+    echo "group steps/s per iteration: $(tail -n +2 "$runs/group/progress.csv" | cut -d, -f3 | cut -d. -f1 \
+        | tr '\n' ' ')" | tee -a "$OUT/steps.txt"
+fi
 echo "gpu_check: done in $(($(date +%s) - t0))s; results in $OUT"

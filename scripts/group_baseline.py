@@ -15,13 +15,18 @@ decides.
 
 Every ``--eval-interval`` iterations the greedy agent packs ``--eval-episodes`` held-out
 episodes (``--eval-seed``), and the best so far is written to ``best.pt``; ``final.pt`` at the
-end; both are written atomically and load like ``scripts/train_taichi.py``'s. One row per
+end (also when ``--time-limit-s`` stops the run early); both are written atomically and load
+like ``scripts/train_taichi.py``'s, on the CPU. One row per
 iteration goes to ``progress.csv``. ``pretrained:pct-stable``'s last stage was trained with
 this script's prototype (the same algorithm and settings): docs/experiments.md, its lineage.
+
+On a GPU (``--device cuda --taichi-arch cuda``) the bins, the model and the steps stay on it;
+the periodic evaluations run on the CPU. ``benchmarks/gpu_check.sh`` measures its steps/s there.
 """
 
 from __future__ import annotations
 
+import copy
 import csv
 import os
 import sys
@@ -38,6 +43,7 @@ import tyro  # noqa: E402
 
 from tibin import kernels  # noqa: E402
 from tibin._io import run_cli  # noqa: E402
+from tibin.engine import PackingEngine, check_device  # noqa: E402
 from tibin.evaluate import evaluate  # noqa: E402
 from tibin.features import LEGACY_NUM_FEATURES, NUM_FEATURES, grid_action_features  # noqa: E402
 from tibin.policy.agent import PPOPolicy  # noqa: E402
@@ -103,6 +109,13 @@ class Args:
     """seed of torch and the training item stream"""
     torch_threads: int = 1
     """torch intra-op threads"""
+    device: str = "cpu"
+    """torch device of the model, the bins and the steps (cpu, cuda or cuda:N)"""
+    taichi_arch: Literal["cpu", "cuda", "vulkan"] = "cpu"
+    """Taichi backend of the bins: cpu, cuda (with --device cuda) or vulkan"""
+    time_limit_s: float | None = None
+    """stop after the first iteration that ends past this many seconds of training (then
+    ``final.pt`` as at the end), for a machine lent for a fixed time"""
 
 
 def group_advantages(utilization: np.ndarray, group_size: int) -> np.ndarray:
@@ -119,7 +132,8 @@ def collect(engine, model, sequences, group_size: int, grid_options, spec) -> tu
     ``features (N, A, F)``, ``feasible (N, A)``, ``action (N,)``, ``logprob (N,)``, ``bin (N,)``)
     and each bin's utilization ``(B,)``."""
     B = engine.num_bins
-    engine.reset(torch.ones(B, dtype=torch.bool))
+    dev = engine.device
+    engine.reset(torch.ones(B, dtype=torch.bool, device=dev))
     engine.enable_grid(*grid_options)
     lengths = np.array([len(s) for s in sequences]).repeat(group_size)  # (B,)
     # each sequence's items, padded past its end (never read there)
@@ -137,12 +151,12 @@ def collect(engine, model, sequences, group_size: int, grid_options, spec) -> tu
         if not live.any():
             break
         items = np.where(live[:, None], padded[group, np.minimum(ptr, lengths - 1)], 0).astype(np.int32)
-        mask = torch.as_tensor(live)
-        engine.show(torch.as_tensor(items), mask)
+        mask = torch.as_tensor(live).to(dev)
+        engine.show(torch.as_tensor(items).to(dev), mask)
         live &= (engine.show_grid(mask) > 0).cpu().numpy()  # no candidate: the episode ends
         if not live.any():
             break
-        go = torch.as_tensor(live)
+        go = torch.as_tensor(live).to(dev)
         features = grid_action_features(engine, num_features=model.num_features)
         feasible = engine.grid_cand[..., kernels.CAND_FEASIBLE]
         logits, _ = model(engine.state.heights, engine.items, features, feasible, masked=True)
@@ -183,6 +197,9 @@ def check_args(args: Args) -> None:
     for name in ("learning_rate", "clip_coef", "ent_coef", "max_grad_norm"):
         if not np.isfinite(getattr(args, name)) or getattr(args, name) < 0:
             raise ValueError(f"--{name.replace('_', '-')} must be finite and >= 0")
+    if args.time_limit_s is not None and not (np.isfinite(args.time_limit_s) and args.time_limit_s > 0):
+        raise ValueError(f"--time-limit-s must be a finite number > 0, got {args.time_limit_s}")
+    check_device(args.device, args.taichi_arch)
     if args.attention is not None and args.attention < 0:
         raise ValueError(f"--attention must be >= 0, got {args.attention}")
     if args.afterstate is not None and args.afterstate < 0:
@@ -202,6 +219,7 @@ def train(args: Args) -> dict:
         raise ValueError(f"{out} holds a previous run (progress.csv): give another --out-dir")
     torch.manual_seed(args.seed)
     torch.set_num_threads(args.torch_threads)
+    device = torch.device(args.device)
     setting = resolve_setting(preset=args.preset, support_rule=args.support, seed=args.seed)
     spec = setting.spec
     data = load_checkpoint(resolve_checkpoint(args.init_from))
@@ -222,21 +240,22 @@ def train(args: Args) -> dict:
         run_args["grid_actions"] = args.grid_actions
     model = build_model(run_args, spec.container_dims)
     init_model_from(model, args.init_from, spec, run_args, saved)
+    model.to(device)
     grid_options = (int(run_args["grid_actions"]), run_args["grid_selection"])
     params = [p for p in model.parameters() if p.requires_grad]
     optimizer = torch.optim.Adam(params, lr=args.learning_rate, eps=1e-5)
-    from tibin.engine import PackingEngine
-
-    engine = PackingEngine(spec, args.groups * args.group_size)
+    engine = PackingEngine(spec, args.groups * args.group_size, device=device, taichi_arch=args.taichi_arch)
     held_out = resolve_setting(preset=args.preset, support_rule=args.support, seed=args.eval_seed).source
     out.mkdir(parents=True, exist_ok=True)
 
+    def on_cpu():
+        return copy.deepcopy(model).cpu().eval()
+
     def agent(extra=None) -> dict:
-        return {**agent_checkpoint(run_args, spec, setting.name, model), **(extra or {})}
+        return {**agent_checkpoint(run_args, spec, setting.name, on_cpu()), **(extra or {})}
 
     def greedy_eval() -> float:
-        model.eval()
-        res = evaluate(spec, held_out, PPOPolicy.for_args(model, run_args), range(args.eval_episodes))
+        res = evaluate(spec, held_out, PPOPolicy.for_args(on_cpu(), run_args), range(args.eval_episodes))
         return float(100 * np.mean([e.utilization for e in res.episodes]))
 
     fields = ["iteration", "steps", "steps_per_s", "utilization", "group_spread", "entropy", "clip_fraction"]
@@ -244,19 +263,21 @@ def train(args: Args) -> dict:
     with open(out / "progress.csv", "w", newline="") as f:
         csv.writer(f).writerow(fields)
     best = None
+    t_start = time.perf_counter()
     for it in range(args.iterations):
         t0 = time.perf_counter()
         first = it * args.groups
         sequences = [np.asarray(setting.source.sequence(first + g)) for g in range(args.groups)]
         model.eval()
         steps, util = collect(engine, model, sequences, args.group_size, grid_options, spec)
-        adv = torch.as_tensor(group_advantages(util, args.group_size), dtype=torch.float32)[steps["bin"]]
+        adv = torch.as_tensor(group_advantages(util, args.group_size), dtype=torch.float32, device=device)
+        adv = adv[steps["bin"]]
         adv = (adv - adv.mean()) / (adv.std() + 1e-8)
         model.train()
         n = len(adv)
         clipped, entropy = [], []
         for _epoch in range(args.update_epochs):
-            order = torch.randperm(n)
+            order = torch.randperm(n, device=device)
             for start in range(0, n, args.minibatch_size):
                 mb = order[start : start + args.minibatch_size]
                 obs = [steps[k][mb] for k in ("heights", "item", "features", "feasible")]
@@ -283,6 +304,8 @@ def train(args: Args) -> dict:
         row += [np.mean(clipped), ev]
         with open(out / "progress.csv", "a", newline="") as f:
             csv.writer(f).writerow(row)
+        if args.time_limit_s is not None and time.perf_counter() - t_start > args.time_limit_s:
+            break
     save_checkpoint(out / "final.pt", agent())
     return {"best_eval_utilization": best, "out_dir": str(out)}
 

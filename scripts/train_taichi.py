@@ -53,6 +53,7 @@ from tqdm import tqdm  # noqa: E402
 from tibin import distributed  # noqa: E402
 from tibin._io import print_error as _print_error  # noqa: E402
 from tibin._io import run_cli, write_json_atomic  # noqa: E402
+from tibin.engine import check_device  # noqa: E402
 from tibin.env import BinPackVectorEnv  # noqa: E402
 from tibin.evaluate import evaluate, format_table, summary  # noqa: E402
 from tibin.features import DEFAULT_NUM_FEATURES, FEATURE_NAMES, LEGACY_NUM_FEATURES, NUM_FEATURES  # noqa: E402
@@ -327,20 +328,7 @@ def check_args(args: Args) -> None:
     need(is_policy_name(args.compare), "compare", f"one of {POLICY_HELP}")
     if args.resume is not None and args.overwrite:
         raise ValueError("--resume continues a run and --overwrite deletes it: give one of them")
-    try:
-        device = torch.device(args.device)
-    except (RuntimeError, TypeError):
-        device = None
-    need(device is not None and device.type in ("cpu", "cuda"), "device", "cpu, cuda or cuda:N")
-    for flag, wants in (
-        (f"--device {args.device}", device.type == "cuda"),
-        ("--taichi-arch cuda", args.taichi_arch == "cuda"),
-    ):
-        if wants and not torch.cuda.is_available():
-            raise ValueError(f"{flag}: no CUDA device is available (torch.cuda.is_available() is False)")
-    if device.type == "cuda" and device.index is not None and device.index >= torch.cuda.device_count():
-        n = torch.cuda.device_count()
-        raise ValueError(f"--device {args.device}: this machine has {n} CUDA device{'s' * (n != 1)}")
+    check_device(args.device, args.taichi_arch)
 
 
 def rollout_bytes(args: Args, container_dims) -> int:

@@ -148,3 +148,34 @@ def test_grid_actions_changes_the_candidate_count_and_the_first_policy_is_the_ch
     assert "nonzero slot embedding" in capsys.readouterr().err
     assert gb.main([*argv, "--grid-actions", "0", "--out-dir", str(tmp_path / "i")]) == 2
     assert "--grid-actions must be >= 1" in capsys.readouterr().err
+
+
+def test_a_time_limit_stops_after_an_iteration_and_writes_final(tmp_path, capsys, monkeypatch):
+    """``--time-limit-s`` ends the run after the first iteration past it, with ``final.pt``
+    written as at the end; a limit that is not > 0, or CUDA on a machine without it, is one line
+    and exit code 2 before any file is written."""
+    kw = dict(support="stable", action_mode="grid", grid_actions=16, grid_selection="corners")
+    train_mod.train(tiny_args(tmp_path / "a", invalid_action="mask", **kw))
+    start = f"checkpoint:{tmp_path / 'a' / 'ppo-1' / 'final.pt'}"
+    argv = ["--init-from", start, "--support", "stable", "--groups", "2", "--group-size", "2"]
+    argv += ["--iterations", "5", "--eval-interval", "0"]
+    assert gb.main([*argv, "--time-limit-s", "1e-6", "--out-dir", str(tmp_path / "g")]) == 0
+    rows = list(csv.DictReader(open(tmp_path / "g" / "progress.csv")))
+    assert [r["iteration"] for r in rows] == ["1"]
+    load_checkpoint(tmp_path / "g" / "final.pt")
+    assert gb.main([*argv, "--out-dir", str(tmp_path / "h")]) == 0  # no limit: all 5
+    assert len(list(csv.DictReader(open(tmp_path / "h" / "progress.csv")))) == 5
+    capsys.readouterr()
+    for bad, message in (
+        (["--time-limit-s", "0"], "--time-limit-s must be a finite number > 0"),
+        (["--time-limit-s", "nan"], "--time-limit-s must be a finite number > 0"),
+        (["--device", "tpu"], "--device must be cpu, cuda or cuda:N"),
+    ):
+        assert gb.main([*argv, *bad, "--out-dir", str(tmp_path / "bad")]) == 2
+        err = capsys.readouterr().err
+        assert message in err and "Traceback" not in err
+    monkeypatch.setattr("torch.cuda.is_available", lambda: False)
+    for flag in ("--device", "--taichi-arch"):
+        assert gb.main([*argv, flag, "cuda", "--out-dir", str(tmp_path / "bad")]) == 2
+        assert f"{flag} cuda: no CUDA device is available" in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()

@@ -71,6 +71,29 @@ def init_taichi(arch: str = "cpu", **kwargs) -> None:
         raise BackendError(f"taichi could not start on {arch} (got {got}); use --taichi-arch cpu")
 
 
+def check_device(device: str, taichi_arch: str) -> torch.device:
+    """The torch device ``device`` names (``cpu``, ``cuda`` or ``cuda:N``) for a run on Taichi
+    arch ``taichi_arch``: a ``ValueError`` line naming the flag (``--device``,
+    ``--taichi-arch``) for another name, or for CUDA where this machine has none (or fewer
+    GPUs than ``N + 1``). Scripts call it before any work."""
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError):
+        dev = None
+    if dev is None or dev.type not in ("cpu", "cuda"):
+        raise ValueError(f"--device must be cpu, cuda or cuda:N, got {device!r}")
+    for flag, wants in (
+        (f"--device {device}", dev.type == "cuda"),
+        ("--taichi-arch cuda", taichi_arch == "cuda"),
+    ):
+        if wants and not torch.cuda.is_available():
+            raise ValueError(f"{flag}: no CUDA device is available (torch.cuda.is_available() is False)")
+    if dev.type == "cuda" and dev.index is not None and dev.index >= torch.cuda.device_count():
+        n = torch.cuda.device_count()
+        raise ValueError(f"--device {device}: this machine has {n} CUDA device{'s' * (n != 1)}")
+    return dev
+
+
 MAX_KERNEL_ELEMENTS = 2**31 - 1
 """Most elements of a tensor the kernels read: Taichi 1.7 indexes external arrays with 32-bit
 integers ("Ndarray index might be out of int32 boundary but int64 indexing is not supported
