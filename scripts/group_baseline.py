@@ -46,6 +46,7 @@ from tibin._io import run_cli  # noqa: E402
 from tibin.engine import PackingEngine, check_device  # noqa: E402
 from tibin.evaluate import evaluate  # noqa: E402
 from tibin.features import LEGACY_NUM_FEATURES, NUM_FEATURES, grid_action_features  # noqa: E402
+from tibin.memory import require_memory  # noqa: E402
 from tibin.policy.agent import PPOPolicy  # noqa: E402
 from tibin.policy.checkpoint import (  # noqa: E402
     SHAPE_DEFAULTS,
@@ -56,6 +57,7 @@ from tibin.policy.checkpoint import (  # noqa: E402
     resolve_checkpoint,
     save_checkpoint,
 )
+from tibin.policy.model import after_state_bytes  # noqa: E402
 from tibin.setting import resolve_setting  # noqa: E402
 
 
@@ -238,6 +240,12 @@ def train(args: Args) -> dict:
         run_args["num_features"] = args.num_features
     if args.grid_actions is not None:
         run_args["grid_actions"] = args.grid_actions
+    if run_args.get("afterstate", 0):  # the most steps the model reads at once: a minibatch, or the bins
+        steps = max(args.minibatch_size, args.groups * args.group_size)
+        require_memory(
+            after_state_bytes(steps, run_args["grid_actions"], spec.container_dims),
+            f"the after-state maps of {steps} steps (--afterstate, --minibatch-size, --groups, --group-size)",
+        )
     model = build_model(run_args, spec.container_dims)
     init_model_from(model, args.init_from, spec, run_args, saved)
     model.to(device)

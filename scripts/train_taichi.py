@@ -72,7 +72,7 @@ from tibin.policy.checkpoint import (  # noqa: E402
     load_model_state,
     save_checkpoint,
 )
-from tibin.policy.model import heuristic_order  # noqa: E402
+from tibin.policy.model import after_state_bytes, heuristic_order  # noqa: E402
 from tibin.policy.ppo import RewardNormalizer, compute_gae, ppo_loss, rng_state, set_rng_state  # noqa: E402
 from tibin.reward import REWARDS  # noqa: E402
 from tibin.run_dir import run_directory, start_logs  # noqa: E402
@@ -334,14 +334,19 @@ def check_args(args: Args) -> None:
 def rollout_bytes(args: Args, container_dims) -> int:
     """Bytes of the rollout buffers ``(num_steps, num_bins, ...)`` and of what each update
     computes over the whole batch (advantages and returns; the imitation teacher's pairwise
-    comparisons, ``batch x A x A`` booleans, with ``--bc-coef``)."""
+    comparisons, ``batch x A x A`` booleans, with ``--bc-coef``), and with ``--afterstate`` the
+    after-state maps of a minibatch."""
     L, W, _ = container_dims
     A = args.grid_actions if args.action_mode == "grid" else NUM_ACTIONS
     per_step = L * W + 3 * 4 + A * NUM_FEATURES * 4 + A  # heights (uint8), item, features, mask
     per_step += 8 + 4 * 4 + 2 * 4  # action (int64); log-prob, reward, done, value; adv., returns
     if args.bc_coef > 0:
         per_step += 2 * A * A
-    return args.num_bins * args.num_steps * per_step
+    total = args.num_bins * args.num_steps * per_step
+    if args.afterstate > 0:  # the after-state maps of the largest batch the model reads at once
+        batch = args.num_bins * args.num_steps
+        total += after_state_bytes(max(batch // args.num_minibatches, args.num_bins), A, container_dims)
+    return total
 
 
 def check_rollout_memory(args: Args) -> None:
@@ -355,7 +360,12 @@ def check_rollout_memory(args: Args) -> None:
     A = args.grid_actions if args.action_mode == "grid" else NUM_ACTIONS
     what = (
         f"the rollout buffers (--num-bins {args.num_bins} x --num-steps {args.num_steps} steps of "
-        f"{dims[0]} x {dims[1]} height maps and {A} actions)"
+        f"{dims[0]} x {dims[1]} height maps and {A} actions"
+        + (
+            f", and a minibatch's after-state maps, --afterstate {args.afterstate})"
+            if args.afterstate
+            else ")"
+        )
     )
     require_memory(rollout_bytes(args, dims), what)
 

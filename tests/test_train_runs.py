@@ -6,6 +6,7 @@ written."""
 from __future__ import annotations
 
 import csv
+import dataclasses
 import fcntl
 import os
 import subprocess
@@ -20,7 +21,7 @@ from tibin.engine import TAICHI_ARCHS
 from tibin.env import ACTION_MODES, INVALID_ACTION_MODES
 from tibin.features import NUM_FEATURES
 from tibin.policy.checkpoint import load_checkpoint, save_checkpoint
-from tibin.policy.model import ENCODERS, PRIOR_RULES
+from tibin.policy.model import AFTER_STATE_BYTES_PER_CELL, ENCODERS, PRIOR_RULES
 from tibin.reward import REWARDS
 from tibin.types import GRID_SELECTIONS
 
@@ -388,6 +389,16 @@ def test_rollout_buffers_that_do_not_fit_are_refused(tmp_path, capsys, monkeypat
     args = tiny_args(tmp_path, num_bins=4096, num_steps=64)
     per_step = 100 + 3 * 4 + 6 * NUM_FEATURES * 4 + 6 + 8 + 4 * 4 + 2 * 4
     assert train_mod.rollout_bytes(args, (10, 10, 10)) == 4096 * 64 * per_step
+    # --afterstate adds a minibatch's after-state maps (4 minibatches: 65,536 steps x 6 x 100 cells)
+    after = dataclasses.replace(args, afterstate=8)
+    extra = train_mod.rollout_bytes(after, (10, 10, 10)) - 4096 * 64 * per_step
+    assert extra == 4096 * 64 // 4 * 6 * 100 * AFTER_STATE_BYTES_PER_CELL
+    # 1,024 x 64 steps fit in the 50 MiB (33 MB of buffers), not with a minibatch's 118 MB of maps
+    assert train_mod.rollout_bytes(dataclasses.replace(args, num_bins=1024), (10, 10, 10)) < 50 * 2**20
+    argv = [*cli(tmp_path), "--num-bins", "1024", "--num-steps", "64", "--stop-after-updates", "0"]
+    err = _err_of(train_mod, [*argv, "--afterstate", "8"], capsys)
+    assert "after-state maps, --afterstate 8" in err
+    assert not list(tmp_path.iterdir())
 
 
 def test_an_out_dir_that_is_a_file_is_one_line(tmp_path, capsys):

@@ -143,6 +143,19 @@ def after_states(heights, action_features, container_dims) -> torch.Tensor:
     return torch.where(foot, top, h).flatten(2)
 
 
+#: bytes per cell of :func:`after_states` in a forward and backward pass: the float32 map, the
+#: footprint masks and what autograd keeps for the first layer's gradient (an upper estimate)
+AFTER_STATE_BYTES_PER_CELL = 12
+
+
+def after_state_bytes(num_steps: int, num_actions: int, container_dims) -> int:
+    """Bytes the after-state view takes when the model reads ``num_steps`` steps at once (a
+    minibatch, or the bins of one rollout step): ``num_actions`` maps of ``L x W`` cells each,
+    so it grows with the bin's floor (``paper-m1``'s 40 x 30 is 12 times ``pct``'s 10 x 10)."""
+    L, W, _ = container_dims
+    return int(num_steps) * int(num_actions) * L * W * AFTER_STATE_BYTES_PER_CELL
+
+
 class CandidateAttention(nn.Module):
     """A light residual self-attention block over the action embeddings ``e (B, A, hidden)``:
     one head whose queries and keys are ``key_dim``-wide projections of the normalised
