@@ -316,28 +316,57 @@ def test_init_from_starts_from_the_checkpoints_weights(tmp_path, capsys):
     assert "trained for" in capsys.readouterr().err
 
 
+STABLE_GRID_KW = dict(
+    support="stable", action_mode="grid", grid_actions=16, grid_selection="corners", invalid_action="mask"
+)
+"""the tiny ``pct`` grid runs of the ``--init-from`` tests below"""
+
+
+def _stable_grid_argv(out_dir) -> list[str]:
+    """The command line of :data:`STABLE_GRID_KW`'s run, for the refusals (``--hidden`` and the
+    option under test come after it)."""
+    argv = ["--preset", "pct", "--support", "stable", "--out-dir", str(out_dir), "--quiet"]
+    argv += ["--action-mode", "grid", "--grid-actions", "16", "--grid-selection", "corners"]
+    return argv + ["--invalid-action", "mask", "--channels", "4", "--total-timesteps", "64"]
+
+
+def _start_from(old, out_dir, **option):
+    """A tiny run of :data:`STABLE_GRID_KW` started from checkpoint ``old`` with ``option``
+    changed, at learning rate 0: its ``final.pt`` holds the first policy."""
+    train_mod.train(
+        tiny_args(
+            out_dir,
+            total_timesteps=16 * 8,
+            learning_rate=0.0,
+            init_from=f"checkpoint:{old}",
+            **option,
+            **STABLE_GRID_KW,
+        )
+    )
+
+
+def _placements(paths, item_seed: int) -> list:
+    """Each checkpoint's placements on the same 8 held-out ``pct`` episodes under ``stable``."""
+    spec = dataclasses.replace(get_preset("pct").spec(), support_rule="stable")
+    held_out = get_preset("pct").make_source(0).reseeded(item_seed)
+    runs = [
+        evaluate(spec, held_out, make_policy(f"checkpoint:{p}", spec), range(8), num_bins=8) for p in paths
+    ]
+    return [[e.placements for e in r.episodes] for r in runs]
+
+
 def test_init_from_a_model_that_reads_fewer_features(tmp_path, capsys):
     """A run that reads ``safe_share`` and ``room_share`` may start from a model trained without
     them (the agents shipped before them): the new input weights start at zero, so the first
     policy places every box where the old one does; the other way round is refused in one line."""
     old = tmp_path / "a" / "ppo-1" / "final.pt"
-    kw = dict(
-        support="stable", action_mode="grid", grid_actions=16, grid_selection="corners", invalid_action="mask"
-    )
-    train_mod.train(
-        tiny_args(tmp_path / "a", total_timesteps=16 * 8 * 2, num_features=LEGACY_NUM_FEATURES, **kw)
-    )
-    assert load_checkpoint(old)["model"]["action_in.weight"].shape[1] == LEGACY_NUM_FEATURES
     train_mod.train(
         tiny_args(
-            tmp_path / "b",
-            total_timesteps=16 * 8,
-            learning_rate=0.0,
-            init_from=f"checkpoint:{old}",
-            num_features=NUM_FEATURES,  # safe_share and room_share
-            **kw,
+            tmp_path / "a", total_timesteps=16 * 8 * 2, num_features=LEGACY_NUM_FEATURES, **STABLE_GRID_KW
         )
     )
+    assert load_checkpoint(old)["model"]["action_in.weight"].shape[1] == LEGACY_NUM_FEATURES
+    _start_from(old, tmp_path / "b", num_features=NUM_FEATURES)  # safe_share and room_share
     new = tmp_path / "b" / "ppo-1" / "final.pt"
     a, b = load_checkpoint(old)["model"], load_checkpoint(new)["model"]
     assert load_checkpoint(new)["args"]["num_features"] == NUM_FEATURES
@@ -345,18 +374,11 @@ def test_init_from_a_model_that_reads_fewer_features(tmp_path, capsys):
     assert w.shape[1] == NUM_FEATURES and torch.equal(w[:, :LEGACY_NUM_FEATURES], a["action_in.weight"])
     assert not w[:, LEGACY_NUM_FEATURES:].any()
     assert all(torch.equal(a[k], b[k]) for k in a if k != "action_in.weight")
-    spec = dataclasses.replace(get_preset("pct").spec(), support_rule="stable")
-    held_out = get_preset("pct").make_source(0).reseeded(321)
-    runs = [
-        evaluate(spec, held_out, make_policy(f"checkpoint:{p}", spec), range(8), num_bins=8)
-        for p in (old, new)
-    ]
-    assert [e.placements for e in runs[0].episodes] == [e.placements for e in runs[1].episodes]
+    first, then = _placements((old, new), 321)
+    assert first == then
     # a model that reads safe_share cannot start one that does not
-    argv = ["--preset", "pct", "--support", "stable", "--out-dir", str(tmp_path / "c"), "--quiet"]
-    argv += ["--action-mode", "grid", "--grid-actions", "16", "--grid-selection", "corners"]
-    argv += ["--invalid-action", "mask", "--hidden", "32", "--channels", "4", "--total-timesteps", "64"]
-    argv += ["--init-from", f"checkpoint:{new}", "--num-features", str(LEGACY_NUM_FEATURES)]
+    argv = [*_stable_grid_argv(tmp_path / "c"), "--hidden", "32", "--init-from", f"checkpoint:{new}"]
+    argv += ["--num-features", str(LEGACY_NUM_FEATURES)]
     assert train_mod.main(argv) == 2
     err = capsys.readouterr().err
     assert f"--num-features {NUM_FEATURES}, this run {LEGACY_NUM_FEATURES}" in err and "Traceback" not in err
@@ -400,36 +422,18 @@ def test_init_from_adds_candidate_attention(tmp_path, capsys):
     """``--attention`` may start from a checkpoint with fewer blocks: the new blocks start as the
     identity, so the first policy places every box where the old one does. Fewer blocks, or
     blocks and a wider model at once, are refused in one line."""
-    kw = dict(
-        support="stable", action_mode="grid", grid_actions=16, grid_selection="corners", invalid_action="mask"
-    )
     old = tmp_path / "a" / "ppo-1" / "final.pt"
-    train_mod.train(tiny_args(tmp_path / "a", total_timesteps=16 * 8 * 2, **kw))
+    train_mod.train(tiny_args(tmp_path / "a", total_timesteps=16 * 8 * 2, **STABLE_GRID_KW))
     paths = [old]
     for blocks in (1, 2):
-        train_mod.train(
-            tiny_args(
-                tmp_path / f"b{blocks}",
-                total_timesteps=16 * 8,
-                learning_rate=0.0,
-                init_from=f"checkpoint:{paths[-1]}",
-                attention=blocks,
-                **kw,
-            )
-        )
+        _start_from(paths[-1], tmp_path / f"b{blocks}", attention=blocks)
         paths.append(tmp_path / f"b{blocks}" / "ppo-1" / "final.pt")
     a, b = load_checkpoint(old)["model"], load_checkpoint(paths[-1])
     assert b["args"]["attention"] == 2 and all(torch.equal(a[k], b["model"][k]) for k in a)
     assert not b["model"]["attention.1.out.weight"].any()
-    spec = dataclasses.replace(get_preset("pct").spec(), support_rule="stable")
-    held_out = get_preset("pct").make_source(0).reseeded(654)
-    runs = [
-        evaluate(spec, held_out, make_policy(f"checkpoint:{p}", spec), range(8), num_bins=8) for p in paths
-    ]
-    assert all([e.placements for e in r.episodes] == [e.placements for e in runs[0].episodes] for r in runs)
-    argv = ["--preset", "pct", "--support", "stable", "--out-dir", str(tmp_path / "c"), "--quiet"]
-    argv += ["--action-mode", "grid", "--grid-actions", "16", "--grid-selection", "corners"]
-    argv += ["--invalid-action", "mask", "--channels", "4", "--total-timesteps", "64"]
+    first, *then = _placements(paths, 654)
+    assert all(p == first for p in then)
+    argv = _stable_grid_argv(tmp_path / "c")
     assert train_mod.main([*argv, "--hidden", "32", "--init-from", f"checkpoint:{paths[1]}"]) == 2
     err = capsys.readouterr().err
     assert "--attention 1, this run 0" in err and "Traceback" not in err
@@ -446,35 +450,16 @@ def test_init_from_adds_the_after_state_view(tmp_path, capsys):
     at zero, so the first policy places every box where the old one does, and the checkpoint
     keeps the view's width. Removing the view, or adding it while widening, is refused in one
     line."""
-    kw = dict(
-        support="stable", action_mode="grid", grid_actions=16, grid_selection="corners", invalid_action="mask"
-    )
     old = tmp_path / "a" / "ppo-1" / "final.pt"
     new = tmp_path / "b" / "ppo-1" / "final.pt"
-    train_mod.train(tiny_args(tmp_path / "a", total_timesteps=16 * 8 * 2, **kw))
-    train_mod.train(
-        tiny_args(
-            tmp_path / "b",
-            total_timesteps=16 * 8,
-            learning_rate=0.0,
-            init_from=f"checkpoint:{old}",
-            afterstate=8,
-            **kw,
-        )
-    )
+    train_mod.train(tiny_args(tmp_path / "a", total_timesteps=16 * 8 * 2, **STABLE_GRID_KW))
+    _start_from(old, tmp_path / "b", afterstate=8)
     a, b = load_checkpoint(old)["model"], load_checkpoint(new)
     assert b["args"]["afterstate"] == 8 and all(torch.equal(a[k], b["model"][k]) for k in a)
     assert not b["model"]["after_in.2.weight"].any() and b["model"]["after_in.0.weight"].any()
-    spec = dataclasses.replace(get_preset("pct").spec(), support_rule="stable")
-    held_out = get_preset("pct").make_source(0).reseeded(655)
-    runs = [
-        evaluate(spec, held_out, make_policy(f"checkpoint:{p}", spec), range(8), num_bins=8)
-        for p in (old, new)
-    ]
-    assert [e.placements for e in runs[0].episodes] == [e.placements for e in runs[1].episodes]
-    argv = ["--preset", "pct", "--support", "stable", "--out-dir", str(tmp_path / "c"), "--quiet"]
-    argv += ["--action-mode", "grid", "--grid-actions", "16", "--grid-selection", "corners"]
-    argv += ["--invalid-action", "mask", "--channels", "4", "--total-timesteps", "64"]
+    first, then = _placements((old, new), 655)
+    assert first == then
+    argv = _stable_grid_argv(tmp_path / "c")
     assert train_mod.main([*argv, "--hidden", "32", "--init-from", f"checkpoint:{new}"]) == 2
     err = capsys.readouterr().err
     assert "--afterstate 8, this run 0" in err and "Traceback" not in err
