@@ -69,3 +69,29 @@ def load_average() -> list[float] | None:
         return [round(v, 2) for v in os.getloadavg()]
     except (AttributeError, OSError):
         return None
+
+
+def add_outputs(ap, out: Path, markdown: Path | None = None) -> None:
+    """``--out`` (the JSON results, default ``out``) and, given ``markdown``, ``--markdown`` (the
+    tables): both written atomically at the end, and checked by :func:`check_outputs` before."""
+    ap.add_argument("--out", type=Path, default=out, help="JSON results, written atomically (%(default)s)")
+    if markdown is not None:
+        ap.add_argument("--markdown", type=Path, default=markdown, help="the tables (%(default)s)")
+
+
+def check_outputs(args, ap=None) -> None:
+    """Check, before any work, that ``args.out`` (and ``args.markdown``, where the script has
+    it) can be written (:func:`tibin._io.check_writable`), so that a bad path does not lose a
+    long run's results at its end. A one-line ``ValueError``, or with ``ap`` the parser's error
+    (exit 2)."""
+    from tibin._io import check_writable
+
+    try:
+        for flag in ("--out", "--markdown"):
+            name = flag[2:]
+            if getattr(args, name, None) is not None:
+                setattr(args, name, check_writable(getattr(args, name), flag))
+    except ValueError as exc:
+        if ap is None:
+            raise
+        ap.error(str(exc))

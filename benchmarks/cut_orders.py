@@ -33,7 +33,9 @@ import time
 from pathlib import Path
 
 import numpy as np
-from _machine import DEFAULT_SHARED, machine_info  # beside this script; sets up the checkout
+
+# _machine is beside this script and sets up the checkout
+from _machine import DEFAULT_SHARED, add_outputs, check_outputs, machine_info
 
 from tibin._io import write_json_atomic
 from tibin.evaluate import evaluate
@@ -88,8 +90,9 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="100 sequences per row")
     ap.add_argument("--bins", type=int, default=250, help="episodes packed in parallel")
     ap.add_argument("--shared", type=Path, default=DEFAULT_SHARED)
-    ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    add_outputs(ap, DEFAULT_OUT)
     args = ap.parse_args(argv)
+    check_outputs(args, ap)
     n = 100 if args.quick else args.sequences
     if n < 1:
         print("error: --sequences must be >= 1", file=sys.stderr)

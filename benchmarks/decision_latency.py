@@ -26,9 +26,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from _machine import load_average, machine_info  # beside this script; sets up the checkout
 
-from tibin._io import check_writable, write_json_atomic
+# _machine is beside this script and sets up the checkout
+from _machine import add_outputs, check_outputs, load_average, machine_info
+
+from tibin._io import write_json_atomic
 
 DEFAULT_OUT = Path("benchmarks/results/decision_latency.json")
 
@@ -86,10 +88,11 @@ def main(argv=None) -> int:
     ap.add_argument("--warmup", type=int, default=2, help="untimed episodes first (2)")
     ap.add_argument("--seed", type=int, default=10000, help="item seed of the held-out episodes")
     ap.add_argument("--core", type=int, default=None, help="the CPU core to run on (default: the last)")
-    ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    add_outputs(ap, DEFAULT_OUT)
     args = ap.parse_args(argv)
     try:
-        out = check_writable(args.out, "--out")
+        check_outputs(args)
+        out = args.out
         if args.episodes < 1 or args.warmup < 0:
             raise ValueError("--episodes must be >= 1 and --warmup >= 0")
         cores = sorted(os.sched_getaffinity(0))

@@ -38,7 +38,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from _machine import REPO_ROOT, load_average, machine_info  # beside this script; sets up the checkout
+# _machine is beside this script and sets up the checkout
+from _machine import REPO_ROOT, add_outputs, check_outputs, load_average, machine_info
 
 from tibin._io import write_json_atomic
 
@@ -125,9 +126,7 @@ def pure_allreduce(kb_per_call: float, reps: int) -> dict:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument(
-        "--out", type=Path, default=REPO_ROOT / "benchmarks" / "results" / "distributed_throughput.json"
-    )
+    add_outputs(p, REPO_ROOT / "benchmarks" / "results" / "distributed_throughput.json")
     p.add_argument("--preset", default="paper-m1")
     p.add_argument("--num-bins", type=int, default=64, help="bins per process")
     p.add_argument("--num-steps", type=int, default=32)
@@ -137,6 +136,7 @@ def main(argv=None) -> int:
     p.add_argument("--procs", type=int, default=2, help="processes of the torchrun row")
     p.add_argument("--reps", type=int, default=200, help="repetitions of the pure all-reduce")
     args = p.parse_args(argv)
+    check_outputs(args, p)
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     load_before = load_average()
     rows = []

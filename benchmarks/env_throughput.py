@@ -56,7 +56,9 @@ from typing import Any
 
 import numpy as np
 import torch
-from _machine import load_average, machine_info  # beside this script; sets up the checkout
+
+# _machine is beside this script and sets up the checkout
+from _machine import add_outputs, check_outputs, load_average, machine_info
 
 from tibin.engine import TAICHI_ARCHS, init_taichi
 from tibin.items import PRESETS, get_preset
@@ -569,12 +571,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(
         description="Full env steps per second: tibin's Taichi vector env vs the NumPy reference.",
     )
-    ap.add_argument(
-        "--out",
-        type=Path,
-        default=DEFAULT_OUT,
-        help="JSON results file, written atomically (default %(default)s)",
-    )
+    add_outputs(ap, DEFAULT_OUT)
     ap.add_argument("--quick", action="store_true", help="smoke run: tiny step counts and budgets")
     ap.add_argument(
         "--bins", type=int, nargs="+", default=[1, 64, 1024], help="num_bins values (default 1 64 1024)"
@@ -609,6 +606,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--torch-threads", type=int, default=None, help="torch.set_num_threads (default torch's)")
     ap.add_argument("--seed", type=int, default=0, help="items and actions (default 0)")
     args = ap.parse_args(argv)
+    check_outputs(args, ap)
     for name in args.presets:
         if name not in PRESETS:
             ap.error(f"unknown preset {name!r}; choose from {', '.join(sorted(PRESETS))}")

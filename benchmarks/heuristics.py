@@ -43,7 +43,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from _machine import DEFAULT_SHARED, load_average, machine_info  # beside this script; sets up the checkout
+
+# _machine is beside this script and sets up the checkout
+from _machine import DEFAULT_SHARED, add_outputs, check_outputs, load_average, machine_info
 
 from tibin._io import write_json_atomic
 from tibin.evaluate import evaluate, summary
@@ -266,9 +268,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument(
         "--shared", type=Path, default=DEFAULT_SHARED, help="the shared/ folder (default: %(default)s)"
     )
-    ap.add_argument("--out", type=Path, default=DEFAULT_OUT, help="JSON results (default: %(default)s)")
-    ap.add_argument("--markdown", type=Path, default=DEFAULT_MARKDOWN, help="tables (default: %(default)s)")
-    return ap.parse_args(argv)
+    add_outputs(ap, DEFAULT_OUT, DEFAULT_MARKDOWN)
+    args = ap.parse_args(argv)
+    check_outputs(args, ap)
+    return args
 
 
 def main(argv=None) -> int:

@@ -26,9 +26,10 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-from _machine import load_average, machine_info  # beside this script; sets up the checkout
+# _machine is beside this script and sets up the checkout
+from _machine import add_outputs, check_outputs, load_average, machine_info
 
-from tibin._io import atomic_write, check_writable, write_json_atomic
+from tibin._io import atomic_write, write_json_atomic
 from tibin.maniskill_task.realism import SWITCHES, parse_realism
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -122,12 +123,11 @@ def main(argv=None) -> int:
     ap.add_argument("--boxes", type=int, default=100)
     ap.add_argument("--policy", default="grid-flat")
     ap.add_argument("--jobs", type=int, default=1, help="episodes at once (1)")
-    ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
-    ap.add_argument("--markdown", type=Path, default=DEFAULT_MARKDOWN)
+    add_outputs(ap, DEFAULT_OUT, DEFAULT_MARKDOWN)
     args = ap.parse_args(argv)
     try:
-        out = check_writable(args.out, "--out")
-        md = check_writable(args.markdown, "--markdown")
+        check_outputs(args)
+        out, md = args.out, args.markdown
         for sw in args.switches:
             parse_realism(sw)
         if args.boxes < 1 or args.jobs < 1:

@@ -26,9 +26,10 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-from _machine import load_average, machine_info  # beside this script; sets up the checkout
+# _machine is beside this script and sets up the checkout
+from _machine import add_outputs, check_outputs, load_average, machine_info
 
-from tibin._io import atomic_write, check_writable, write_json_atomic
+from tibin._io import atomic_write, write_json_atomic
 from tibin.evaluate import evaluate, results_dict, summary
 from tibin.policies import make_policy
 from tibin.setting import resolve_setting
@@ -115,12 +116,11 @@ def main(argv=None) -> int:
         default=None,
         help="PhysX position iterations of the audit (default: tibin.audit's, 40; the robot task runs 80)",
     )
-    ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
-    ap.add_argument("--markdown", type=Path, default=DEFAULT_MARKDOWN)
+    add_outputs(ap, DEFAULT_OUT, DEFAULT_MARKDOWN)
     args = ap.parse_args(argv)
     try:
-        out = check_writable(args.out, "--out")
-        md = check_writable(args.markdown, "--markdown")
+        check_outputs(args)
+        out, md = args.out, args.markdown
         for p in args.policies:
             make_policy(p)
     except ValueError as exc:

@@ -36,8 +36,10 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-import _machine  # noqa: F401  (beside this script: sets up the checkout)
 import numpy as np
+
+# _machine is beside this script and sets up the checkout
+from _machine import add_outputs, check_outputs
 
 from tibin._io import write_json_atomic
 from tibin.evaluate import evaluate, summary
@@ -82,8 +84,9 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="seed of the search's draws")
     ap.add_argument("--bins", type=int, default=200, help="episodes packed in parallel")
     ap.add_argument("--quick", action="store_true", help="2 rounds of 4 samples on 20 episodes")
-    ap.add_argument("--out", default="benchmarks/results/tune_grid_score.json")
+    add_outputs(ap, Path("benchmarks/results/tune_grid_score.json"))
     args = ap.parse_args(argv)
+    check_outputs(args, ap)
     if args.quick:
         args.episodes, args.val_episodes, args.samples, args.elite, args.rounds = 20, 20, 4, 2, 2
     if not 1 <= args.elite <= args.samples:
