@@ -79,20 +79,26 @@ def test_a_tiny_run_writes_checkpoints_that_load_and_refuse_another_rule(tmp_pat
     assert (out / "final.pt").read_bytes() == before
 
 
-def test_num_features_adds_room_share_and_the_first_policy_is_the_checkpoints(tmp_path):
-    """``--num-features 16`` from a 15-feature agent: the checkpoint reads 16 features, the new
-    input weights start at zero, so at learning rate 0 it places every box as its start."""
+@pytest.mark.parametrize("option", [("--num-features", "16"), ("--afterstate", "8")])
+def test_an_added_input_starts_at_zero_and_the_first_policy_is_the_checkpoints(tmp_path, option):
+    """``--num-features 16`` (``room_share``) from a 15-feature agent, or ``--afterstate 8`` (the
+    after-state view) from one without it: the new weights into the model start at zero, so at
+    learning rate 0 the run's ``final.pt`` places every box as its start."""
     kw = dict(support="stable", action_mode="grid", grid_actions=16, grid_selection="corners")
     train_mod.train(tiny_args(tmp_path / "a", invalid_action="mask", **kw))
     start = tmp_path / "a" / "ppo-1" / "final.pt"
     out = tmp_path / "g"
     argv = ["--init-from", f"checkpoint:{start}", "--support", "stable", "--groups", "2", "--group-size", "2"]
     argv += ["--iterations", "1", "--eval-interval", "0", "--learning-rate", "0", "--out-dir", str(out)]
-    assert gb.main([*argv, "--num-features", "16"]) == 0
-    new = load_checkpoint(out / "final.pt")
-    assert new["args"]["num_features"] == 16 and load_checkpoint(start)["args"]["num_features"] == 15
-    w = new["model"]["action_in.weight"]
-    assert w.shape[1] == 16 and not w[:, 15].any()
+    assert gb.main([*argv, *option]) == 0
+    new, old = load_checkpoint(out / "final.pt"), load_checkpoint(start)
+    if option[0] == "--num-features":
+        assert new["args"]["num_features"] == 16 and old["args"]["num_features"] == 15
+        w = new["model"]["action_in.weight"]
+        assert w.shape[1] == 16 and not w[:, 15].any()
+    else:
+        assert new["args"]["afterstate"] == 8 and old["args"].get("afterstate", 0) == 0
+        assert not new["model"]["after_in.2.weight"].any() and new["model"]["after_in.0.weight"].any()
     spec = dataclasses.replace(get_preset("pct").spec(), support_rule="stable")
     from tibin.evaluate import evaluate
 
