@@ -42,7 +42,7 @@ import torch  # noqa: E402
 import tyro  # noqa: E402
 
 from tibin import kernels  # noqa: E402
-from tibin._io import run_cli  # noqa: E402
+from tibin._io import check_writable, run_cli  # noqa: E402
 from tibin.engine import PackingEngine, check_device  # noqa: E402
 from tibin.evaluate import evaluate  # noqa: E402
 from tibin.features import LEGACY_NUM_FEATURES, NUM_FEATURES, grid_action_features  # noqa: E402
@@ -219,6 +219,7 @@ def train(args: Args) -> dict:
     out = Path(args.out_dir)
     if (out / "progress.csv").exists():
         raise ValueError(f"{out} holds a previous run (progress.csv): give another --out-dir")
+    check_writable(out, "--out-dir", folder=True, files=("progress.csv", "best.pt", "final.pt"))
     torch.manual_seed(args.seed)
     torch.set_num_threads(args.torch_threads)
     device = torch.device(args.device)

@@ -67,6 +67,9 @@ def test_a_tiny_run_writes_checkpoints_that_load_and_refuse_another_rule(tmp_pat
     before = (out / "final.pt").read_bytes()
     assert gb.main(argv) == 2
     assert "holds a previous run" in capsys.readouterr().err
+    assert gb.main([*argv[:-1], str(out / "final.pt")]) == 2  # a file, not a folder
+    err = capsys.readouterr().err
+    assert f"--out-dir {out / 'final.pt'}" in err and "Traceback" not in err
     assert gb.main([*argv[:-1], str(tmp_path / "h"), "--group-size", "1"]) == 2
     assert "--group-size must be >= 2" in capsys.readouterr().err
     train_mod.train(tiny_args(tmp_path / "e", support="stable"))  # the paper's 6 actions
