@@ -89,6 +89,9 @@ class Args:
     """entropy bonus"""
     max_grad_norm: float = 0.5
     """gradient clipping"""
+    hidden: int | None = None
+    """width of the model (default: the checkpoint's; a wider one starts from it, as --init-from:
+    the first policy is the checkpoint's)"""
     attention: int | None = None
     """candidate attention blocks (default: the checkpoint's; more may be added, as --init-from)"""
     afterstate: int | None = None
@@ -182,6 +185,10 @@ def collect(engine, model, sequences, group_size: int, grid_options, spec) -> tu
     return {k: torch.cat(v) for k, v in steps.items()}, volume / spec.volume
 
 
+#: the :class:`Args` that may change the checkpoint's model (``None``: keep the checkpoint's)
+RESHAPING = ("hidden", "attention", "afterstate", "num_features", "grid_actions")
+
+
 def check_args(args: Args) -> None:
     """ValueError (one line naming the option) for a value this script cannot use."""
     for name, low in (
@@ -202,12 +209,9 @@ def check_args(args: Args) -> None:
     if args.time_limit_s is not None and not (np.isfinite(args.time_limit_s) and args.time_limit_s > 0):
         raise ValueError(f"--time-limit-s must be a finite number > 0, got {args.time_limit_s}")
     check_device(args.device, args.taichi_arch)
-    if args.attention is not None and args.attention < 0:
-        raise ValueError(f"--attention must be >= 0, got {args.attention}")
-    if args.afterstate is not None and args.afterstate < 0:
-        raise ValueError(f"--afterstate must be >= 0, got {args.afterstate}")
-    if args.grid_actions is not None and args.grid_actions < 1:
-        raise ValueError(f"--grid-actions must be >= 1, got {args.grid_actions}")
+    for name, low in (("hidden", 1), ("attention", 0), ("afterstate", 0), ("grid_actions", 1)):
+        if getattr(args, name) is not None and getattr(args, name) < low:
+            raise ValueError(f"--{name.replace('_', '-')} must be >= {low}, got {getattr(args, name)}")
     if args.num_features is not None and not LEGACY_NUM_FEATURES <= args.num_features <= NUM_FEATURES:
         raise ValueError(
             f"--num-features must be in {LEGACY_NUM_FEATURES}..{NUM_FEATURES}, got {args.num_features}"
@@ -233,14 +237,7 @@ def train(args: Args) -> dict:
             "(--action-mode grid --invalid-action mask)"
         )
     run_args = {**saved, "support": spec.support_rule, "preset": args.preset, "init_from": args.init_from}
-    if args.attention is not None:
-        run_args["attention"] = args.attention
-    if args.afterstate is not None:
-        run_args["afterstate"] = args.afterstate
-    if args.num_features is not None:
-        run_args["num_features"] = args.num_features
-    if args.grid_actions is not None:
-        run_args["grid_actions"] = args.grid_actions
+    run_args.update({k: getattr(args, k) for k in RESHAPING if getattr(args, k) is not None})
     if run_args.get("afterstate", 0):  # the most steps the model reads at once: a minibatch, or the bins
         steps = max(args.minibatch_size, args.groups * args.group_size)
         require_memory(

@@ -82,11 +82,12 @@ def test_a_tiny_run_writes_checkpoints_that_load_and_refuse_another_rule(tmp_pat
     assert (out / "final.pt").read_bytes() == before
 
 
-@pytest.mark.parametrize("option", [("--num-features", "16"), ("--afterstate", "8")])
-def test_an_added_input_starts_at_zero_and_the_first_policy_is_the_checkpoints(tmp_path, option):
-    """``--num-features 16`` (``room_share``) from a 15-feature agent, or ``--afterstate 8`` (the
-    after-state view) from one without it: the new weights into the model start at zero, so at
-    learning rate 0 the run's ``final.pt`` places every box as its start."""
+@pytest.mark.parametrize("option", [("--num-features", "16"), ("--afterstate", "8"), ("--hidden", "48")])
+def test_a_reshaped_model_starts_as_the_checkpoint(tmp_path, option, capsys):
+    """``--num-features 16`` (``room_share``) from a 15-feature agent, ``--afterstate 8`` (the
+    after-state view) from one without it, or ``--hidden 48`` from a narrower one: the new
+    weights start so that at learning rate 0 the run's ``final.pt`` places every box as its
+    start. A narrower model is refused in one line."""
     kw = dict(support="stable", action_mode="grid", grid_actions=16, grid_selection="corners")
     train_mod.train(tiny_args(tmp_path / "a", invalid_action="mask", **kw))
     start = tmp_path / "a" / "ppo-1" / "final.pt"
@@ -99,9 +100,16 @@ def test_an_added_input_starts_at_zero_and_the_first_policy_is_the_checkpoints(t
         assert new["args"]["num_features"] == 16 and old["args"]["num_features"] == 15
         w = new["model"]["action_in.weight"]
         assert w.shape[1] == 16 and not w[:, 15].any()
-    else:
+    elif option[0] == "--afterstate":
         assert new["args"]["afterstate"] == 8 and old["args"].get("afterstate", 0) == 0
         assert not new["model"]["after_in.2.weight"].any() and new["model"]["after_in.0.weight"].any()
+    else:
+        assert new["args"]["hidden"] == 48 > old["args"]["hidden"]
+        assert new["model"]["action_in.weight"].shape[0] == 48
+        narrow = ["--init-from", f"checkpoint:{out / 'final.pt'}", *argv[2:-1], str(tmp_path / "n")]
+        assert gb.main([*narrow, "--hidden", str(old["args"]["hidden"])]) == 2
+        err = capsys.readouterr().err
+        assert "--hidden 48, this run" in err and "Traceback" not in err
     spec = dataclasses.replace(get_preset("pct").spec(), support_rule="stable")
     from tibin.evaluate import evaluate
 
@@ -179,6 +187,8 @@ def test_a_time_limit_stops_after_an_iteration_and_writes_final(tmp_path, capsys
         (["--time-limit-s", "0"], "--time-limit-s must be a finite number > 0"),
         (["--time-limit-s", "nan"], "--time-limit-s must be a finite number > 0"),
         (["--device", "tpu"], "--device must be cpu, cuda or cuda:N"),
+        (["--hidden", "0"], "--hidden must be >= 1, got 0"),
+        (["--afterstate", "-1"], "--afterstate must be >= 0, got -1"),
     ):
         assert gb.main([*argv, *bad, "--out-dir", str(tmp_path / "bad")]) == 2
         err = capsys.readouterr().err
