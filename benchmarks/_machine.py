@@ -95,3 +95,8 @@ def check_outputs(args, ap=None) -> None:
         if ap is None:
             raise
         ap.error(str(exc))
+
+
+def args_record(args) -> dict[str, Any]:
+    """The parsed arguments as the JSON results record them (paths as strings)."""
+    return {k: os.fspath(v) if isinstance(v, Path) else v for k, v in vars(args).items()}

@@ -39,7 +39,7 @@ import time
 from pathlib import Path
 
 # _machine is beside this script and sets up the checkout
-from _machine import REPO_ROOT, add_outputs, check_outputs, load_average, machine_info
+from _machine import REPO_ROOT, add_outputs, args_record, check_outputs, load_average, machine_info
 
 from tibin._io import write_json_atomic
 
@@ -176,7 +176,7 @@ def main(argv=None) -> int:
         "machine": machine_info(),
         "load_average_before": load_before,
         "load_average_after": load_average(),
-        "args": {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()},
+        "args": args_record(args),
         "rows": rows,
         "pure_allreduce": pure,
     }

@@ -58,7 +58,7 @@ import numpy as np
 import torch
 
 # _machine is beside this script and sets up the checkout
-from _machine import add_outputs, check_outputs, load_average, machine_info
+from _machine import add_outputs, args_record, check_outputs, load_average, machine_info
 
 from tibin.engine import TAICHI_ARCHS, init_taichi
 from tibin.items import PRESETS, get_preset
@@ -696,7 +696,7 @@ def main(argv: list[str] | None = None) -> int:
         "benchmark": "env_throughput",
         "schema_version": 1,
         "command": [Path(sys.executable).name, *sys.argv],
-        "args": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
+        "args": args_record(args),
         "machine": machine,
         "load_average_start": load_start,
         "load_average_end": load_average(),

@@ -45,7 +45,7 @@ from typing import Any
 import numpy as np
 
 # _machine is beside this script and sets up the checkout
-from _machine import DEFAULT_SHARED, add_outputs, check_outputs, load_average, machine_info
+from _machine import DEFAULT_SHARED, add_outputs, args_record, check_outputs, load_average, machine_info
 
 from tibin._io import write_json_atomic
 from tibin.evaluate import evaluate, summary
@@ -345,7 +345,7 @@ def main(argv=None) -> int:
 
     data = {
         "machine": machine,
-        "args": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
+        "args": args_record(args),
         "command": " ".join([Path(sys.executable).name, *sys.argv]),
         "load_average_start": load_start,
         "load_average_end": load_average(),

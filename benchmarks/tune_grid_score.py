@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 
 # _machine is beside this script and sets up the checkout
-from _machine import add_outputs, check_outputs
+from _machine import add_outputs, args_record, check_outputs
 
 from tibin._io import write_json_atomic
 from tibin.evaluate import evaluate, summary
@@ -132,7 +132,7 @@ def main(argv=None) -> int:
     )
     print("weights = {" + ", ".join(f'"{n}": {v}' for n, v in rounded.items()) + "}")
     result = {
-        "args": vars(args),
+        "args": args_record(args),
         "names": list(NAMES),
         "rounds": rounds,
         "train_best": best_fit,

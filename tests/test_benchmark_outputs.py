@@ -72,3 +72,15 @@ def test_an_output_that_cannot_be_written_is_refused_before_any_work(
         assert err and err[-1].count(flag) >= 1 and str(bad) in err[-1], (name, err)
         assert "Traceback" not in "\n".join(err)
     assert not ok["--out"].exists() and not ok["--markdown"].exists()
+
+
+def test_the_results_record_the_arguments_as_json(tmp_path, monkeypatch):
+    """``benchmarks/env_throughput.py --quick``: a JSON whose ``args`` hold the paths as strings
+    (``_machine.args_record``; a ``Path`` there once failed the write after the work)."""
+    import json
+
+    out = tmp_path / "e.json"
+    mod = _load("env_throughput", monkeypatch)
+    assert mod.main(["--quick", "--bins", "1", "--presets", "pct", "--out", str(out)]) == 0
+    data = json.loads(out.read_text())
+    assert data["args"]["out"] == str(out) and data["args"]["presets"] == ["pct"]
