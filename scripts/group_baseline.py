@@ -238,7 +238,7 @@ def train(args: Args) -> dict:
         )
     run_args = {**saved, "support": spec.support_rule, "preset": args.preset, "init_from": args.init_from}
     run_args.update({k: getattr(args, k) for k in RESHAPING if getattr(args, k) is not None})
-    if run_args.get("afterstate", 0):  # the most steps the model reads at once: a minibatch, or the bins
+    if run_args["afterstate"]:  # the most steps the model reads at once: a minibatch, or the bins
         steps = max(args.minibatch_size, args.groups * args.group_size)
         require_memory(
             after_state_bytes(steps, run_args["grid_actions"], spec.container_dims),

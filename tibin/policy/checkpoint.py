@@ -121,6 +121,10 @@ def _is_int(v, low: int = 0) -> bool:
     return isinstance(v, int) and not isinstance(v, bool) and v >= low
 
 
+#: the values of the :data:`MODEL_SHAPE_ARGS` added later, for checkpoints and scripts without them
+SHAPE_DEFAULTS = {"patch": 0, "attention": 0, "afterstate": 0}
+
+
 def _check_schema(data: dict, where: str) -> None:
     """Every key and type that loading and using a checkpoint reads (one line if not)."""
     for key in ("args", "setting", "model"):
@@ -167,9 +171,8 @@ def _check_schema(data: dict, where: str) -> None:
         where,
         "args 'prior' must be a finite number",
     )
-    _require(_is_int(a.get("patch", 0)), where, "args 'patch' must be an integer >= 0")
-    _require(_is_int(a.get("attention", 0)), where, "args 'attention' must be an integer >= 0")
-    _require(_is_int(a.get("afterstate", 0)), where, "args 'afterstate' must be an integer >= 0")
+    for key, default in SHAPE_DEFAULTS.items():
+        _require(_is_int(a.get(key, default)), where, f"args '{key}' must be an integer >= 0")
     _require(
         _is_int(a.get("num_features"), LEGACY_NUM_FEATURES) and a["num_features"] <= NUM_FEATURES,
         where,
@@ -279,10 +282,8 @@ def build_model(args: dict, container_dims) -> ActorCritic:
         num_actions=args["grid_actions"] if grid else NUM_ACTIONS,
         slot_embedding=not grid,
         prior_rule=args.get("prior_rule", "priority"),
-        patch=args.get("patch", 0),
         num_features=args.get("num_features", LEGACY_NUM_FEATURES),
-        attention=args.get("attention", 0),
-        afterstate=args.get("afterstate", 0),
+        **{key: args.get(key, default) for key, default in SHAPE_DEFAULTS.items()},
     )
 
 
@@ -315,9 +316,6 @@ MODEL_SHAPE_ARGS = (
     "attention",
     "afterstate",
 )
-
-#: the values of the :data:`MODEL_SHAPE_ARGS` added later, for checkpoints and scripts without them
-SHAPE_DEFAULTS = {"patch": 0, "attention": 0, "afterstate": 0}
 
 #: what a resumable checkpoint (latest.pt) holds besides the agent
 TRAINING_STATE = ("optimizer", "normalizer", "env", "next_done", "update", "global_step", "torch_rng")
