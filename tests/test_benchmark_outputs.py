@@ -16,6 +16,7 @@ WITH_MARKDOWN = ("heuristics", "robot_realism", "stability_sweep")
 #: each script's smallest run, so that a script that checked its outputs only at the end fails
 #: this test soon (with a traceback after the work) instead of running a whole benchmark
 QUICK = {
+    "clairvoyant_beam": ["--widths", "1", "--episodes", "1"],
     "cut_orders": ["--quick"],
     "decision_latency": ["--policies", "grid-flat", "--episodes", "1", "--warmup", "0"],
     "distributed_throughput": ["--num-bins", "2", "--num-steps", "2", "--updates", "1", "--warmup", "0"],
