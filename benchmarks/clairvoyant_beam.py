@@ -12,9 +12,9 @@ the next item; its utilization is the deepest bin's (every surviving bin holds t
 Width 1 runs with room weight 0, so it is the greedy agent itself (checked against
 ``tibin.evaluate`` in ``tests/test_clairvoyant_beam.py``), and each width's paired difference
 with it on the same episodes says how much more a packer with foresight and that much search
-would pack. It is
-not an upper bound on the optimum (a wider or smarter search packs more), but it sizes what an
-online agent can still gain: what the episodes end on is the future, which it cannot see.
+would pack. It is not an upper bound on the optimum (a wider or smarter search packs more),
+but it sizes what an online agent can still gain: what the episodes end on is the future,
+which it cannot see.
 
 Cost: a width-``W`` episode steps ``W x K`` bins at once (14 s per ``pct`` episode at W = 64 on
 one core).

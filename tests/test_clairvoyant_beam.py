@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import importlib.util
 import json
-import sys
 
 import numpy as np
 import pytest
@@ -64,12 +63,12 @@ def test_the_beams_bin_is_one_the_reference_builds(beam):
 
 
 def test_bad_input_is_one_line(beam, capsys):
-    with pytest.raises(SystemExit) as exc:
-        beam.main(["--policy", "grid-flat", "--episodes", "1"])
-    assert exc.value.code == 2
-    assert "grid-flat is not a grid-action agent" in capsys.readouterr().err
-    with pytest.raises(SystemExit):
-        beam.main(["--widths", "0"])
-    assert "--widths must be >= 1" in capsys.readouterr().err
-    assert "Traceback" not in capsys.readouterr().err
-    sys.modules.pop("bench_clairvoyant_beam", None)
+    for argv, message in (
+        (["--policy", "grid-flat", "--episodes", "1"], "grid-flat is not a grid-action agent"),
+        (["--policy", "pretrained:pct", "--episodes", "1"], "not stable"),  # trained under partial
+        (["--widths", "0"], "--widths must be >= 1"),
+    ):
+        with pytest.raises(SystemExit) as exc:
+            beam.main(argv)
+        err = capsys.readouterr().err
+        assert exc.value.code == 2 and message in err and "Traceback" not in err, (argv, err)
