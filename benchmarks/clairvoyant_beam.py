@@ -46,7 +46,7 @@ def beam_episode(engine, model, sequence, width: int, room_weight: float) -> tup
     B = width * K
     rows = torch.arange(B, device=engine.device)
     engine.reset(torch.ones(B, dtype=torch.bool))
-    beam = {k: v[:1].repeat_interleave(width, dim=0) for k, v in engine.state_dict(grid=False).items()}
+    beam = engine.state_dict(grid=False, bins=torch.zeros(width, dtype=torch.long))
     alive = torch.zeros(width, dtype=torch.bool)
     alive[0] = True  # the empty bin, once
     score = torch.zeros(width, dtype=torch.float64)
@@ -57,7 +57,10 @@ def beam_episode(engine, model, sequence, width: int, room_weight: float) -> tup
         parent = alive.repeat_interleave(K)
         engine.show(torch.as_tensor(item).repeat(B, 1), parent)
         count = engine.show_grid(parent).long()
-        features = grid_action_features(engine, num_features=NUM_FEATURES)
+        # room_share (the last feature) only where the score weighs it
+        features = grid_action_features(
+            engine, num_features=NUM_FEATURES if room_weight else model.num_features
+        )
         feasible = engine.grid_cand[..., kernels.CAND_FEASIBLE]
         logits, _ = model(
             engine.state.heights, engine.items, features[..., : model.num_features], feasible, masked=True
@@ -66,13 +69,14 @@ def beam_episode(engine, model, sequence, width: int, room_weight: float) -> tup
         if not valid.any():
             return depth, path[alive, :depth].numpy()
         gain = torch.log_softmax(logits.double(), dim=1)[rows, slot]
-        gain = gain + room_weight * features[rows, slot, FEATURE_NAMES.index("room_share")].double()
+        if room_weight:
+            gain = gain + room_weight * features[rows, slot, FEATURE_NAMES.index("room_share")].double()
         child = torch.where(valid, score.repeat_interleave(K) + gain, -torch.inf)
         targets, _ = engine.grid_targets(slot)
         engine.place_at(targets, valid)
         top = torch.topk(child, width).indices
         alive, score = torch.isfinite(child[top]), child[top]
-        beam = {k: v[top] for k, v in engine.state_dict(grid=False).items()}
+        beam = engine.state_dict(grid=False, bins=top)
         path = path.repeat_interleave(K, dim=0)[top]
         path[:, depth] = targets[top]
     return len(sequence), path[alive].numpy()
@@ -94,6 +98,7 @@ def main(argv=None) -> int:
         ap.error("--episodes and --widths must be >= 1, --room-weight finite")
     from tibin._io import write_json_atomic
     from tibin.engine import PackingEngine
+    from tibin.evaluate import mean_and_se
     from tibin.policies import make_policy
     from tibin.setting import resolve_setting
 
@@ -129,9 +134,8 @@ def main(argv=None) -> int:
     print(f"| width | utilization | paired with width {first} |")
     print("| ---: | ---: | --- |")
     for r in rows:
-        d = np.asarray(r["utilization"]) - greedy
-        se = d.std(ddof=1) / np.sqrt(len(d)) if len(d) > 1 else 0.0
-        r["mean"], r["paired"], r["paired_se"] = float(np.mean(r["utilization"])), float(d.mean()), float(se)
+        r["paired"], se = mean_and_se(np.asarray(r["utilization"]) - greedy)
+        r["mean"], r["paired_se"] = float(np.mean(r["utilization"])), se if np.isfinite(se) else None
         print(f"| {r['width']} | {r['mean']:.2f} % | {r['paired']:+.2f} +- {se:.2f} |")
     write_json_atomic(
         args.out,

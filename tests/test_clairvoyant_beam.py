@@ -4,12 +4,11 @@ accepts, and bad input is one line."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 
 import numpy as np
 import pytest
-from test_benchmark_outputs import BENCH
+from test_benchmark_outputs import _load
 
 from tibin.evaluate import evaluate
 from tibin.policies import make_policy
@@ -18,11 +17,7 @@ from tibin.setting import resolve_setting
 
 @pytest.fixture()
 def beam(monkeypatch):
-    monkeypatch.syspath_prepend(str(BENCH))
-    spec = importlib.util.spec_from_file_location("bench_clairvoyant_beam", BENCH / "clairvoyant_beam.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return _load("clairvoyant_beam", monkeypatch)
 
 
 def test_width_one_is_the_greedy_agent(beam, tmp_path):

@@ -143,3 +143,26 @@ def test_a_state_without_grid_candidates_loads_into_an_engine_with_them():
     second.show_grid()
     _assert_same(first, second, "after show_grid")
     PackingEngine(spec, 2).load_state_dict(plain)  # and into an engine without grid actions
+
+
+def test_a_snapshot_of_some_bins_is_those_bins_state():
+    """``state_dict(bins=idx)`` is ``state_dict()`` indexed by ``idx`` (repeats and order kept),
+    and it loads into an engine of ``len(idx)`` bins."""
+    init_taichi("cpu")
+    spec = ContainerSpec((10, 8, 6), support_rule="stable", allow_rotation=True)
+    eng = PackingEngine(spec, 4, grid_actions=16, grid_selection="corners")
+    rng = np.random.default_rng(3)
+    alive = np.ones(4, dtype=bool)
+    for _ in range(5):
+        items = rng.integers(1, 5, (4, 3)).astype(np.int32)
+        _step(eng, items, rng.integers(0, 16, 4).astype(np.int32), alive, True)
+    idx = torch.tensor([2, 0, 2])
+    whole, some = eng.state_dict(grid=False), eng.state_dict(grid=False, bins=idx)
+    assert whole.keys() == some.keys()
+    for k in whole:
+        assert torch.equal(some[k], whole[k][idx]), k
+    three = PackingEngine(spec, 3, grid_actions=16, grid_selection="corners")
+    three.load_state_dict(some)
+    assert torch.equal(three.state.heights[1], eng.state.heights[0])
+    assert torch.equal(three.state.heights[2], eng.state.heights[2])
+    assert int(eng.num_items.sum()) > 4  # bins with boxes in them

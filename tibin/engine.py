@@ -445,15 +445,20 @@ class PackingEngine:
         out.update({name: getattr(self, name) for name in names})
         return out
 
-    def state_dict(self, grid: bool = True) -> dict[str, torch.Tensor]:
+    def state_dict(self, grid: bool = True, bins: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """A copy of every bin's whole state: the :class:`~tibin.types.BinState` tensors (by
         field name), the current items and their evaluated candidates and actions (the
         attributes above), the last placement and, with grid actions (unless ``grid=False``:
         a state of the same keys whether grid actions were ever enabled or not), the grid
         candidates. :meth:`load_state_dict` puts it back, after which the engine continues bit
         for bit as the one it was taken from (with ``grid=False``, after the next
-        :meth:`show_grid`)."""
-        return {k: v.clone() for k, v in self._snapshot_tensors(grid).items()}
+        :meth:`show_grid`). ``bins`` (int64 indices, repeats allowed) copies only those bins,
+        in that order: the state of an engine of ``len(bins)`` bins (a search that keeps some
+        bins of many copies them without copying the rest)."""
+        tensors = self._snapshot_tensors(grid)
+        if bins is None:
+            return {k: v.clone() for k, v in tensors.items()}
+        return {k: v[bins] for k, v in tensors.items()}  # indexing copies
 
     def load_state_dict(self, state: dict) -> None:
         """Restore a :meth:`state_dict` of an engine of the same spec and number of bins

@@ -209,9 +209,15 @@ def paired_difference(result: EvalResult, other: EvalResult) -> tuple[float, flo
     theirs = {r.index: r.utilization for r in other.episodes}
     if set(mine) != set(theirs) or not mine:
         raise ValueError("paired_difference needs two evaluations of the same episodes")
-    diff = 100.0 * np.array([mine[k] - theirs[k] for k in sorted(mine)])
-    se = float(diff.std(ddof=1) / np.sqrt(len(diff))) if len(diff) > 1 else float("nan")
-    return float(diff.mean()), se
+    return mean_and_se(100.0 * np.array([mine[k] - theirs[k] for k in sorted(mine)]))
+
+
+def mean_and_se(values) -> tuple[float, float]:
+    """The mean of ``values`` (e.g. paired per-episode differences) and its standard error
+    (``nan`` for one value)."""
+    values = np.asarray(values, dtype=np.float64)
+    se = float(values.std(ddof=1) / np.sqrt(len(values))) if len(values) > 1 else float("nan")
+    return float(values.mean()), se
 
 
 def results_dict(spec: ContainerSpec, source_name: str, result: EvalResult, seed: int) -> dict:
