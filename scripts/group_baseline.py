@@ -140,34 +140,35 @@ def collect(engine, model, sequences, group_size: int, grid_options, spec) -> tu
     dev = engine.device
     engine.reset(torch.ones(B, dtype=torch.bool, device=dev))
     engine.enable_grid(*grid_options)
-    lengths = np.array([len(s) for s in sequences]).repeat(group_size)  # (B,)
+    # the bookkeeping stays on the engine's device: on a GPU a step reads back only what ends the
+    # loop (is any bin live) and what place_at checks, not the masks and items of every bin
+    lengths = torch.tensor([len(s) for s in sequences], device=dev).repeat_interleave(group_size)  # (B,)
     # each sequence's items, padded past its end (never read there)
-    padded = np.ones((len(sequences), max(lengths.max(), 1), 3), dtype=np.int32)
+    padded = np.ones((len(sequences), max(int(lengths.max()), 1), 3), dtype=np.int32)
     for g, s in enumerate(sequences):
         padded[g, : len(s)] = s
-    group = np.arange(B) // group_size
-    ptr = np.zeros(B, dtype=np.int64)
-    volume = np.zeros(B)
-    live = np.ones(B, dtype=bool)
+    padded = torch.as_tensor(padded, device=dev)
+    group = torch.arange(B, device=dev) // group_size
+    ptr = torch.zeros(B, dtype=torch.long, device=dev)
+    volume = torch.zeros(B, dtype=torch.float64, device=dev)
+    live = torch.ones(B, dtype=torch.bool, device=dev)
     keys = ("heights", "item", "features", "feasible", "action", "logprob", "bin")
     steps: dict[str, list] = {k: [] for k in keys}
     while True:
         live &= ptr < lengths
         if not live.any():
             break
-        items = np.where(live[:, None], padded[group, np.minimum(ptr, lengths - 1)], 0).astype(np.int32)
-        mask = torch.as_tensor(live).to(dev)
-        engine.show(torch.as_tensor(items).to(dev), mask)
-        live &= (engine.show_grid(mask) > 0).cpu().numpy()  # no candidate: the episode ends
+        items = torch.where(live[:, None], padded[group, torch.minimum(ptr, lengths - 1)], 0)
+        engine.show(items, live)
+        live &= engine.show_grid(live) > 0  # no candidate: the episode ends
         if not live.any():
             break
-        go = torch.as_tensor(live).to(dev)
         features = grid_action_features(engine, num_features=model.num_features)
         feasible = engine.grid_cand[..., kernels.CAND_FEASIBLE]
         logits, _ = model(engine.state.heights, engine.items, features, feasible, masked=True)
         dist = torch.distributions.Categorical(logits=logits)
         action = dist.sample()
-        rows = torch.nonzero(go).squeeze(1)
+        rows = torch.nonzero(live).squeeze(1)
         for key, value in (
             ("heights", engine.state.heights),
             ("item", engine.items),
@@ -179,10 +180,10 @@ def collect(engine, model, sequences, group_size: int, grid_options, spec) -> tu
             steps[key].append(value[rows].clone())
         steps["bin"].append(rows)
         targets, _ = engine.grid_targets(action)
-        engine.place_at(targets, go)
-        volume[live] += np.prod(items[live], axis=1)
-        ptr[live] += 1
-    return {k: torch.cat(v) for k, v in steps.items()}, volume / spec.volume
+        engine.place_at(targets, live)
+        volume += torch.where(live, items.prod(dim=1), 0).double()
+        ptr += live.long()
+    return {k: torch.cat(v) for k, v in steps.items()}, (volume / spec.volume).cpu().numpy()
 
 
 #: the :class:`Args` that may change the checkpoint's model (``None``: keep the checkpoint's)
