@@ -53,7 +53,7 @@ def beam_episode(engine, model, sequence, width: int, room_weight: float) -> tup
     slot = rows % K  # bin w * K + k tries its parent's candidate k
     path = torch.zeros((width, len(sequence), 3), dtype=torch.int32)  # each beam bin's targets
     for depth, item in enumerate(np.asarray(sequence, dtype=np.int32)):
-        engine.load_state_dict({k: v.repeat_interleave(K, dim=0) for k, v in beam.items()})
+        engine.load_state_dict(beam, bins=rows // K)  # bin w * K + k starts as beam bin w
         parent = alive.repeat_interleave(K)
         engine.show(torch.as_tensor(item).repeat(B, 1), parent)
         count = engine.show_grid(parent).long()

@@ -166,3 +166,43 @@ def test_a_snapshot_of_some_bins_is_those_bins_state():
     assert torch.equal(three.state.heights[1], eng.state.heights[0])
     assert torch.equal(three.state.heights[2], eng.state.heights[2])
     assert int(eng.num_items.sum()) > 4  # bins with boxes in them
+
+
+def test_a_snapshot_loads_into_chosen_bins():
+    """``load_state_dict(state, bins=idx)`` gives bin ``b`` the state's bin ``idx[b]`` (a state
+    of another number of bins, repeats allowed): the same as loading the state indexed by
+    ``idx``, bit for bit, and the engine steps on from it as that one does. Bad ``bins`` are
+    refused in one line and change nothing."""
+    init_taichi("cpu")
+    spec = ContainerSpec((10, 8, 6), support_rule="stable", allow_rotation=True)
+    kw = dict(grid_actions=16, grid_selection="corners")
+    src = PackingEngine(spec, 3, **kw)
+    rng = np.random.default_rng(5)
+    alive = np.ones(3, dtype=bool)
+    for _ in range(6):
+        _step(src, rng.integers(1, 5, (3, 3)).astype(np.int32), rng.integers(0, 16, 3), alive, True)
+    state = src.state_dict(grid=False)
+    idx = torch.tensor([2, 2, 0, 1, 2])
+    gathered, indexed = PackingEngine(spec, 5, **kw), PackingEngine(spec, 5, **kw)
+    gathered.load_state_dict(state, bins=idx)
+    indexed.load_state_dict({k: v[idx] for k, v in state.items()})
+    _assert_same(gathered, indexed, "after the load")
+    alive = np.ones(5, dtype=bool)
+    for _ in range(3):
+        items, actions = rng.integers(1, 5, (5, 3)).astype(np.int32), rng.integers(0, 16, 5)
+        _step(gathered, items, actions, alive.copy(), True)
+        _step(indexed, items, actions, alive, True)
+        _assert_same(gathered, indexed, "after a step")
+    assert int(gathered.num_items.sum()) > int(src.num_items[idx].sum())  # it did place boxes
+    before = gathered.state_dict()
+    for bad, match in (
+        (torch.tensor([0, 1, 2]), r"bins must have shape \(5,\)"),
+        (torch.tensor([0, 1, 2, 3, 0]), r"bins must be integers in 0..2"),
+        (torch.tensor([0.0, 1, 2, 0, 0]), "integer dtype"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            gathered.load_state_dict(state, bins=bad)
+    with pytest.raises(ValueError, match="'heights'.*past the bin axis"):
+        gathered.load_state_dict({**state, "heights": state["heights"][:, :4]}, bins=idx)
+    for k, v in gathered.state_dict().items():
+        assert torch.equal(v, before[k]), f"{k} changed by a refused load"

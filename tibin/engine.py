@@ -460,12 +460,16 @@ class PackingEngine:
             return {k: v.clone() for k, v in tensors.items()}
         return {k: v[bins] for k, v in tensors.items()}  # indexing copies
 
-    def load_state_dict(self, state: dict) -> None:
+    def load_state_dict(self, state: dict, bins: torch.Tensor | None = None) -> None:
         """Restore a :meth:`state_dict` of an engine of the same spec and number of bins
         (copied into this engine's tensors, which stay the ones the kernels use). A state
         without the grid candidates leaves this engine's grid actions unshown (as after
-        :meth:`enable_grid`: call :meth:`show_grid`). ``ValueError`` (nothing changed) on a
-        missing or unknown key, or a shape or dtype that is not this engine's."""
+        :meth:`enable_grid`: call :meth:`show_grid`). ``bins`` (``(num_bins,)`` int64 indices
+        into the state's bins, repeats allowed) gives bin ``b`` the state's bin ``bins[b]``:
+        a state of any number of bins then fits, and it is gathered straight into this engine's
+        tensors (a search that expands each kept bin into many copies builds no copy of the
+        state). ``ValueError`` (nothing changed) on a missing or unknown key, a shape or dtype
+        that is not this engine's, or ``bins`` of another length or outside the state."""
         if not isinstance(state, dict):
             raise ValueError(f"an engine state is a dict of tensors, got {type(state).__name__}")
         with_grid = bool(self.grid_actions) and any(k in state for k in self._GRID_TENSORS)
@@ -479,14 +483,24 @@ class PackingEngine:
         values = {}
         for name, dst in mine.items():
             src = torch.as_tensor(state[name])
-            if tuple(src.shape) != tuple(dst.shape) or src.dtype != dst.dtype:
+            shape = tuple(src.shape) if bins is None else (int(dst.shape[0]), *src.shape[1:])
+            if shape != tuple(dst.shape) or src.dtype != dst.dtype:
                 raise ValueError(
                     f"engine state {name!r}: {tuple(src.shape)} {src.dtype}, this engine's is "
-                    f"{tuple(dst.shape)} {dst.dtype}"
+                    f"{tuple(dst.shape)} {dst.dtype}" + ("" if bins is None else " (past the bin axis)")
                 )
             values[name] = src
+        if bins is not None:
+            size = {int(v.shape[0]) for v in values.values()}
+            if len(size) != 1:
+                raise ValueError(f"engine state: its tensors hold different numbers of bins {sorted(size)}")
+            bins = index_tensor(bins, "bins", (self.num_bins,), 0, size.pop(), self.device)
+            bins = bins.long()
         for name, dst in mine.items():
-            dst.copy_(values[name])
+            if bins is None:
+                dst.copy_(values[name])
+            else:
+                torch.index_select(values[name].to(dst.device), 0, bins, out=dst)
         if self.grid_actions and not with_grid:
             self.grid_pos.fill_(-1)
             for name in ("grid_cand", "grid_rank", "grid_count", "grid_total"):
