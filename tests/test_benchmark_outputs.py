@@ -22,6 +22,7 @@ QUICK = {
     "distributed_throughput": ["--num-bins", "2", "--num-steps", "2", "--updates", "1", "--warmup", "0"],
     "env_throughput": ["--quick", "--bins", "1", "--presets", "pct"],
     "heuristics": ["--quick", "--settings", "pct", "--policies", "grid-flat"],
+    "rollout_improvement": ["--top-k", "2", "--futures", "2", "--episodes", "1"],
     "robot_realism": ["--switches", "none", "--rules", "full", "--seeds", "0", "--boxes", "1"],
     "stability_sweep": ["--quick", "--settings", "pct", "--rules", "full", "--policies", "grid-flat"],
     "tune_grid_score": ["--quick"],

@@ -1,0 +1,233 @@
+"""What one step of online policy improvement is worth: the agent's choice checked by rollouts.
+
+    python benchmarks/rollout_improvement.py --policy pretrained:pct-stable --top-k 4 --futures 64 \
+        --episodes 40
+
+At each item, the agent's ``--top-k`` most likely feasible candidates are each placed in
+``--futures`` copies of the bin; copy ``j`` of every candidate is then finished by the greedy
+agent on the same sampled future ``j`` (items drawn from the setting's own generator with
+``--future-seed``, as many as are left of the sequence), and the candidate whose copies place the
+most volume on average is placed. This is Bertsekas' rollout algorithm: with exact averages it
+packs at least as well as the agent it rolls out. Unlike ``clairvoyant_beam.py`` it is online:
+it knows the current item and the item distribution, not the items to come, so what it gains
+over the agent is what a better policy could gain without foresight (and what distilling such
+a search into the agent could teach it). It is not a 2 ms policy: each decision steps
+``top-k x futures`` bins to the end of the episode.
+
+``--top-k 1`` is the greedy agent itself (checked against ``tibin.evaluate`` in
+``tests/test_rollout_improvement.py``). Each future is drawn for its episode and item only
+(``--future-seed``, sequence ``episode * 1000 + item``), so the results do not depend on
+``--workers``, which splits the episodes over processes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from _machine import add_outputs, args_record, check_outputs, load_average, machine_info
+
+DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "rollout_improvement.json"
+#: futures of episode ``e``'s item ``t`` are the generator's sequences from ``(e * STRIDE + t) * futures``
+#: (pct's sequences have 150 items, paper-m1's fewer: every item gets its own futures)
+STRIDE = 1000
+
+
+@torch.no_grad()
+def rollout_episode(
+    main, roll, model, sequence, future_source, episode: int, top_k: int, futures: int, record=None
+):
+    """``(placements (n, 3), changed)``: the ``(x, y, orientation)`` of each placed item of
+    ``sequence`` (``(N, 3)``) until one fits nowhere, and how many of them the rollouts moved away
+    from the agent's first choice. ``main`` holds 1 bin, ``roll`` ``top_k x futures`` bins, both
+    with the agent's grid actions enabled. ``record`` (a list) gets, for each decision the
+    rollouts made, ``(item index, candidates, mean volume placed after each)``."""
+    from tibin import kernels
+    from tibin.features import grid_action_features
+
+    def logits(engine):
+        features = grid_action_features(engine, num_features=model.num_features)
+        feasible = engine.grid_cand[..., kernels.CAND_FEASIBLE]
+        out, _ = model(engine.state.heights, engine.items, features, feasible, masked=True)
+        return out, feasible
+
+    R = top_k * futures
+    main.reset()
+    placements, changed = [], 0
+    for t, item in enumerate(np.asarray(sequence, dtype=np.int32)):
+        current = torch.as_tensor(item[None])
+        main.show(current, None, candidates=False)
+        count = int(main.show_grid()[0])
+        if count == 0:
+            break
+        scores, feasible = logits(main)
+        ok = (feasible[0] > 0) & (torch.arange(scores.shape[1]) < count)
+        order = torch.argsort(torch.where(ok, scores[0], -torch.inf), descending=True, stable=True)
+        cands = order[: min(top_k, int(ok.sum()))]
+        choice = cands[0]
+        if len(cands) > 1:
+            roll.load_state_dict(main.state_dict(grid=False), bins=torch.zeros(R, dtype=torch.long))
+            roll.show(current.repeat(R, 1), None, candidates=False)
+            roll.show_grid()
+            tried = torch.cat([cands, cands[:1].repeat(top_k - len(cands))]).repeat_interleave(futures)
+            roll.place_at(roll.grid_targets(tried)[0])
+            left = len(sequence) - t - 1
+            first = (episode * STRIDE + t) * futures
+            ahead = np.ones((futures, left, 3), dtype=np.int32)  # padded past a shorter future's end
+            length = np.zeros(futures, dtype=np.int64)
+            for j in range(futures):
+                drawn = future_source.sequence(first + j)[:left]
+                ahead[j, : len(drawn)], length[j] = drawn, len(drawn)
+            ahead = torch.as_tensor(np.tile(ahead, (top_k, 1, 1)))  # copy k * futures + j: future j
+            length = torch.as_tensor(np.tile(length, top_k))
+            volume = torch.zeros(R, dtype=torch.float64)
+            live = torch.ones(R, dtype=torch.bool)
+            for s in range(left):
+                live &= s < length
+                roll.show(ahead[:, s], live, candidates=False)
+                live &= roll.show_grid(live) > 0
+                if not live.any():
+                    break
+                roll.place_at(roll.grid_targets(logits(roll)[0].argmax(dim=1))[0], live)
+                volume += torch.where(live, ahead[:, s].prod(dim=1), 0).double()
+            means = volume.view(top_k, futures).mean(dim=1)[: len(cands)]
+            choice = cands[int(means.argmax())]
+            if record is not None:
+                record.append((t, cands.tolist(), means.tolist()))
+            changed += int(choice != cands[0])
+        target, _ = main.grid_targets(choice.view(1))
+        main.place_at(target)
+        placements.append(target[0].tolist())
+    return np.asarray(placements, dtype=np.int32).reshape(-1, 3), changed
+
+
+def _run(job: dict) -> list[dict]:
+    """Worker: the episodes ``job['episodes']`` (one process's share)."""
+    from tibin.engine import PackingEngine
+    from tibin.policies import make_policy
+    from tibin.setting import resolve_setting
+
+    torch.set_num_threads(1)
+    setting = resolve_setting(preset=job["preset"], support_rule=job["support"], seed=job["seed"])
+    spec = setting.spec
+    policy = make_policy(job["policy"], spec)
+    model = policy.model.eval()
+    grid, selection = policy.grid_options
+    futures = setting.source.reseeded(job["future_seed"])
+    main = PackingEngine(spec, 1)
+    main.enable_grid(grid, selection)
+    roll = PackingEngine(spec, job["top_k"] * job["futures"])
+    roll.enable_grid(grid, selection)
+    rows = []
+    for e in job["episodes"]:
+        seq = np.asarray(setting.source.sequence(e))
+        t0 = time.perf_counter()
+        placed, changed = rollout_episode(main, roll, model, seq, futures, e, job["top_k"], job["futures"])
+        n = len(placed)
+        rows.append(
+            {
+                "episode": e,
+                "utilization": 100 * float(np.prod(seq[:n], axis=1).sum()) / spec.volume,
+                "items": n,
+                "changed": changed,
+                "seconds": time.perf_counter() - t0,
+                "placements": placed.tolist(),
+            }
+        )
+        print(f"episode {e}: {rows[-1]['utilization']:.1f} %, {changed}/{n} changed", flush=True)
+    return rows
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--policy", default="pretrained:pct-stable", help="a grid-action agent")
+    ap.add_argument("--preset", default="pct")
+    ap.add_argument("--support", default="stable", help="support rule (stable)")
+    ap.add_argument("--top-k", type=int, default=4, help="the agent's candidates the rollouts compare (4)")
+    ap.add_argument("--futures", type=int, default=64, help="sampled futures per candidate (64)")
+    ap.add_argument("--episodes", type=int, default=20)
+    ap.add_argument("--first", type=int, default=0, help="first episode (0)")
+    ap.add_argument("--seed", type=int, default=30000, help="item seed of the episodes (30000)")
+    ap.add_argument("--future-seed", type=int, default=777, help="item seed of the sampled futures (777)")
+    ap.add_argument("--workers", type=int, default=1, help="processes that split the episodes (1)")
+    add_outputs(ap, DEFAULT_OUT)
+    args = ap.parse_args(argv)
+    check_outputs(args, ap)
+    for name in ("top_k", "futures", "episodes", "workers"):
+        if getattr(args, name) < 1:
+            ap.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+    if args.first < 0:
+        ap.error(f"--first must be >= 0, got {args.first}")
+    if args.future_seed == args.seed:
+        ap.error("--future-seed must differ from --seed (the futures would be the episodes themselves)")
+    from tibin._io import write_json_atomic
+    from tibin.evaluate import evaluate, mean_and_se
+    from tibin.policies import make_policy
+    from tibin.setting import resolve_setting
+
+    try:
+        setting = resolve_setting(preset=args.preset, support_rule=args.support, seed=args.seed)
+        policy = make_policy(args.policy, setting.spec)
+        if getattr(policy, "grid_options", None) is None:
+            raise ValueError(f"{args.policy} is not a grid-action agent")
+    except ValueError as exc:
+        ap.error(str(exc))
+    episodes = list(range(args.first, args.first + args.episodes))
+    base = {
+        k: getattr(args, k)
+        for k in ("policy", "preset", "support", "seed", "future_seed", "top_k", "futures")
+    }
+    jobs = [
+        {**base, "episodes": part.tolist()} for part in np.array_split(episodes, args.workers) if len(part)
+    ]
+    start_load, t0 = load_average(), time.perf_counter()
+    if len(jobs) == 1:
+        rows = _run(jobs[0])
+    else:
+        import multiprocessing as mp
+
+        with mp.get_context("spawn").Pool(len(jobs)) as pool:
+            rows = [r for part in pool.map(_run, jobs) for r in part]
+    seconds = time.perf_counter() - t0
+    res = evaluate(setting.spec, setting.source, policy, episodes, num_bins=min(len(episodes), 250))
+    agent = np.asarray([100 * e.utilization for e in res.episodes])
+    util = np.asarray([r["utilization"] for r in rows])
+    paired, se = mean_and_se(util - agent)
+    changed = sum(r["changed"] for r in rows) / max(sum(r["items"] for r in rows), 1)
+    print(f"\n{args.policy} on {args.preset} under {setting.spec.support_rule}, episodes {episodes[0]}..")
+    print(f"{episodes[-1]} of seed {args.seed}: top {args.top_k} candidates x {args.futures} futures\n")
+    print("| policy | utilization | paired with the agent | decisions changed | s per episode |")
+    print("| --- | ---: | --- | ---: | ---: |")
+    print(f"| the agent | {agent.mean():.2f} % | | | |")
+    print(
+        f"| rollouts | {util.mean():.2f} % | {paired:+.2f} +- {se:.2f} | {100 * changed:.1f} % | "
+        f"{np.mean([r['seconds'] for r in rows]):.1f} |"
+    )
+    command = "python benchmarks/rollout_improvement.py " + " ".join(sys.argv[1:] if argv is None else argv)
+    write_json_atomic(
+        args.out,
+        {
+            "machine": machine_info(),
+            "load_average_start": start_load,
+            "load_average_end": load_average(),
+            "command": command,
+            "args": args_record(args),
+            "support_rule": setting.spec.support_rule,
+            "seconds": seconds,
+            "agent_utilization": agent.tolist(),
+            "utilization": util.tolist(),
+            "paired": paired,
+            "paired_se": se if np.isfinite(se) else None,
+            "changed_share": changed,
+            "episodes": rows,
+        },
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

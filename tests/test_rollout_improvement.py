@@ -1,0 +1,146 @@
+"""``benchmarks/rollout_improvement.py``: ``--top-k 1`` is the greedy agent itself (the same
+utilizations as ``tibin.evaluate``), the rollout policy's bin is one the NumPy reference builds
+under ``stable``, the same run gives the same placements (over one process or two), and bad
+input is one line."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from test_benchmark_outputs import _load
+
+from tibin.evaluate import evaluate
+from tibin.policies import make_policy
+from tibin.setting import resolve_setting
+
+
+@pytest.fixture()
+def rollout(monkeypatch):
+    return _load("rollout_improvement", monkeypatch)
+
+
+def test_top_one_is_the_greedy_agent(rollout, tmp_path):
+    out = tmp_path / "r.json"
+    assert (
+        rollout.main(
+            ["--top-k", "1", "--futures", "1", "--episodes", "3", "--seed", "123", "--out", str(out)]
+        )
+        == 0
+    )
+    data = json.loads(out.read_text())
+    setting = resolve_setting(preset="pct", support_rule="stable", seed=123)
+    agent = make_policy("pretrained:pct-stable", setting.spec)
+    res = evaluate(setting.spec, setting.source, agent, range(3), num_bins=3)
+    expected = [100 * e.utilization for e in res.episodes]
+    np.testing.assert_allclose(data["utilization"], expected)
+    np.testing.assert_allclose(data["agent_utilization"], expected)
+    assert data["paired"] == 0 and data["changed_share"] == 0
+
+
+def test_the_rollout_bin_is_one_the_reference_builds(rollout):
+    """Top 3 x 4 futures on two episodes: every placement is feasible in the reference (its
+    ``place_at`` raises otherwise), they are the sequence's first items, the next item fits nowhere,
+    the rollouts did move some choices, and a second run places every item the same way."""
+    from tibin.engine import PackingEngine
+    from tibin.reference import ReferenceBin
+
+    setting = resolve_setting(preset="pct", support_rule="stable", seed=9)
+    agent = make_policy("pretrained:pct-stable", setting.spec)
+    engines = []
+    for bins in (1, 12):
+        engines.append(PackingEngine(setting.spec, bins))
+        engines[-1].enable_grid(*agent.grid_options)
+    futures = setting.source.reseeded(5)
+    moved = 0
+    for e in range(2):
+        seq = np.asarray(setting.source.sequence(e))
+        placed, changed = rollout.rollout_episode(*engines, agent.model, seq, futures, e, 3, 4)
+        again, _ = rollout.rollout_episode(*engines, agent.model, seq, futures, e, 3, 4)
+        assert np.array_equal(placed, again)
+        ref = ReferenceBin(setting.spec)
+        for item, (x, y, o) in zip(seq, placed):
+            ref.place_at(item, int(x), int(y), int(o))
+        n = len(placed)
+        assert 1 <= n < len(seq) and ref.best_grid_position(seq[n]) is None
+        moved += changed
+    assert moved > 0
+
+
+def test_each_candidate_is_valued_on_every_future(rollout):
+    """The batched rollouts (bin ``k * futures + j``: candidate ``k``, future ``j``) against each
+    candidate rolled out alone, one future at a time, by the greedy agent (``PPOPolicy.act``) in
+    a 1-bin engine: the same mean volumes, and the candidate with the best one is placed."""
+    from tibin.engine import PackingEngine
+
+    setting = resolve_setting(preset="pct", support_rule="stable", seed=11)
+    agent = make_policy("pretrained:pct-stable", setting.spec)
+    main, roll, alone = (PackingEngine(setting.spec, n) for n in (1, 6, 1))
+    for engine in (main, roll, alone):
+        engine.enable_grid(*agent.grid_options)
+    futures = setting.source.reseeded(3)
+    seq = np.asarray(setting.source.sequence(0))
+    record: list = []
+    placed, _ = rollout.rollout_episode(main, roll, agent.model, seq, futures, 0, 3, 2, record=record)
+    # a decision whose candidates all differ (the first ones may be mirror images: equal values)
+    t, cands, means = next(r for r in record if len(r[1]) == 3 and len(set(r[2])) == 3)
+
+    def show(item):
+        alone.show(torch.as_tensor(item[None]), None, candidates=False)
+        return int(alone.show_grid()[0])
+
+    def at_decision():  # the bin as the decision found it, its item shown
+        alone.reset()
+        for item, target in zip(seq[:t], placed[:t]):
+            show(item)
+            alone.place_at(torch.as_tensor(target[None]))
+        show(seq[t])
+
+    for k, cand in enumerate(cands):
+        total = 0.0
+        for j in range(2):
+            at_decision()
+            alone.place_at(alone.grid_targets(torch.tensor([cand]))[0])
+            for item in futures.sequence((0 * rollout.STRIDE + t) * 2 + j)[: len(seq) - t - 1]:
+                if show(item) == 0:
+                    break
+                alone.place_at(agent.act(alone, torch.ones(1, dtype=torch.bool)).targets)
+                total += float(np.prod(item))
+        assert total / 2 == pytest.approx(means[k]), (k, cand)
+    at_decision()
+    best = cands[int(np.argmax(means))]
+    assert alone.grid_targets(torch.tensor([best]))[0][0].tolist() == placed[t].tolist()
+
+
+def test_two_workers_give_the_same_run(tmp_path):
+    """The script as run from the command line (its workers are spawned processes)."""
+    runs = []
+    for workers in ("1", "2"):
+        out = tmp_path / f"w{workers}.json"
+        argv = ["--top-k", "2", "--futures", "2", "--episodes", "2", "--workers", workers, "--out", str(out)]
+        script = str(Path(__file__).resolve().parents[1] / "benchmarks" / "rollout_improvement.py")
+        subprocess.run([sys.executable, script, *argv], check=True, capture_output=True)
+        runs.append(
+            [{k: v for k, v in r.items() if k != "seconds"} for r in json.loads(out.read_text())["episodes"]]
+        )
+    assert runs[0] == runs[1] and [r["episode"] for r in runs[0]] == [0, 1]
+
+
+def test_bad_input_is_one_line(rollout, capsys):
+    for argv, message in (
+        (["--policy", "grid-flat"], "grid-flat is not a grid-action agent"),
+        (["--policy", "pretrained:pct"], "not stable"),  # trained under partial
+        (["--top-k", "0"], "--top-k must be >= 1"),
+        (["--futures", "0"], "--futures must be >= 1"),
+        (["--first", "-1"], "--first must be >= 0"),
+        (["--seed", "5", "--future-seed", "5"], "--future-seed must differ from --seed"),
+    ):
+        with pytest.raises(SystemExit) as exc:
+            rollout.main(argv)
+        err = capsys.readouterr().err
+        assert exc.value.code == 2 and message in err and "Traceback" not in err, (argv, err)
