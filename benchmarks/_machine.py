@@ -100,3 +100,32 @@ def check_outputs(args, ap=None) -> None:
 def args_record(args) -> dict[str, Any]:
     """The parsed arguments as the JSON results record them (paths as strings)."""
     return {k: os.fspath(v) if isinstance(v, Path) else v for k, v in vars(args).items()}
+
+
+def grid_agent(ap, args):
+    """``(setting, policy)``: the setting of ``args.preset`` / ``args.support`` / ``args.seed``
+    and the grid-action agent ``args.policy`` made for it; the parser's one-line error (exit 2)
+    for a policy that is not such an agent or was trained for another setting. The searches
+    over an agent's candidates (``clairvoyant_beam.py``, ``rollout_improvement.py``) start so."""
+    from tibin.policies import make_policy
+    from tibin.setting import resolve_setting
+
+    try:
+        setting = resolve_setting(preset=args.preset, support_rule=args.support, seed=args.seed)
+        policy = make_policy(args.policy, setting.spec)
+        if getattr(policy, "grid_options", None) is None:
+            raise ValueError(f"{args.policy} is not a grid-action agent")
+    except ValueError as exc:
+        ap.error(str(exc))
+    return setting, policy
+
+
+def run_record(start_load, command: str) -> dict[str, Any]:
+    """The head of a results file: :func:`machine_info`, the load averages when the run started
+    (``start_load``, from :func:`load_average`) and now, and the command that made it."""
+    return {
+        "machine": machine_info(),
+        "load_average_start": start_load,
+        "load_average_end": load_average(),
+        "command": command,
+    }

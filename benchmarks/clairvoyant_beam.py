@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from _machine import add_outputs, args_record, check_outputs, load_average, machine_info
+from _machine import add_outputs, args_record, check_outputs, grid_agent, load_average, run_record
 
 DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "clairvoyant_beam.json"
 
@@ -99,17 +99,9 @@ def main(argv=None) -> int:
     from tibin._io import write_json_atomic
     from tibin.engine import PackingEngine
     from tibin.evaluate import mean_and_se
-    from tibin.policies import make_policy
-    from tibin.setting import resolve_setting
 
-    try:
-        setting = resolve_setting(preset=args.preset, support_rule=args.support, seed=args.seed)
-        policy = make_policy(args.policy, setting.spec)
-        if getattr(policy, "grid_options", None) is None:
-            raise ValueError(f"{args.policy} is not a grid-action agent")
-        model, (grid, selection) = policy.model, policy.grid_options
-    except ValueError as exc:
-        ap.error(str(exc))
+    setting, policy = grid_agent(ap, args)
+    model, (grid, selection) = policy.model, policy.grid_options
     torch.set_num_threads(1)
     model.eval()
     spec = setting.spec
@@ -140,10 +132,7 @@ def main(argv=None) -> int:
     write_json_atomic(
         args.out,
         {
-            "machine": machine_info(),
-            "load_average_start": start_load,
-            "load_average_end": load_average(),
-            "command": command,
+            **run_record(start_load, command),
             "args": args_record(args),
             "support_rule": spec.support_rule,
             "rows": rows,

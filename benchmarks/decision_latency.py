@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 # _machine is beside this script and sets up the checkout
-from _machine import add_outputs, check_outputs, load_average, machine_info
+from _machine import add_outputs, check_outputs, load_average, run_record
 
 from tibin._io import write_json_atomic
 
@@ -128,10 +128,7 @@ def main(argv=None) -> int:
     write_json_atomic(
         out,
         {
-            "machine": machine_info(),
-            "load_average_start": start_load,
-            "load_average_end": load_average(),
-            "command": command,
+            **run_record(start_load, command),
             "preset": args.preset,
             "support_rule": setting.spec.support_rule,
             "core": core,

@@ -27,7 +27,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 # _machine is beside this script and sets up the checkout
-from _machine import add_outputs, check_outputs, load_average, machine_info
+from _machine import add_outputs, check_outputs, load_average, run_record
 
 from tibin._io import atomic_write, write_json_atomic
 from tibin.maniskill_task.realism import SWITCHES, parse_realism
@@ -143,10 +143,7 @@ def main(argv=None) -> int:
 
     def write(finished: bool) -> None:
         data = {
-            "machine": machine_info(),
-            "load_average_start": start_load,
-            "load_average_end": load_average(),
-            "command": command,
+            **run_record(start_load, command),
             "boxes": args.boxes,
             "policy": args.policy,
             "switches": {sw: parse_realism(sw).__dict__ for sw in args.switches},

@@ -27,7 +27,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 # _machine is beside this script and sets up the checkout
-from _machine import add_outputs, check_outputs, load_average, machine_info
+from _machine import add_outputs, check_outputs, load_average, run_record
 
 from tibin._io import atomic_write, write_json_atomic
 from tibin.evaluate import evaluate, results_dict, summary
@@ -159,10 +159,7 @@ def main(argv=None) -> int:
         is stopped keeps what it measured)."""
         total = time.perf_counter() - t0
         data = {
-            "machine": machine_info(),
-            "load_average_start": start_load,
-            "load_average_end": load_average(),
-            "command": command,
+            **run_record(start_load, command),
             "cell_size_m": CELL_M,
             "seed": args.seed,
             "solver_iterations": iterations,
