@@ -33,7 +33,7 @@ from _machine import add_outputs, args_record, check_outputs, grid_agent, load_a
 
 DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "rollout_improvement.json"
 #: futures of episode ``e``'s item ``t`` are the generator's sequences from ``(e * STRIDE + t) * futures``
-#: (pct's sequences have 150 items, paper-m1's fewer: every item gets its own futures)
+#: on: each of an episode's first STRIDE items gets futures of its own (a pct bin closes after about 30)
 STRIDE = 1000
 
 
@@ -64,6 +64,10 @@ def rollout_episode(
         count = int(main.show_grid()[0])
         if count == 0:
             break
+        if t >= STRIDE:
+            raise ValueError(
+                f"episode {episode} placed {STRIDE} items: the futures of its next ones would repeat"
+            )
         scores, feasible = logits(main)
         ok = (feasible[0] > 0) & (torch.arange(scores.shape[1]) < count)
         order = torch.argsort(torch.where(ok, scores[0], -torch.inf), descending=True, stable=True)
@@ -177,13 +181,16 @@ def main(argv=None) -> int:
         {**base, "episodes": part.tolist()} for part in np.array_split(episodes, args.workers) if len(part)
     ]
     start_load, t0 = load_average(), time.perf_counter()
-    if len(jobs) == 1:
-        rows = _run(jobs[0])
-    else:
-        import multiprocessing as mp
+    try:
+        if len(jobs) == 1:
+            rows = _run(jobs[0])
+        else:
+            import multiprocessing as mp
 
-        with mp.get_context("spawn").Pool(len(jobs)) as pool:
-            rows = [r for part in pool.map(_run, jobs) for r in part]
+            with mp.get_context("spawn").Pool(len(jobs)) as pool:
+                rows = [r for part in pool.map(_run, jobs) for r in part]
+    except ValueError as exc:  # an episode too long for its futures (a worker's raises here too)
+        ap.error(str(exc))
     seconds = time.perf_counter() - t0
     res = evaluate(setting.spec, setting.source, policy, episodes, num_bins=min(len(episodes), 250))
     agent = np.asarray([100 * e.utilization for e in res.episodes])

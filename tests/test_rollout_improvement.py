@@ -144,3 +144,9 @@ def test_bad_input_is_one_line(rollout, capsys):
             rollout.main(argv)
         err = capsys.readouterr().err
         assert exc.value.code == 2 and message in err and "Traceback" not in err, (argv, err)
+    # an episode longer than the futures' stride: one line, not a traceback from the worker
+    rollout.STRIDE = 3
+    with pytest.raises(SystemExit) as exc:
+        rollout.main(["--top-k", "2", "--futures", "1", "--episodes", "1"])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and "episode 0 placed 3 items" in err and "Traceback" not in err, err
