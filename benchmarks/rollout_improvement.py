@@ -39,15 +39,18 @@ STRIDE = 1000
 
 @torch.no_grad()
 def rollout_episode(
-    main, roll, model, sequence, future_source, episode: int, top_k: int, futures: int, record=None
+    main, roll, agent, sequence, future_source, episode: int, top_k: int, futures: int, record=None
 ):
     """``(placements (n, 3), changed)``: the ``(x, y, orientation)`` of each placed item of
     ``sequence`` (``(N, 3)``) until one fits nowhere, and how many of them the rollouts moved away
-    from the agent's first choice. ``main`` holds 1 bin, ``roll`` ``top_k x futures`` bins, both
+    from the agent's first choice. ``agent`` is a greedy grid-action
+    :class:`~tibin.policy.agent.PPOPolicy`. ``main`` holds 1 bin, ``roll`` ``top_k x futures`` bins, both
     with the agent's grid actions enabled. ``record`` (a list) gets, for each decision the
     rollouts made, ``(item index, candidates, mean volume placed after each)``."""
     from tibin import kernels
     from tibin.features import grid_action_features
+
+    model = agent.model
 
     def logits(engine):
         features = grid_action_features(engine, num_features=model.num_features)
@@ -93,10 +96,11 @@ def rollout_episode(
             for s in range(left):
                 live &= s < length
                 roll.show(ahead[:, s], live, candidates=False)
-                live &= roll.show_grid(live) > 0
+                decision = agent.act(roll, live)  # the greedy agent, as tibin.evaluate runs it
+                live &= ~decision.closed
                 if not live.any():
                     break
-                roll.place_at(roll.grid_targets(logits(roll)[0].argmax(dim=1))[0], live)
+                roll.place_at(decision.targets, live)
                 volume += torch.where(live, ahead[:, s].prod(dim=1), 0).double()
             means = volume.view(top_k, futures).mean(dim=1)[: len(cands)]
             choice = cands[int(means.argmax())]
@@ -119,7 +123,6 @@ def _run(job: dict) -> list[dict]:
     setting = resolve_setting(preset=job["preset"], support_rule=job["support"], seed=job["seed"])
     spec = setting.spec
     policy = make_policy(job["policy"], spec)
-    model = policy.model.eval()
     grid, selection = policy.grid_options
     futures = setting.source.reseeded(job["future_seed"])
     main = PackingEngine(spec, 1)
@@ -130,7 +133,7 @@ def _run(job: dict) -> list[dict]:
     for e in job["episodes"]:
         seq = np.asarray(setting.source.sequence(e))
         t0 = time.perf_counter()
-        placed, changed = rollout_episode(main, roll, model, seq, futures, e, job["top_k"], job["futures"])
+        placed, changed = rollout_episode(main, roll, policy, seq, futures, e, job["top_k"], job["futures"])
         n = len(placed)
         rows.append(
             {

@@ -60,8 +60,8 @@ def test_the_rollout_bin_is_one_the_reference_builds(rollout):
     moved = 0
     for e in range(2):
         seq = np.asarray(setting.source.sequence(e))
-        placed, changed = rollout.rollout_episode(*engines, agent.model, seq, futures, e, 3, 4)
-        again, _ = rollout.rollout_episode(*engines, agent.model, seq, futures, e, 3, 4)
+        placed, changed = rollout.rollout_episode(*engines, agent, seq, futures, e, 3, 4)
+        again, _ = rollout.rollout_episode(*engines, agent, seq, futures, e, 3, 4)
         assert np.array_equal(placed, again)
         ref = ReferenceBin(setting.spec)
         for item, (x, y, o) in zip(seq, placed):
@@ -86,7 +86,7 @@ def test_each_candidate_is_valued_on_every_future(rollout):
     futures = setting.source.reseeded(3)
     seq = np.asarray(setting.source.sequence(0))
     record: list = []
-    placed, _ = rollout.rollout_episode(main, roll, agent.model, seq, futures, 0, 3, 2, record=record)
+    placed, _ = rollout.rollout_episode(main, roll, agent, seq, futures, 0, 3, 2, record=record)
     # a decision whose candidates all differ (the first ones may be mirror images: equal values)
     t, cands, means = next(r for r in record if len(r[1]) == 3 and len(set(r[2])) == 3)
 
