@@ -39,8 +39,8 @@ def beam_episode(engine, model, sequence, width: int, room_weight: float) -> tup
     """``(depth, paths)``: how many items of ``sequence`` (``(N, 3)``) the beam places, and the
     ``(S, depth, 3)`` targets ``(x, y, orientation)`` of the beam's ``S`` surviving bins, best
     first. ``engine`` holds ``width x K`` bins with ``K`` grid actions enabled."""
-    from tibin import kernels
-    from tibin.features import FEATURE_NAMES, NUM_FEATURES, grid_action_features
+    from tibin.features import FEATURE_NAMES, NUM_FEATURES
+    from tibin.policy.agent import grid_logits
 
     K = engine.grid_actions
     B = width * K
@@ -58,12 +58,8 @@ def beam_episode(engine, model, sequence, width: int, room_weight: float) -> tup
         engine.show(torch.as_tensor(item).repeat(B, 1), parent)
         count = engine.show_grid(parent).long()
         # room_share (the last feature) only where the score weighs it
-        features = grid_action_features(
-            engine, num_features=NUM_FEATURES if room_weight else model.num_features
-        )
-        feasible = engine.grid_cand[..., kernels.CAND_FEASIBLE]
-        logits, _ = model(
-            engine.state.heights, engine.items, features[..., : model.num_features], feasible, masked=True
+        logits, features, feasible = grid_logits(
+            model, engine, num_features=NUM_FEATURES if room_weight else None
         )
         valid = parent & (slot < count) & (feasible[rows, slot] > 0)
         if not valid.any():

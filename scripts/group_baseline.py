@@ -41,13 +41,12 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 import tyro  # noqa: E402
 
-from tibin import kernels  # noqa: E402
 from tibin._io import check_writable, run_cli  # noqa: E402
 from tibin.engine import PackingEngine, check_device  # noqa: E402
 from tibin.evaluate import evaluate  # noqa: E402
-from tibin.features import LEGACY_NUM_FEATURES, NUM_FEATURES, grid_action_features  # noqa: E402
+from tibin.features import LEGACY_NUM_FEATURES, NUM_FEATURES  # noqa: E402
 from tibin.memory import require_memory  # noqa: E402
-from tibin.policy.agent import PPOPolicy  # noqa: E402
+from tibin.policy.agent import PPOPolicy, grid_logits  # noqa: E402
 from tibin.policy.checkpoint import (  # noqa: E402
     SHAPE_DEFAULTS,
     agent_checkpoint,
@@ -163,9 +162,7 @@ def collect(engine, model, sequences, group_size: int, grid_options, spec) -> tu
         live &= engine.show_grid(live) > 0  # no candidate: the episode ends
         if not live.any():
             break
-        features = grid_action_features(engine, num_features=model.num_features)
-        feasible = engine.grid_cand[..., kernels.CAND_FEASIBLE]
-        logits, _ = model(engine.state.heights, engine.items, features, feasible, masked=True)
+        logits, features, feasible = grid_logits(model, engine)
         dist = torch.distributions.Categorical(logits=logits)
         action = dist.sample()
         rows = torch.nonzero(live).squeeze(1)

@@ -10,6 +10,31 @@ from .checkpoint import build_model, check_setting, load_checkpoint, load_model_
 from .model import ActorCritic
 
 
+def grid_logits(model: ActorCritic, engine, masked: bool = True, num_features: int | None = None):
+    """``(logits (B, K), features (B, K, F), feasible (B, K))``: ``model``'s scores of the grid
+    candidates ``engine`` shows (after its ``show_grid``), their action features and feasibility.
+    ``num_features`` (default the model's) may exceed the model's, for a caller that reads more
+    features than the model does (the model sees the first ones). The one place an agent's grid
+    scores are computed: :meth:`PPOPolicy.act`, the group-baseline trainer and the searches."""
+    from .. import kernels
+    from ..features import grid_action_features
+
+    num_features = model.num_features if num_features is None else num_features
+    if num_features < model.num_features:
+        raise ValueError(f"num_features {num_features} < the model's {model.num_features}")
+    features = grid_action_features(engine, num_features=num_features)
+    feasible = engine.grid_cand[..., kernels.CAND_FEASIBLE]
+    device = next(model.parameters()).device
+    logits, _ = model(
+        engine.state.heights.to(device),
+        engine.items.to(device),
+        features[..., : model.num_features].to(device),
+        feasible.to(device),
+        masked=masked,
+    )
+    return logits, features, feasible
+
+
 class PPOPolicy(Policy):
     """Chooses placements with a trained :class:`ActorCritic` (greedy by default): HHPPO
     actions, or grid candidates when ``grid_options = (grid_actions, grid_selection)`` is given."""
@@ -53,25 +78,22 @@ class PPOPolicy(Policy):
 
     @torch.no_grad()
     def act(self, engine, mask) -> Decision:
-        from .. import kernels
-        from ..features import action_features, grid_action_features
+        from ..features import action_features
 
         if self.grid_options is not None:
             engine.enable_grid(*self.grid_options)
             count = engine.show_grid(mask)
-            features = grid_action_features(engine, num_features=self.model.num_features)
-            feasible = engine.grid_cand[..., kernels.CAND_FEASIBLE]
+            logits, _, _ = grid_logits(self.model, engine, masked=self.masked)
         else:
             features = action_features(engine, num_features=self.model.num_features)
-            feasible = engine.action_feasible
-        model_device = next(self.model.parameters()).device
-        logits, _ = self.model(
-            engine.state.heights.to(model_device),
-            engine.items.to(model_device),
-            features.to(model_device),
-            feasible.to(model_device),
-            masked=self.masked,
-        )
+            device = next(self.model.parameters()).device
+            logits, _ = self.model(
+                engine.state.heights.to(device),
+                engine.items.to(device),
+                features.to(device),
+                engine.action_feasible.to(device),
+                masked=self.masked,
+            )
         if self.greedy:
             actions = logits.argmax(dim=1)
         else:
