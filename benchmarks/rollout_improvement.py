@@ -47,16 +47,7 @@ def rollout_episode(
     :class:`~tibin.policy.agent.PPOPolicy`. ``main`` holds 1 bin, ``roll`` ``top_k x futures`` bins, both
     with the agent's grid actions enabled. ``record`` (a list) gets, for each decision the
     rollouts made, ``(item index, candidates, mean volume placed after each)``."""
-    from tibin import kernels
-    from tibin.features import grid_action_features
-
-    model = agent.model
-
-    def logits(engine):
-        features = grid_action_features(engine, num_features=model.num_features)
-        feasible = engine.grid_cand[..., kernels.CAND_FEASIBLE]
-        out, _ = model(engine.state.heights, engine.items, features, feasible, masked=True)
-        return out, feasible
+    from tibin.policy.agent import grid_logits
 
     R = top_k * futures
     main.reset()
@@ -71,7 +62,7 @@ def rollout_episode(
             raise ValueError(
                 f"episode {episode} placed {STRIDE} items: the futures of its next ones would repeat"
             )
-        scores, feasible = logits(main)
+        scores, _, feasible = grid_logits(agent.model, main)
         ok = (feasible[0] > 0) & (torch.arange(scores.shape[1]) < count)
         order = torch.argsort(torch.where(ok, scores[0], -torch.inf), descending=True, stable=True)
         cands = order[: min(top_k, int(ok.sum()))]
@@ -132,8 +123,10 @@ def _run(job: dict) -> list[dict]:
     rows = []
     for e in job["episodes"]:
         seq = np.asarray(setting.source.sequence(e))
-        t0 = time.perf_counter()
-        placed, changed = rollout_episode(main, roll, policy, seq, futures, e, job["top_k"], job["futures"])
+        t0, decisions = time.perf_counter(), []
+        placed, changed = rollout_episode(
+            main, roll, policy, seq, futures, e, job["top_k"], job["futures"], record=decisions
+        )
         n = len(placed)
         rows.append(
             {
@@ -143,6 +136,9 @@ def _run(job: dict) -> list[dict]:
                 "changed": changed,
                 "seconds": time.perf_counter() - t0,
                 "placements": placed.tolist(),
+                # each decision the rollouts made: [item index, the agent's candidates in its order,
+                # the mean volume (cells) placed after each]: what scripts/distill_rollouts.py learns
+                "decisions": [[t, c, v] for t, c, v in decisions],
             }
         )
         print(f"episode {e}: {rows[-1]['utilization']:.1f} %, {changed}/{n} changed", flush=True)
