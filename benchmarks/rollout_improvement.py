@@ -35,6 +35,22 @@ DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "rollout_improvement
 #: futures of episode ``e``'s item ``t`` are the generator's sequences from ``(e * STRIDE + t) * futures``
 #: on: each of an episode's first STRIDE items gets futures of its own (a pct bin closes after about 30)
 STRIDE = 1000
+#: items of each future drawn at first (a pct bin closes after about 30); more when a rollout needs them
+FUTURE_BLOCK = 64
+
+
+def draw_futures(source, first: int, futures: int, n: int, top_k: int):
+    """``(ahead (top_k * futures, n, 3), length (top_k * futures,))``: the first ``n`` items of
+    ``source``'s sequences ``first .. first + futures - 1`` (padded with ones past a shorter
+    one's end), future ``j`` in rows ``k * futures + j``, and how many of them each has (``n``
+    for one that may go on). A sequence is drawn only as far as a rollout may need
+    (``prefix``), not to its full length (1,001 items on ``pct``)."""
+    ahead = np.ones((futures, n, 3), dtype=np.int32)
+    length = np.zeros(futures, dtype=np.int64)
+    for j in range(futures):
+        drawn = source.prefix(first + j, n)
+        ahead[j, : len(drawn)], length[j] = drawn, len(drawn)
+    return torch.as_tensor(np.tile(ahead, (top_k, 1, 1))), torch.as_tensor(np.tile(length, top_k))
 
 
 @torch.no_grad()
@@ -75,16 +91,12 @@ def rollout_episode(
             roll.place_at(roll.grid_targets(tried)[0])
             left = len(sequence) - t - 1
             first = (episode * STRIDE + t) * futures
-            ahead = np.ones((futures, left, 3), dtype=np.int32)  # padded past a shorter future's end
-            length = np.zeros(futures, dtype=np.int64)
-            for j in range(futures):
-                drawn = future_source.sequence(first + j)[:left]
-                ahead[j, : len(drawn)], length[j] = drawn, len(drawn)
-            ahead = torch.as_tensor(np.tile(ahead, (top_k, 1, 1)))  # copy k * futures + j: future j
-            length = torch.as_tensor(np.tile(length, top_k))
+            ahead, length = draw_futures(future_source, first, futures, min(left, FUTURE_BLOCK), top_k)
             volume = torch.zeros(R, dtype=torch.float64)
             live = torch.ones(R, dtype=torch.bool)
             for s in range(left):
+                if s == ahead.shape[1]:  # past the items drawn so far: draw twice as many
+                    ahead, length = draw_futures(future_source, first, futures, min(left, 2 * s), top_k)
                 live &= s < length
                 roll.show(ahead[:, s], live, candidates=False)
                 decision = agent.act(roll, live)  # the greedy agent, as tibin.evaluate runs it

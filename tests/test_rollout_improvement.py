@@ -72,11 +72,15 @@ def test_the_rollout_bin_is_one_the_reference_builds(rollout):
     assert moved > 0
 
 
-def test_each_candidate_is_valued_on_every_future(rollout):
+def test_each_candidate_is_valued_on_every_future(rollout, monkeypatch):
     """The batched rollouts (bin ``k * futures + j``: candidate ``k``, future ``j``) against each
     candidate rolled out alone, one future at a time, by the greedy agent (``PPOPolicy.act``) in
-    a 1-bin engine: the same mean volumes, and the candidate with the best one is placed."""
+    a 1-bin engine: the same mean volumes, and the candidate with the best one is placed. The
+    batched futures are drawn 3 items at first, then more as the rollouts need them (the whole
+    sequence in the single-bin rollouts): the same items."""
     from tibin.engine import PackingEngine
+
+    monkeypatch.setattr(rollout, "FUTURE_BLOCK", 3)
 
     setting = resolve_setting(preset="pct", support_rule="stable", seed=11)
     agent = make_policy("pretrained:pct-stable", setting.spec)
