@@ -149,8 +149,9 @@ def test_generator_matches_documented_recipe():
 def test_prefix_is_the_start_of_the_sequence():
     gen = UniformItemGenerator((1, 2, 3), (4, 5), (6, 7, 8, 9), seed=3, length=150)
     full = gen.sequence(4)
-    for n in (1, 63, 64, 65, 129, 150, 500):
+    for n in (0, 1, 63, 64, 65, 129, 150, 500):
         assert np.array_equal(gen.prefix(4, n), full[:n])
+    assert gen.prefix(4, 0).shape == (0, 3) and gen.prefix(4, 0).dtype == np.int32  # no block drawn
 
 
 def test_generator_uses_every_side():

@@ -154,3 +154,19 @@ def test_bad_input_is_one_line(rollout, capsys):
         rollout.main(["--top-k", "2", "--futures", "1", "--episodes", "1"])
     err = capsys.readouterr().err
     assert exc.value.code == 2 and "episode 0 placed 3 items" in err and "Traceback" not in err, err
+
+
+def test_a_sequence_packed_to_its_end(rollout):
+    """A sequence short enough to fit whole: the decision at its last item has no future to
+    roll out (every candidate is worth 0), so the agent's choice stands; nothing raises."""
+    from tibin.engine import PackingEngine
+
+    setting = resolve_setting(preset="pct", support_rule="stable", seed=9)
+    agent = make_policy("pretrained:pct-stable", setting.spec)
+    main, roll = PackingEngine(setting.spec, 1), PackingEngine(setting.spec, 4)
+    for engine in (main, roll):
+        engine.enable_grid(*agent.grid_options)
+    seq = np.asarray(setting.source.sequence(0))[:4]
+    record: list = []
+    placed, _ = rollout.rollout_episode(main, roll, agent, seq, setting.source.reseeded(5), 0, 2, 2, record)
+    assert len(placed) == 4 and record[-1][0] == 3 and record[-1][2] == [0.0] * len(record[-1][1])

@@ -102,7 +102,9 @@ class UniformItemGenerator(SeededGenerator):
 
     def prefix(self, index: int, n: int) -> np.ndarray:
         index = _check_index(index, self.name)
-        n = min(int(n), self.length)
+        n = max(0, min(int(n), self.length))
+        if n == 0:  # no block to draw (np.concatenate of none would raise)
+            return np.empty((0, 3), dtype=np.int32)
         num_blocks = -(-n // self.BLOCK_LEN)
         picks = np.concatenate(
             [
