@@ -284,11 +284,10 @@ def train(args: Args) -> dict:
     )
 
     out.mkdir(parents=True, exist_ok=True)
-    fields = ["epoch", "loss", "train_agreement", "validation_agreement"]
-    with open(out / "progress.csv", "w", newline="") as f:
-        csv.writer(f).writerow(fields)
     model.eval()
     history = [[0, None, agreement(model, train_set), agreement(model, val_set)]]
+    with open(out / "progress.csv", "w", newline="") as f:
+        csv.writer(f).writerows([["epoch", "loss", "train_agreement", "validation_agreement"], history[0]])
     print(f"start: the search's choice first in {100 * history[0][3]:.1f} % of the kept-out states")
     params = [p for p in model.parameters() if p.requires_grad]
     optimizer = torch.optim.Adam(params, lr=args.learning_rate, eps=1e-5)
@@ -315,8 +314,8 @@ def train(args: Args) -> dict:
             f"states), {100 * history[-1][3]:.1f} % (kept out)",
             flush=True,
         )
-    with open(out / "progress.csv", "a", newline="") as f:
-        csv.writer(f).writerows(history)
+        with open(out / "progress.csv", "a", newline="") as f:
+            csv.writer(f).writerow(history[-1])
     final = save_checkpoint(out / "final.pt", agent_checkpoint(run_args, spec, setting.name, model.eval()))
     summary = {
         "args": {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(args).items()},
