@@ -46,12 +46,10 @@ from tibin.engine import PackingEngine  # noqa: E402
 from tibin.evaluate import evaluate, paired_difference  # noqa: E402
 from tibin.policy.agent import PPOPolicy, grid_logits  # noqa: E402
 from tibin.policy.checkpoint import (  # noqa: E402
-    SHAPE_DEFAULTS,
     agent_checkpoint,
     build_model,
+    grid_fine_tune_args,
     init_model_from,
-    load_checkpoint,
-    resolve_checkpoint,
     save_checkpoint,
 )
 from tibin.setting import resolve_setting  # noqa: E402
@@ -237,14 +235,7 @@ def train(args: Args) -> dict:
         raise ValueError(f"--eval-seed {args.eval_seed} is the labels' item seed: evaluate on other episodes")
     setting = resolve_setting(preset=found["preset"], support_rule=found["support"], seed=int(found["seed"]))
     spec = setting.spec
-    data = load_checkpoint(resolve_checkpoint(args.init_from))
-    saved = {**SHAPE_DEFAULTS, **data["args"]}
-    if saved.get("action_mode") != "grid" or saved.get("invalid_action") != "mask":
-        raise ValueError(
-            f"{args.init_from} is not a grid-action agent with masked actions "
-            "(--action-mode grid --invalid-action mask)"
-        )
-    run_args = {**saved, "support": spec.support_rule, "preset": found["preset"], "init_from": args.init_from}
+    run_args, saved = grid_fine_tune_args(args.init_from, spec, found["preset"])
     run_args["distilled_from"] = [os.fspath(p) for p in args.labels]
     model = build_model(run_args, spec.container_dims)
     init_model_from(model, args.init_from, spec, run_args, saved)

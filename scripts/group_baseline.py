@@ -48,12 +48,10 @@ from tibin.features import LEGACY_NUM_FEATURES, NUM_FEATURES  # noqa: E402
 from tibin.memory import require_memory  # noqa: E402
 from tibin.policy.agent import PPOPolicy, grid_logits  # noqa: E402
 from tibin.policy.checkpoint import (  # noqa: E402
-    SHAPE_DEFAULTS,
     agent_checkpoint,
     build_model,
+    grid_fine_tune_args,
     init_model_from,
-    load_checkpoint,
-    resolve_checkpoint,
     save_checkpoint,
 )
 from tibin.policy.model import after_state_bytes  # noqa: E402
@@ -227,14 +225,7 @@ def train(args: Args) -> dict:
     device = torch.device(args.device)
     setting = resolve_setting(preset=args.preset, support_rule=args.support, seed=args.seed)
     spec = setting.spec
-    data = load_checkpoint(resolve_checkpoint(args.init_from))
-    saved = {**SHAPE_DEFAULTS, **data["args"]}
-    if saved.get("action_mode") != "grid" or saved.get("invalid_action") != "mask":
-        raise ValueError(
-            f"{args.init_from} is not a grid-action agent with masked actions "
-            "(--action-mode grid --invalid-action mask)"
-        )
-    run_args = {**saved, "support": spec.support_rule, "preset": args.preset, "init_from": args.init_from}
+    run_args, saved = grid_fine_tune_args(args.init_from, spec, args.preset)
     run_args.update({k: getattr(args, k) for k in RESHAPING if getattr(args, k) is not None})
     if run_args["afterstate"]:  # the most steps the model reads at once: a minibatch, or the bins
         steps = max(args.minibatch_size, args.groups * args.group_size)

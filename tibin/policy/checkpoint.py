@@ -446,3 +446,20 @@ def init_model_from(model: ActorCritic, name: str, spec, run_args: dict, default
             raise CheckpointError(f"{path} has a nonzero slot embedding: its grid agent is not one")
         state = {**state, "slot_embedding": torch.zeros_like(model.slot_embedding)}
     load_model_state(model, state, str(path))
+
+
+def grid_fine_tune_args(name: str, spec, preset: str) -> tuple[dict, dict]:
+    """``(run_args, saved)`` of a run that fine-tunes the grid-action agent ``name``
+    (``checkpoint:PATH`` / ``pretrained:NAME``) on ``preset`` under ``spec``'s support rule: its
+    training arguments with the run's ``support``, ``preset`` and ``init_from``, and the
+    checkpoint's own (with :data:`SHAPE_DEFAULTS` for keys an older one lacks), for
+    :func:`init_model_from`. A one-line ValueError unless it is a grid agent with masked actions
+    (the fine-tuning scripts' candidates and masks)."""
+    data = load_checkpoint(resolve_checkpoint(name))
+    saved = {**SHAPE_DEFAULTS, **data["args"]}
+    if saved.get("action_mode") != "grid" or saved.get("invalid_action") != "mask":
+        raise ValueError(
+            f"{name} is not a grid-action agent with masked actions "
+            "(--action-mode grid --invalid-action mask)"
+        )
+    return {**saved, "support": spec.support_rule, "preset": preset, "init_from": name}, saved
