@@ -55,20 +55,32 @@ def draw_futures(source, first: int, futures: int, n: int, top_k: int):
 
 @torch.no_grad()
 def rollout_episode(
-    main, roll, agent, sequence, future_source, episode: int, top_k: int, futures: int, record=None
+    main,
+    roll,
+    agent,
+    sequence,
+    future_source,
+    episode: int,
+    top_k: int,
+    futures: int,
+    record=None,
+    follow=None,
 ):
     """``(placements (n, 3), changed)``: the ``(x, y, orientation)`` of each placed item of
     ``sequence`` (``(N, 3)``) until one fits nowhere, and how many of them the rollouts moved away
     from the agent's first choice. ``agent`` is a greedy grid-action
     :class:`~tibin.policy.agent.PPOPolicy`. ``main`` holds 1 bin, ``roll`` ``top_k x futures`` bins, both
     with the agent's grid actions enabled. ``record`` (a list) gets, for each decision the
-    rollouts made, ``(item index, candidates, mean volume placed after each)``."""
+    rollouts made, ``(item index, candidates, mean volume placed after each)``. ``follow``
+    (``(n, 3)`` placements of an earlier run) places item ``t`` at ``follow[t]`` whatever the
+    rollouts choose, up to its end: the same decisions valued on other futures."""
     from tibin.policy.agent import grid_logits
 
     R = top_k * futures
     main.reset()
     placements, changed = [], 0
-    for t, item in enumerate(np.asarray(sequence, dtype=np.int32)):
+    items = np.asarray(sequence, dtype=np.int32)
+    for t, item in enumerate(items if follow is None else items[: len(follow)]):
         current = torch.as_tensor(item[None])
         main.show(current, None, candidates=False)
         count = int(main.show_grid()[0])
@@ -111,6 +123,8 @@ def rollout_episode(
                 record.append((t, cands.tolist(), means.tolist()))
             changed += int(choice != cands[0])
         target, _ = main.grid_targets(choice.view(1))
+        if follow is not None:
+            target = torch.as_tensor(np.asarray(follow[t], dtype=np.int32)[None])
         main.place_at(target)
         placements.append(target[0].tolist())
     return np.asarray(placements, dtype=np.int32).reshape(-1, 3), changed
@@ -136,8 +150,9 @@ def _run(job: dict) -> list[dict]:
     for e in job["episodes"]:
         seq = np.asarray(setting.source.sequence(e))
         t0, decisions = time.perf_counter(), []
+        follow = job["follow"][str(e)] if job.get("follow") else None
         placed, changed = rollout_episode(
-            main, roll, policy, seq, futures, e, job["top_k"], job["futures"], record=decisions
+            main, roll, policy, seq, futures, e, job["top_k"], job["futures"], decisions, follow
         )
         n = len(placed)
         rows.append(
@@ -157,6 +172,61 @@ def _run(job: dict) -> list[dict]:
     return rows
 
 
+def read_followed(ap, args, episodes) -> dict:
+    """The episodes (``{episode: row}``) of the ``--follow`` results file that lie in ``episodes``;
+    ``ap.error`` (one line) for a file that is not such a record or was made otherwise (another
+    agent, setting, item seed or top-k, or the same futures)."""
+    import json
+
+    try:
+        data = json.loads(args.follow.read_text())
+        made = data["args"]
+        rows = {int(r["episode"]): r for r in data["episodes"] if "decisions" in r}
+    except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError):
+        ap.error(f"--follow {args.follow}: not a readable rollout_improvement.py results file with decisions")
+    for key in ("policy", "preset", "support", "seed", "top_k"):
+        if made.get(key) != getattr(args, key):
+            ap.error(
+                f"--follow {args.follow}: made with --{key.replace('_', '-')} {made.get(key)}, "
+                f"not {getattr(args, key)}"
+            )
+    if made.get("future_seed") == args.future_seed:
+        ap.error(f"--follow {args.follow}: made with the same --future-seed {args.future_seed}: give another")
+    mine = {e: rows[e] for e in episodes if e in rows}
+    if not mine:
+        ap.error(f"--follow {args.follow}: none of episodes {episodes[0]}..{episodes[-1]} is in it")
+    return mine
+
+
+def label_agreement(rows, followed: dict, volume: int) -> dict:
+    """How alike two searches value the same decisions (``rows``: this run's, which followed
+    ``followed``'s placements): the share where both choose the same candidate, and for each
+    candidate after the agent's first, its value gap to the first (points) in both runs: the
+    spread of the true gaps (``signal_sd_points``, the covariance of the two estimates) and the
+    noise of one estimate (``noise_sd_points``, half the variance of their difference)."""
+    same, a, b = [], [], []
+    for row in rows:
+        theirs = {t: (c, v) for t, c, v in followed[row["episode"]]["decisions"]}
+        for t, cands, values in row["decisions"]:
+            if t not in theirs or theirs[t][0] != cands:  # an agent changed under the same name
+                raise ValueError(
+                    f"episode {row['episode']}, item {t}: the followed run's agent had other candidates"
+                )
+            other = theirs[t][1]
+            same.append(int(np.argmax(values)) == int(np.argmax(other)))
+            for k in range(1, len(cands)):
+                a.append(100 * (values[k] - values[0]) / volume)
+                b.append(100 * (other[k] - other[0]) / volume)
+    a, b = np.asarray(a), np.asarray(b)
+    many = len(a) > 1
+    return {
+        "decisions": len(same),
+        "same_choice": float(np.mean(same)) if same else None,
+        "signal_sd_points": float(np.sqrt(max(np.cov(a, b)[0, 1], 0))) if many else None,
+        "noise_sd_points": float(np.sqrt(np.var(a - b, ddof=1) / 2)) if many else None,
+    }
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--policy", default="pretrained:pct-stable", help="a grid-action agent")
@@ -169,6 +239,12 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=30000, help="item seed of the episodes (30000)")
     ap.add_argument("--future-seed", type=int, default=777, help="item seed of the sampled futures (777)")
     ap.add_argument("--workers", type=int, default=1, help="processes that split the episodes (1)")
+    ap.add_argument(
+        "--follow",
+        type=Path,
+        help="a previous run's results: place its placements and value its decisions on this run's "
+        "futures (--future-seed), to measure how often two searches choose alike",
+    )
     add_outputs(ap, DEFAULT_OUT)
     args = ap.parse_args(argv)
     check_outputs(args, ap)
@@ -188,6 +264,11 @@ def main(argv=None) -> int:
         k: getattr(args, k)
         for k in ("policy", "preset", "support", "seed", "future_seed", "top_k", "futures")
     }
+    followed = None
+    if args.follow is not None:
+        followed = read_followed(ap, args, episodes)
+        episodes = sorted(followed)
+        base["follow"] = {str(e): followed[e]["placements"] for e in episodes}
     jobs = [
         {**base, "episodes": part.tolist()} for part in np.array_split(episodes, args.workers) if len(part)
     ]
@@ -217,6 +298,19 @@ def main(argv=None) -> int:
         f"| rollouts | {util.mean():.2f} % | {paired:+.2f} +- {se:.2f} | {100 * changed:.1f} % | "
         f"{np.mean([r['seconds'] for r in rows]):.1f} |"
     )
+    agreement = None
+    if followed is not None:
+        try:
+            agreement = label_agreement(rows, followed, setting.spec.volume)
+        except ValueError as exc:
+            ap.error(str(exc))
+    if agreement is not None and agreement["noise_sd_points"] is not None:
+        print(
+            f"\nthe same {agreement['decisions']} decisions valued on two sets of futures: the same choice "
+            f"in {100 * agreement['same_choice']:.1f} %; a candidate's value gap to the agent's first "
+            f"choice spreads by {agreement['signal_sd_points']:.2f} points between candidates, its "
+            f"estimate's noise is {agreement['noise_sd_points']:.2f} points"
+        )
     command = "python benchmarks/rollout_improvement.py " + " ".join(sys.argv[1:] if argv is None else argv)
     write_json_atomic(
         args.out,
@@ -230,6 +324,7 @@ def main(argv=None) -> int:
             "paired": paired,
             "paired_se": se if np.isfinite(se) else None,
             "changed_share": changed,
+            "follow": agreement,
             "episodes": rows,
         },
     )

@@ -170,3 +170,52 @@ def test_a_sequence_packed_to_its_end(rollout):
     record: list = []
     placed, _ = rollout.rollout_episode(main, roll, agent, seq, setting.source.reseeded(5), 0, 2, 2, record)
     assert len(placed) == 4 and record[-1][0] == 3 and record[-1][2] == [0.0] * len(record[-1][1])
+
+
+def test_following_a_run_values_its_decisions_on_other_futures(rollout, tmp_path, capsys):
+    """``--follow``: the followed run's placements, the same decisions (item, candidates) valued
+    on this run's futures, and how alike the two searches choose; a run compared with itself
+    chooses alike everywhere, with no noise. A followed file made otherwise is one line."""
+    first = tmp_path / "a.json"
+    argv = ["--top-k", "2", "--futures", "2", "--episodes", "1", "--seed", "123"]
+    assert rollout.main([*argv, "--out", str(first)]) == 0
+    again = tmp_path / "b.json"
+    assert rollout.main([*argv, "--future-seed", "778", "--follow", str(first), "--out", str(again)]) == 0
+    a, b = (json.loads(p.read_text()) for p in (first, again))
+    assert b["episodes"][0]["placements"] == a["episodes"][0]["placements"]
+    ours, theirs = b["episodes"][0]["decisions"], a["episodes"][0]["decisions"]
+    assert [d[:2] for d in ours] == [d[:2] for d in theirs] and len(ours) == b["follow"]["decisions"] > 0
+    assert [d[2] for d in ours] != [d[2] for d in theirs]  # other futures, other values
+    same = np.mean([np.argmax(x[2]) == np.argmax(y[2]) for x, y in zip(ours, theirs)])
+    assert b["follow"]["same_choice"] == pytest.approx(same)
+    followed = {r["episode"]: r for r in a["episodes"]}
+    itself = rollout.label_agreement(a["episodes"], followed, 1000)
+    assert itself["same_choice"] == 1 and itself["noise_sd_points"] == 0
+    capsys.readouterr()
+    for extra, message in (
+        (["--follow", str(first)], "the same --future-seed 777"),
+        (["--future-seed", "5", "--follow", str(first), "--top-k", "3"], "made with --top-k 2, not 3"),
+        (["--future-seed", "5", "--follow", str(first), "--first", "4"], "none of episodes 4..4"),
+        (["--future-seed", "5", "--follow", str(tmp_path / "none.json")], "not a readable"),
+    ):
+        with pytest.raises(SystemExit) as exc:
+            rollout.main([*argv, *extra, "--out", str(tmp_path / "c.json")])
+        err = capsys.readouterr().err
+        assert exc.value.code == 2 and message in err and "Traceback" not in err, (extra, err)
+
+
+def test_label_agreement_separates_signal_from_noise(rollout):
+    """Two value estimates of the same gaps with independent noise (here uncorrelated with each
+    other and with the gaps): their covariance is the gaps' variance, half their difference's
+    variance the noise variance of one estimate."""
+    gaps = np.array([1.0, -1.0, 1.0, -1.0])  # points; variance 4 / 3
+    noise_a = np.array([0.5, 0.5, -0.5, -0.5])  # variance 1 / 3 each
+    noise_b = np.array([0.5, -0.5, -0.5, 0.5])
+    rows, followed = [], {}
+    for e in range(4):
+        rows.append({"episode": e, "decisions": [[0, [3, 7], [100.0, 100.0 + 10 * (gaps[e] + noise_a[e])]]]})
+        followed[e] = {"decisions": [[0, [3, 7], [100.0, 100.0 + 10 * (gaps[e] + noise_b[e])]]]}
+    out = rollout.label_agreement(rows, followed, 1000)
+    assert out["decisions"] == 4 and out["same_choice"] == 1
+    assert out["signal_sd_points"] == pytest.approx(np.sqrt(4 / 3))
+    assert out["noise_sd_points"] == pytest.approx(np.sqrt(1 / 3))
