@@ -203,8 +203,14 @@ def label_agreement(rows, followed: dict, volume: int) -> dict:
     ``followed``'s placements): the share where both choose the same candidate, and for each
     candidate after the agent's first, its value gap to the first (points) in both runs: the
     spread of the true gaps (``signal_sd_points``, the covariance of the two estimates) and the
-    noise of one estimate (``noise_sd_points``, half the variance of their difference)."""
-    same, a, b = [], [], []
+    noise of one estimate (``noise_sd_points``, half the variance of their difference); and the
+    followed run's changed choices (its best candidate not the agent's first), their gain over
+    the agent's first by the followed run's own values (``claimed_gain_points``, chosen on them:
+    biased up by its noise) and by this run's (``confirmed_gain_points`` and its standard error:
+    unbiased)."""
+    from tibin.evaluate import mean_and_se
+
+    same, a, b, claimed, confirmed = [], [], [], [], []
     for row in rows:
         theirs = {t: (c, v) for t, c, v in followed[row["episode"]]["decisions"]}
         for t, cands, values in row["decisions"]:
@@ -214,12 +220,21 @@ def label_agreement(rows, followed: dict, volume: int) -> dict:
                 )
             other = theirs[t][1]
             same.append(int(np.argmax(values)) == int(np.argmax(other)))
+            chosen = int(np.argmax(other))
+            if chosen:
+                claimed.append(100 * (other[chosen] - other[0]) / volume)
+                confirmed.append(100 * (values[chosen] - values[0]) / volume)
             for k in range(1, len(cands)):
                 a.append(100 * (values[k] - values[0]) / volume)
                 b.append(100 * (other[k] - other[0]) / volume)
     a, b = np.asarray(a), np.asarray(b)
     many = len(a) > 1
+    gain, gain_se = mean_and_se(confirmed) if confirmed else (None, None)
     return {
+        "changed": len(claimed),
+        "claimed_gain_points": float(np.mean(claimed)) if claimed else None,
+        "confirmed_gain_points": gain,
+        "confirmed_gain_se": gain_se if gain_se is not None and np.isfinite(gain_se) else None,
         "decisions": len(same),
         "same_choice": float(np.mean(same)) if same else None,
         "signal_sd_points": float(np.sqrt(max(np.cov(a, b)[0, 1], 0))) if many else None,
@@ -311,6 +326,13 @@ def main(argv=None) -> int:
             f"choice spreads by {agreement['signal_sd_points']:.2f} points between candidates, its "
             f"estimate's noise is {agreement['noise_sd_points']:.2f} points"
         )
+        if agreement["confirmed_gain_se"] is not None:
+            print(
+                f"the followed run's {agreement['changed']} changed choices gain "
+                f"{agreement['claimed_gain_points']:+.3f} points over the agent's first by its own "
+                f"futures, {agreement['confirmed_gain_points']:+.3f} +- {agreement['confirmed_gain_se']:.3f} "
+                "on these"
+            )
     command = "python benchmarks/rollout_improvement.py " + " ".join(sys.argv[1:] if argv is None else argv)
     write_json_atomic(
         args.out,

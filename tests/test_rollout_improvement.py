@@ -219,3 +219,9 @@ def test_label_agreement_separates_signal_from_noise(rollout):
     assert out["decisions"] == 4 and out["same_choice"] == 1
     assert out["signal_sd_points"] == pytest.approx(np.sqrt(4 / 3))
     assert out["noise_sd_points"] == pytest.approx(np.sqrt(1 / 3))
+    # the followed run changed the decisions of gaps + noise_b > 0 (episodes 0 and 2): it saw
+    # +1.5 and +0.5 points, these futures +1.5 and +0.5 too
+    assert out["changed"] == 2 and out["claimed_gain_points"] == pytest.approx(1.0)
+    assert out["confirmed_gain_points"] == pytest.approx(1.0) and out["confirmed_gain_se"] == pytest.approx(
+        0.5
+    )
