@@ -65,6 +65,7 @@ def rollout_episode(
     futures: int,
     record=None,
     follow=None,
+    min_gain: float = 0.0,
 ):
     """``(placements (n, 3), changed)``: the ``(x, y, orientation)`` of each placed item of
     ``sequence`` (``(N, 3)``) until one fits nowhere, and how many of them the rollouts moved away
@@ -73,7 +74,9 @@ def rollout_episode(
     with the agent's grid actions enabled. ``record`` (a list) gets, for each decision the
     rollouts made, ``(item index, candidates, mean volume placed after each)``. ``follow``
     (``(n, 3)`` placements of an earlier run) places item ``t`` at ``follow[t]`` whatever the
-    rollouts choose, up to its end: the same decisions valued on other futures."""
+    rollouts choose, up to its end: the same decisions valued on other futures. ``min_gain``
+    (cells): the best candidate replaces the agent's first choice only if its mean beats the
+    first's by more than this (``--min-gain`` in points); the record keeps every mean."""
     from tibin.policy.agent import grid_logits
 
     R = top_k * futures
@@ -118,7 +121,8 @@ def rollout_episode(
                 roll.place_at(decision.targets, live)
                 volume += torch.where(live, ahead[:, s].prod(dim=1), 0).double()
             means = volume.view(top_k, futures).mean(dim=1)[: len(cands)]
-            choice = cands[int(means.argmax())]
+            best = int(means.argmax())
+            choice = cands[best if means[best] - means[0] > min_gain else 0]
             if record is not None:
                 record.append((t, cands.tolist(), means.tolist()))
             changed += int(choice != cands[0])
@@ -151,8 +155,9 @@ def _run(job: dict) -> list[dict]:
         seq = np.asarray(setting.source.sequence(e))
         t0, decisions = time.perf_counter(), []
         follow = job["follow"][str(e)] if job.get("follow") else None
+        min_gain = job["min_gain"] * spec.volume / 100  # points -> cells
         placed, changed = rollout_episode(
-            main, roll, policy, seq, futures, e, job["top_k"], job["futures"], decisions, follow
+            main, roll, policy, seq, futures, e, job["top_k"], job["futures"], decisions, follow, min_gain
         )
         n = len(placed)
         rows.append(
@@ -255,6 +260,13 @@ def main(argv=None) -> int:
     ap.add_argument("--future-seed", type=int, default=777, help="item seed of the sampled futures (777)")
     ap.add_argument("--workers", type=int, default=1, help="processes that split the episodes (1)")
     ap.add_argument(
+        "--min-gain",
+        type=float,
+        default=0.0,
+        help="points of the container's volume by which the best candidate must beat the agent's "
+        "first choice on the futures to replace it (0: any gain)",
+    )
+    ap.add_argument(
         "--follow",
         type=Path,
         help="a previous run's results: place its placements and value its decisions on this run's "
@@ -268,6 +280,8 @@ def main(argv=None) -> int:
             ap.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
     if args.first < 0:
         ap.error(f"--first must be >= 0, got {args.first}")
+    if not (np.isfinite(args.min_gain) and args.min_gain >= 0):
+        ap.error(f"--min-gain must be a finite number >= 0, got {args.min_gain}")
     if args.future_seed == args.seed:
         ap.error("--future-seed must differ from --seed (the futures would be the episodes themselves)")
     from tibin._io import write_json_atomic
@@ -277,7 +291,7 @@ def main(argv=None) -> int:
     episodes = list(range(args.first, args.first + args.episodes))
     base = {
         k: getattr(args, k)
-        for k in ("policy", "preset", "support", "seed", "future_seed", "top_k", "futures")
+        for k in ("policy", "preset", "support", "seed", "future_seed", "top_k", "futures", "min_gain")
     }
     followed = None
     if args.follow is not None:
@@ -305,7 +319,8 @@ def main(argv=None) -> int:
     paired, se = mean_and_se(util - agent)
     changed = sum(r["changed"] for r in rows) / max(sum(r["items"] for r in rows), 1)
     print(f"\n{args.policy} on {args.preset} under {setting.spec.support_rule}, episodes {episodes[0]}..")
-    print(f"{episodes[-1]} of seed {args.seed}: top {args.top_k} candidates x {args.futures} futures\n")
+    gate = f", changed only when {args.min_gain:g} points better" if args.min_gain else ""
+    print(f"{episodes[-1]} of seed {args.seed}: top {args.top_k} candidates x {args.futures} futures{gate}\n")
     print("| policy | utilization | paired with the agent | decisions changed | s per episode |")
     print("| --- | ---: | --- | ---: | ---: |")
     print(f"| the agent | {agent.mean():.2f} % | | | |")

@@ -225,3 +225,36 @@ def test_label_agreement_separates_signal_from_noise(rollout):
     assert out["confirmed_gain_points"] == pytest.approx(1.0) and out["confirmed_gain_se"] == pytest.approx(
         0.5
     )
+
+
+def test_min_gain_keeps_the_agents_choice_unless_the_rollouts_beat_it_by_that_much(rollout):
+    """``min_gain`` (cells): a decision leaves the agent's first choice only where the best mean
+    beats the first's by more than it (so the changes are counted from the record), and a gain
+    no rollout reaches gives the greedy agent's placements."""
+    from tibin.engine import PackingEngine
+
+    setting = resolve_setting(preset="pct", support_rule="stable", seed=21)
+    agent = make_policy("pretrained:pct-stable", setting.spec)
+    main, roll = PackingEngine(setting.spec, 1), PackingEngine(setting.spec, 6)
+    for engine in (main, roll):
+        engine.enable_grid(*agent.grid_options)
+    seq = np.asarray(setting.source.sequence(0))
+    futures = setting.source.reseeded(4)
+    runs, records = {}, {}
+    for gain in (0.0, None, 1e9):
+        if gain is None:  # between: the median gain of the changes made at 0
+            gain = float(np.median([max(v) - v[0] for _, _, v in records[0.0] if max(v) > v[0]]))
+        record: list = []
+        placed, changed = rollout.rollout_episode(
+            main, roll, agent, seq, futures, 0, 3, 2, record, None, gain
+        )
+        assert changed == sum(int(max(v) - v[0] > gain) for _, _, v in record), gain
+        runs[gain], records[gain] = (placed, changed), record
+    gain = sorted(runs)[1]
+    between = [max(v) - v[0] for _, _, v in records[gain]]
+    assert any(0 < g <= gain for g in between) and any(g > gain for g in between)  # kept, changed
+    assert runs[0.0][1] > 0 and runs[1e9][1] == 0
+    one = PackingEngine(setting.spec, 1)  # top 1: the greedy agent (checked against tibin.evaluate above)
+    one.enable_grid(*agent.grid_options)
+    greedy, _ = rollout.rollout_episode(main, one, agent, seq, futures, 0, 1, 1)
+    assert np.array_equal(runs[1e9][0], greedy) and not np.array_equal(runs[0.0][0], greedy)
