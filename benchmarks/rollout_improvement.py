@@ -18,6 +18,12 @@ a search into the agent could teach it). It is not a 2 ms policy: each decision 
 ``tests/test_rollout_improvement.py``). Each future is drawn for its episode and item only
 (``--future-seed``, sequence ``episode * 1000 + item``), so the results do not depend on
 ``--workers``, which splits the episodes over processes.
+
+``--min-gain P`` leaves the agent's first choice unless the best candidate beats it by more than
+``P`` points on the futures. ``--follow RUN`` places an earlier run's placements and values its
+decisions on this run's futures: how often two searches choose alike, and what the first run's
+changes gain on independent futures (``label_agreement``). Each episode's row records its
+decisions, the labels of ``scripts/distill_rollouts.py``.
 """
 
 from __future__ import annotations
