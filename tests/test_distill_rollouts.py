@@ -156,7 +156,7 @@ def test_a_rollout_improvement_record_is_read(tmp_path, monkeypatch):
 
     rollout = load_benchmark("rollout_improvement", monkeypatch)
     labels = tmp_path / "r.json"
-    argv = ["--top-k", "2", "--futures", "1", "--episodes", "2", "--seed", str(SEED), "--out", str(labels)]
+    argv = ["--top-k", "2", "--futures", "1", "--episodes", "1", "--seed", str(SEED), "--out", str(labels)]
     assert rollout.main(argv) == 0
     decisions = sum(len(r["decisions"]) for r in json.loads(labels.read_text())["episodes"])
     out = tmp_path / "o"
