@@ -102,6 +102,24 @@ def check_args(args: Args) -> None:
         raise ValueError(f"--validation-share must be in [0, 1), got {args.validation_share}")
 
 
+def _valid_row(row) -> bool:
+    """An episode row as rollout_improvement.py writes it: ``episode`` (int >= 0), ``placements``
+    (``(n, 3)`` ints) and ``decisions`` (``[t < n, candidates (ints), values (one per candidate)]``)."""
+    try:
+        placed = np.asarray(row["placements"])
+        if placed.size and (placed.ndim != 2 or placed.shape[1] != 3 or placed.dtype.kind not in "iu"):
+            return False
+        for t, cands, values in row["decisions"]:
+            ok = isinstance(t, int) and 0 <= t < len(placed) and 0 < len(cands) == len(values)
+            if not (ok and all(isinstance(c, int) for c in cands)):
+                return False
+            if not all(isinstance(v, (int, float)) and np.isfinite(v) for v in values):
+                return False
+        return isinstance(row["episode"], int) and row["episode"] >= 0
+    except (TypeError, ValueError):
+        return False
+
+
 def read_labels(paths) -> tuple[dict, list[dict]]:
     """``(setting, episodes)``: the labels' ``preset``, ``support`` and ``seed`` (one for all
     files) and each labelled episode (``episode``, ``placements``, ``decisions``). One-line
@@ -113,8 +131,8 @@ def read_labels(paths) -> tuple[dict, list[dict]]:
             args = data["args"]
             mine = {k: args[k] for k in ("preset", "support", "seed")}
             rows = data["episodes"]
-            for row in rows:
-                row["decisions"], row["placements"], row["episode"]  # noqa: B018
+            if not all(_valid_row(row) for row in rows):
+                raise TypeError
         except FileNotFoundError:
             raise ValueError(f"--labels {path}: no such file") from None
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
@@ -197,8 +215,9 @@ def replay(engine, model, sequences, episodes, volume: float, temperature: float
                     ("episode", torch.tensor(int(episodes[b]["episode"]))),
                 ):
                     out[key].append(value.clone())
-        try:
-            engine.place_at(torch.as_tensor(np.stack([p[min(t, len(p) - 1)] for p in placed])), live)
+        try:  # a bin past its placements (or with none) is masked off: any target will do
+            at = [p[min(t, len(p) - 1)] if len(p) else np.zeros(3, np.int32) for p in placed]
+            engine.place_at(torch.as_tensor(np.stack(at)), live)
         except ValueError:
             raise ValueError(
                 f"item {t} of episodes {[e['episode'] for e in episodes]}: a recorded placement is "

@@ -200,6 +200,19 @@ def test_bad_labels_and_options_are_one_line(tmp_path, capsys):
     _fails(_argv([tmp_path / "t.txt"], out), capsys, "not a readable JSON file")
     (tmp_path / "x.json").write_text(json.dumps({"args": {}, "episodes": []}))
     _fails(_argv([tmp_path / "x.json"], out), capsys, "not a rollout_improvement.py record")
+    for bad_row in (
+        {"episode": 0, "placements": [[1, 2]], "decisions": []},  # not (n, 3)
+        {
+            "episode": 0,
+            "placements": [[1, 2, 0]],
+            "decisions": [[0, [1], [1.0, 2.0]]],
+        },  # 1 candidate, 2 values
+        {"episode": 0, "placements": [[1, 2, 0]], "decisions": [[1, [1, 2], [1.0, 2.0]]]},  # item not placed
+        {"episode": 0, "placements": [[1, 2, 0]], "decisions": [[0, ["a", 2], [1.0, 2.0]]]},
+        {"episode": -1, "placements": [], "decisions": []},
+    ):
+        (tmp_path / "row.json").write_text(json.dumps({**data, "episodes": [bad_row]}))
+        _fails(_argv([tmp_path / "row.json"], out), capsys, "not a rollout_improvement.py record")
     flat = json.loads(json.dumps(data))
     for row in flat["episodes"]:
         row["decisions"] = []
@@ -216,3 +229,9 @@ def test_bad_labels_and_options_are_one_line(tmp_path, capsys):
     assert not out.exists()
     assert dr.main(_argv([good], out, "--learning-rate", "0", "--epochs", "1")) == 0
     _fails(_argv([good], out), capsys, "holds a previous run")
+    # an episode that placed nothing (its first item fit nowhere) replays beside the others
+    empty = json.loads(json.dumps(data))
+    empty["episodes"].append({"episode": 5, "placements": [], "decisions": []})
+    (tmp_path / "empty.json").write_text(json.dumps(empty))
+    argv = _argv([tmp_path / "empty.json"], tmp_path / "o2", "--learning-rate", "0", "--epochs", "1")
+    assert dr.main(argv + ["--validation-share", "0"]) == 0
